@@ -1,0 +1,144 @@
+"""The compiled closed-loop kernel (Numba).
+
+One function runs a whole scenario with the step semantics documented in
+:mod:`fdi.evaluation`; :func:`fdi.simulation._reference` is the same loop in
+plain Python, and the tests hold the two equal.  Small matrix products are
+written as loops: for 4x6 matrices that is faster than BLAS calls.
+"""
+
+import numpy as np
+from numba import njit
+
+SQRT3 = np.sqrt(3.0)
+
+
+@njit(cache=True, inline="always")
+def _f(coef, x, u, out):
+    a1, a2, a4, b1, b2 = coef[0], coef[1], coef[2], coef[3], coef[4]
+    phi, vx, vy, vp = x[2], x[3], x[4], x[5]
+    U1 = u[0] + u[1] - 2.0 * u[2]
+    U2 = u[0] - u[1]
+    U3 = u[0] + u[1] + u[2]
+    c = np.cos(phi)
+    s = np.sin(phi)
+    out[0] = vx
+    out[1] = vy
+    out[2] = vp
+    out[3] = a2 * vx - a4 * vy * vp - a1 * c * U1 - SQRT3 * a1 * s * U2
+    out[4] = a4 * vx * vp + a2 * vy - a1 * s * U1 + SQRT3 * a1 * c * U2
+    out[5] = -b2 * vp + b1 * U3
+
+
+@njit(cache=True)
+def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
+    _f(coef, x, u, k1)
+    for j in range(6):
+        tmp[j] = x[j] + 0.5 * h * k1[j]
+    _f(coef, tmp, u, k2)
+    for j in range(6):
+        tmp[j] = x[j] + 0.5 * h * k2[j]
+    _f(coef, tmp, u, k3)
+    for j in range(6):
+        tmp[j] = x[j] + h * k3[j]
+    _f(coef, tmp, u, k4)
+    for j in range(6):
+        x[j] = x[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@njit(cache=True)
+def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, w0, nw, threshold, stop,
+                stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross):
+    """Run one scenario; fills the output arrays, returns the stop step (-1: never)."""
+    N, p = noise.shape
+    ng, q, _ = Ad.shape
+    r = Mm.shape[1]
+    x = x0.copy()
+    w = w0.copy()
+    wn = np.zeros(q)
+    y = np.zeros(p)
+    z = np.zeros(p + 4)
+    u = np.zeros(3)
+    ua = np.zeros(3)
+    buf = np.zeros((ng, nw, r))
+    ssum = np.zeros((ng, r))
+    k1 = np.zeros(6)
+    k2 = np.zeros(6)
+    k3 = np.zeros(6)
+    k4 = np.zeros(6)
+    tmp = np.zeros(6)
+    G = grid.shape[0]
+    cursor = np.zeros(ng, dtype=np.int64)
+    first_flag = -1
+    stop_step = -1
+    idx = 0
+    for k in range(N):
+        # measurement
+        for a in range(p):
+            acc = noise[k, a]
+            for b in range(6):
+                acc += C[a, b] * x[b]
+            y[a] = acc
+        # evaluation and latches
+        anyflag = False
+        for i in range(ng):
+            nrm2 = 0.0
+            for a in range(r):
+                acc = 0.0
+                for b in range(q):
+                    acc += Mm[i, a, b] * w[i, b]
+                for b in range(p):
+                    acc -= H[i, a, b] * y[b]
+                ssum[i, a] += acc - buf[i, idx, a]
+                buf[i, idx, a] = acc
+                m = ssum[i, a] / nw
+                nrm2 += m * m
+            rn = np.sqrt(nrm2)
+            if latch[i] < 0 and rn > threshold:
+                latch[i] = k
+            if latch[i] >= 0:
+                anyflag = True
+            row = 0 if k < kf_min else 1
+            if rn > peaks[row, i]:
+                peaks[row, i] = rn
+            while cursor[i] < G and rn > grid[cursor[i]]:
+                cross[i, cursor[i]] = k
+                cursor[i] += 1
+            if record:
+                RN[k, i] = rn
+        idx += 1
+        if idx == nw:
+            idx = 0
+        # supervisor
+        if anyflag and first_flag < 0:
+            first_flag = k
+        stopped = stop and first_flag >= 0 and k >= first_flag + stop_delay_steps
+        if stopped and stop_step < 0:
+            stop_step = k
+        for j in range(3):
+            u[j] = 0.0 if stopped else tau[j]
+            ua[j] = u[j] * fault_gain[j] if k >= fault_k[j] else u[j]
+        if record:
+            for j in range(6):
+                X[k, j] = x[j]
+            for j in range(3):
+                U[k, j] = u[j]
+                UA[k, j] = ua[j]
+        # filters advance with (y_k, u_k)
+        for a in range(p):
+            z[a] = y[a]
+        for j in range(3):
+            z[p + j] = u[j]
+        z[p + 3] = 1.0
+        for i in range(ng):
+            for a in range(q):
+                acc = 0.0
+                for b in range(q):
+                    acc += Ad[i, a, b] * w[i, b]
+                for b in range(p + 4):
+                    acc += Bd[i, a, b] * z[b]
+                wn[a] = acc
+            for a in range(q):
+                w[i, a] = wn[a]
+        # plant
+        _rk4(coef, x, ua, h, k1, k2, k3, k4, tmp)
+    return stop_step

@@ -1,0 +1,504 @@
+"""Massoumnia's residual generators: analysis (can it be done?) and synthesis.
+
+For a linear model ``xdot = A x + B u + c + sum_i L_i m_i``, ``y = C x`` and
+fault signatures ``L_1 .. L_k``, the generator for fault ``i`` is the filter::
+
+    wdot = F w - E y + G u + P c,      r = M w - H y
+
+whose error ``e = w - P x`` obeys ``edot = F e - P L_i m_i``, ``r = M e``: it sees
+fault ``i`` and is blind to every other ``L_j`` (SPEC section 3).  Synthesis
+follows Massoumnia (1986): ``S*`` is the infimal unobservability subspace
+containing ``sum_{j != i} Im L_j``; ``P`` projects onto ``X / S*``; ``D0`` makes
+``S*`` invariant; ``H`` has ``ker HC = S* + ker C``; ``D1`` places the poles of
+``A0 + D1 M``.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as la
+
+from . import geometry as geo
+from ._checks import as_matrix, as_vector
+from .exceptions import DesignError, DimensionError, IsolabilityError
+from .model import LinearModel, OperatingPoint, RobotParams, linearize
+
+__all__ = ["ResidualGenerator", "DiagnoserDesign", "IsolabilityReport", "GeneratorAnalysis",
+           "DiscreteGenerator", "fault_signatures", "analyze_isolability", "design_generator",
+           "design_bank", "design", "default_poles", "discretize"]
+
+#: Relative tolerance used to decide that a projected signature ``P_i L_j`` is zero.
+DECOUPLING_RTOL = 1e-8
+
+
+def fault_signatures(model, actuators=None):
+    """Actuator fault signatures: column ``i`` of ``B`` for each actuator (1-based)."""
+    actuators = range(1, model.m + 1) if actuators is None else actuators
+    return [model.B[:, [i - 1]] for i in actuators]
+
+
+def _check_signatures(model, signatures):
+    if signatures is None:
+        return fault_signatures(model)
+    if len(signatures) < 1:
+        raise DimensionError("at least one fault signature is needed; got none")
+    return [as_matrix(f"L{i + 1}", L, rows=model.n) for i, L in enumerate(signatures)]
+
+
+@dataclass
+class GeneratorAnalysis:
+    """What the geometric analysis says about isolating one fault.
+
+    Attributes
+    ----------
+    fault : int
+        1-based fault number.
+    W, S : geometry.SubspaceIteration
+        The infimal conditioned-invariant and unobservability subspaces
+        containing the other faults' signatures, with their iteration history.
+    isolable : bool
+        ``S* ∩ Im L_i = 0``.
+    gap : float
+        Smallest singular value of ``L_i`` projected on the complement of
+        ``S*`` (zero when not isolable; the distance of ``L_i`` from ``S*``
+        for a one-column signature with orthonormal ``P``).
+    """
+
+    fault: int
+    W: geo.SubspaceIteration
+    S: geo.SubspaceIteration
+    isolable: bool
+    gap: float
+    reason: str = ""
+
+
+@dataclass
+class IsolabilityReport:
+    """Answer to "can each fault be isolated from the others?".
+
+    Attributes
+    ----------
+    signature_rank : int
+        Rank of ``[L_1 ... L_k]``.
+    signature_columns : int
+        Number of columns of ``[L_1 ... L_k]`` (rank must equal it).
+    faults : list of GeneratorAnalysis
+    """
+
+    signature_rank: int
+    signature_columns: int
+    faults: list
+    singular_values: np.ndarray = None
+
+    @property
+    def independent(self):
+        return self.signature_rank == self.signature_columns
+
+    @property
+    def isolable(self):
+        return self.independent and all(f.isolable for f in self.faults)
+
+    def problems(self):
+        """List of strings, one per failed condition (empty when isolable)."""
+        out = []
+        if not self.independent:
+            out.append(f"the fault signatures are dependent: rank [L_1 ... L_{len(self.faults)}] = "
+                       f"{self.signature_rank}, expected {self.signature_columns} "
+                       f"(singular values {np.array2string(self.singular_values, precision=3)})")
+        out.extend(f"fault {f.fault}: {f.reason}" for f in self.faults if not f.isolable)
+        return out
+
+    def __str__(self):
+        lines = [f"signature rank {self.signature_rank} of {self.signature_columns} "
+                 f"({'independent' if self.independent else 'DEPENDENT'})"]
+        for f in self.faults:
+            lines.append(f"fault {f.fault}: dim W* = {geo.dim(f.W.basis)}, dim S* = {geo.dim(f.S.basis)} "
+                         f"(in {f.S.steps} steps), distance of L_{f.fault} from S* = {f.gap:.6g}: "
+                         + ("isolable" if f.isolable else "NOT isolable"))
+        return "\n".join(lines)
+
+
+def analyze_isolability(model, signatures=None, atol=None):
+    """Check, before synthesis, whether each fault can be isolated from the others.
+
+    Parameters
+    ----------
+    model : LinearModel
+    signatures : list of array_like, optional
+        Fault signatures ``L_i`` (``n x k_i``); the columns of ``B`` by default.
+    atol : float, optional
+        Absolute rank tolerance for the subspace computations (see
+        :mod:`fdi.geometry`).
+
+    Returns
+    -------
+    IsolabilityReport
+    """
+    Ls = _check_signatures(model, signatures)
+    Lall = np.hstack(Ls)
+    sv = la.svdvals(Lall)
+    rank = geo.dim(geo.orth(Lall, atol))
+    out = []
+    for i, Li in enumerate(Ls):
+        others = [L for j, L in enumerate(Ls) if j != i]
+        Lo = np.hstack(others) if others else np.zeros((model.n, 0))
+        W = geo.infimal_conditioned_invariant(model.A, model.C, Lo, atol)
+        S = geo.infimal_unobservability_subspace(model.A, model.C, Lo, atol)
+        Q = geo.complement(S.basis, model.n)
+        PL = Q.T @ Li
+        gap = float(la.svdvals(PL).min()) if PL.size else 0.0
+        scale = max(1.0, float(np.linalg.norm(Li)))
+        meets = geo.dim(geo.subspace_sum(S.basis, Li, atol=atol)) < geo.dim(S.basis) + geo.dim(geo.orth(Li, atol))
+        ok = (not meets) and gap > DECOUPLING_RTOL * scale and S.converged
+        reason = ""
+        if not S.converged:
+            reason = "the unobservability-subspace iteration did not converge"
+        elif not ok:
+            reason = (f"S* ∩ Im L_{i + 1} != 0: the subspace the other faults excite (dim {geo.dim(S.basis)}) "
+                      f"contains part of L_{i + 1} (distance {gap:.3g}, expected > {DECOUPLING_RTOL * scale:.3g})")
+        out.append(GeneratorAnalysis(i + 1, W, S, ok, gap, reason))
+    return IsolabilityReport(rank, Lall.shape[1], out, sv)
+
+
+@dataclass
+class ResidualGenerator:
+    """One residual generator ``wdot = F w - E y + G u + Pc``, ``r = M w - H y``.
+
+    Attributes
+    ----------
+    fault : int
+        1-based number of the fault it isolates (the actuator for actuator faults).
+    F, E, G, M, H, P : ndarray
+        Filter matrices; ``P`` is the projection ``X -> X/S*`` (orthonormal rows).
+    Pc : ndarray
+        Affine input ``P c`` of the filter.
+    D : ndarray
+        Output-injection gain, ``F = P (A + D C) P^T``.
+    poles : ndarray
+        Requested eigenvalues of ``F``.
+    S : ndarray
+        Orthonormal basis of ``S*``.
+    """
+
+    fault: int
+    F: np.ndarray
+    E: np.ndarray
+    G: np.ndarray
+    M: np.ndarray
+    H: np.ndarray
+    P: np.ndarray
+    Pc: np.ndarray
+    D: np.ndarray
+    poles: np.ndarray
+    S: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def order(self):
+        return self.F.shape[0]
+
+    def as_dict(self):
+        def mat(a):
+            a = np.asarray(a)
+            if np.iscomplexobj(a):
+                return [[z.real, z.imag] for z in a.ravel()]
+            return a.tolist()
+        return {"actuator": self.fault, "F": mat(self.F), "E": mat(self.E), "G": mat(self.G),
+                "M": mat(self.M), "H": mat(self.H), "P": mat(self.P), "Pc": mat(self.Pc),
+                "D": mat(self.D), "S": mat(self.S),
+                "poles": [p.real if abs(p.imag) == 0 else [p.real, p.imag] for p in np.asarray(self.poles, complex)],
+                "info": self.info}
+
+
+def default_poles(model, order):
+    """Default poles: "about twice as fast" as the model (SPEC section 3).
+
+    For the robot with ``C = I`` (order 4) this gives ``2 a2, -2 b2, -100, -120``;
+    other orders take as many of ``2 a2, -2 b2, -100, -120, -140, ...`` as needed.
+    """
+    k = model.params.coefficients() if model.params is not None else None
+    base = [2.0 * k.a2, -2.0 * k.b2] if k is not None else []
+    extra = [-100.0 - 20.0 * j for j in range(order)]
+    return np.array((base + extra)[:order])
+
+
+def _place(A0, Mm, poles, fault):
+    """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement)."""
+    import control
+    try:
+        K = control.place(A0.T, Mm.T, poles)
+    except Exception as exc:  # python-control / scipy raise ValueError and others
+        raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: {exc}",
+                          fault, "placement") from exc
+    return -np.asarray(K).T
+
+
+def design_generator(model, fault, signatures=None, poles=None, atol=None, analysis=None):
+    """Synthesise the residual generator for one fault.
+
+    Parameters
+    ----------
+    model : LinearModel
+    fault : int
+        1-based number of the fault to isolate.
+    signatures : list of array_like, optional
+        Fault signatures (columns of ``B`` by default).
+    poles : array_like, optional
+        Eigenvalues of ``F`` (``n - dim S*`` of them); :func:`default_poles` by default.
+    atol : float, optional
+        Rank tolerance for the subspace computations.
+    analysis : IsolabilityReport, optional
+        A report already computed for the same model and signatures.
+
+    Returns
+    -------
+    ResidualGenerator
+
+    Raises
+    ------
+    IsolabilityError
+        The signatures are dependent or ``S* ∩ Im L_i != 0``.
+    DesignError
+        ``(M, A0)`` is unobservable, ``D0`` does not exist, or placement fails.
+    """
+    Ls = _check_signatures(model, signatures)
+    if not 1 <= int(fault) <= len(Ls):
+        raise DimensionError(f"fault must be between 1 and {len(Ls)}; got {fault}")
+    i = int(fault) - 1
+    rep = analysis or analyze_isolability(model, Ls, atol)
+    if not rep.independent:
+        raise IsolabilityError(f"fault {fault}: no residual generator exists: " + rep.problems()[0],
+                               fault, "rank")
+    fa = rep.faults[i]
+    if not fa.isolable:
+        raise IsolabilityError(f"fault {fault}: no residual generator exists: {fa.reason}", fault, "isolability")
+    A, B, C, c = model.A, model.B, model.C, model.c
+    n = model.n
+    S = fa.S.basis
+    P = geo.complement(S, n).T                # orthonormal rows, kernel S*
+    Pr = P.T                                  # right inverse
+    q = P.shape[0]
+    # D0: P (A + D0 C) S = 0  <=>  (P D0) (C S) = -P A S
+    CS, PAS = C @ S, P @ A @ S
+    if S.shape[1]:
+        X = -PAS @ np.linalg.pinv(CS)
+        err = np.linalg.norm(X @ CS + PAS)
+        if err > 1e-8 * max(1.0, np.linalg.norm(A)):
+            raise DesignError(f"fault {fault}: no D0 makes S* (A + D0 C)-invariant (residual {err:.3g}); "
+                              "S* is not conditioned invariant", fault, "invariance")
+    else:
+        X = np.zeros((q, C.shape[0]))
+    D0 = Pr @ X
+    # H: rows spanning the part of Im C orthogonal to C S*, so ker(H C) = S* + ker C
+    imC = geo.orth(C, atol)
+    CSb = geo.orth(CS, atol) if S.shape[1] else np.zeros((C.shape[0], 0))
+    Hb = geo.intersection(imC, geo.complement(CSb, C.shape[0], atol), atol) if CSb.shape[1] else imC
+    H = Hb.T
+    Mm = H @ C @ Pr
+    A0 = P @ (A + D0 @ C) @ Pr
+    # observability of (M, A0)
+    unobs = geo.unobservable_subspace(A0, Mm, atol)
+    if unobs.shape[1]:
+        raise DesignError(f"fault {fault}: (M, A0) is not observable: unobservable subspace of dimension "
+                          f"{unobs.shape[1]} of {q}; the poles cannot all be placed", fault, "observability")
+    poles = default_poles(model, q) if poles is None else np.asarray(poles).ravel()
+    if poles.size != q:
+        raise DesignError(f"fault {fault}: {poles.size} poles given, expected {q} (the order of X/S*)",
+                          fault, "placement")
+    if not np.all(np.isfinite(poles)):
+        raise DesignError(f"fault {fault}: poles must be finite; got {poles.tolist()}", fault, "placement")
+    if np.iscomplexobj(poles):
+        if not np.allclose(np.sort_complex(poles), np.sort_complex(poles.conj())):
+            raise DesignError(f"fault {fault}: complex poles must come in conjugate pairs; got {poles.tolist()}",
+                              fault, "placement")
+        if np.all(poles.imag == 0):
+            poles = poles.real
+    D1 = _place(A0, Mm, poles, fault) if Mm.shape[0] else np.zeros((q, 0))
+    D = D0 + Pr @ D1 @ H
+    F = P @ (A + D @ C) @ Pr
+    E = P @ D
+    G = P @ B
+    eig = np.linalg.eigvals(F)
+    place_err = _match_error(eig, poles)
+    if place_err > 1e-6 * max(1.0, np.max(np.abs(poles))):
+        raise DesignError(f"fault {fault}: placed eigenvalues {np.round(eig, 6).tolist()} miss the requested "
+                          f"{np.round(poles, 6).tolist()} by {place_err:.3g}", fault, "placement")
+    proj = [float(np.linalg.norm(P @ L)) for L in Ls]
+    info = {"dim_W": geo.dim(fa.W.basis), "dim_S": geo.dim(S), "order": q,
+            "W_steps": fa.W.steps, "S_steps": fa.S.steps,
+            "projected_signature_norms": proj, "distance_from_S": fa.gap,
+            "gain_norm": float(np.linalg.norm(D, 2)), "cond_F_eigvecs": float(np.linalg.cond(np.linalg.eig(F)[1])),
+            "placement_error": place_err}
+    if info["cond_F_eigvecs"] > 1e8:
+        import warnings
+        warnings.warn(f"fault {fault}: F is ill-conditioned (eigenvector condition {info['cond_F_eigvecs']:.3g}); "
+                      "consider other poles", RuntimeWarning, stacklevel=2)
+    return ResidualGenerator(fault=fault, F=F, E=E, G=G, M=Mm, H=H, P=P, Pc=P @ c, D=D,
+                             poles=np.asarray(poles), S=S, info=info)
+
+
+def _match_error(eig, poles):
+    """Largest distance between two multisets of eigenvalues after greedy matching."""
+    left = list(np.asarray(poles, complex))
+    worst = 0.0
+    for z in np.asarray(eig, complex):
+        d = [abs(z - p) for p in left]
+        k = int(np.argmin(d))
+        worst = max(worst, d[k])
+        left.pop(k)
+    return worst
+
+
+@dataclass
+class DiagnoserDesign:
+    """A bank of residual generators for one linear model.
+
+    Attributes
+    ----------
+    model : LinearModel
+    generators : list of ResidualGenerator
+    analysis : IsolabilityReport
+    """
+
+    model: LinearModel
+    generators: list
+    analysis: IsolabilityReport
+
+    @property
+    def structure_matrix(self):
+        """``S[i, j] = ||P_i L_j||``: row i is generator i, column j fault j."""
+        return np.array([g.info["projected_signature_norms"] for g in self.generators])
+
+    @property
+    def structure(self):
+        """Boolean structure matrix: generator i responds to fault j."""
+        S = self.structure_matrix
+        return S > DECOUPLING_RTOL * max(1.0, S.max())
+
+    def discretize(self, h):
+        """Exact ZOH discretisation of every generator at sample time ``h``."""
+        return [discretize(g, h) for g in self.generators]
+
+    def as_dict(self):
+        """The design export of SPEC section 6 (plain lists, JSON-ready)."""
+        m = self.model
+        out = {"A": m.A.tolist(), "B": m.B.tolist(), "C": m.C.tolist(), "c": m.c.tolist(),
+               "x0": None if m.x0 is None else m.x0.tolist(),
+               "u0": None if m.u0 is None else m.u0.tolist(),
+               "operating_point": None if m.point is None else m.point.as_dict(),
+               "params": None if m.params is None else m.params.as_dict(),
+               "structure_matrix": self.structure_matrix.tolist(),
+               "generators": [g.as_dict() for g in self.generators]}
+        return out
+
+    def __str__(self):
+        return format_design(self)
+
+
+def design_bank(model, signatures=None, poles=None, atol=None):
+    """Design one residual generator per fault.
+
+    Parameters
+    ----------
+    model : LinearModel
+    signatures : list of array_like, optional
+        Fault signatures (columns of ``B`` by default).
+    poles : array_like or list of array_like, optional
+        One pole list for every generator, or one list per generator.
+
+    Returns
+    -------
+    DiagnoserDesign
+
+    Raises
+    ------
+    IsolabilityError
+        Names the first fault that cannot be isolated and why, after checking all.
+    """
+    Ls = _check_signatures(model, signatures)
+    rep = analyze_isolability(model, Ls, atol)
+    if not rep.isolable:
+        first = next((f.fault for f in rep.faults if not f.isolable), None)
+        raise IsolabilityError("no residual-generator bank exists: " + "; ".join(rep.problems()),
+                               first, "rank" if not rep.independent else "isolability")
+    if poles is None or np.ndim(poles) == 1 or (np.ndim(poles) == 2 and len(poles) != len(Ls)):
+        per = [poles] * len(Ls)
+    else:
+        per = list(poles)
+    gens = [design_generator(model, i + 1, Ls, per[i], atol, rep) for i in range(len(Ls))]
+    return DiagnoserDesign(model, gens, rep)
+
+
+def design(point=None, params=None, C=None, poles=None, atol=None):
+    """Linearize the robot at ``point`` and design the bank for its three actuators.
+
+    Examples
+    --------
+    >>> d = design()
+    >>> [round(g.info["distance_from_S"], 6) for g in d.generators]
+    [7.906002, 7.906002, 7.906002]
+    """
+    return design_bank(linearize(point or OperatingPoint.paper(), params or RobotParams(), C), poles=poles,
+                       atol=atol)
+
+
+@dataclass
+class DiscreteGenerator:
+    """Exact zero-order-hold discretisation of a generator at sample time ``h``.
+
+    ``w[k+1] = Ad w[k] + Bd [y[k]; u[k]; 1]``, ``r[k] = M w[k] - H y[k]``.
+    """
+
+    fault: int
+    h: float
+    Ad: np.ndarray
+    Bd: np.ndarray
+    M: np.ndarray
+    H: np.ndarray
+    P: np.ndarray
+
+    @property
+    def order(self):
+        return self.Ad.shape[0]
+
+
+def discretize(gen, h):
+    """Discretise a :class:`ResidualGenerator` exactly (matrix exponential of the
+    augmented system ``[[F, Bw], [0, 0]]`` with ``Bw = [-E, G, Pc]``)."""
+    if not (np.isfinite(h) and h > 0):
+        raise DimensionError(f"sample time h must be positive and finite; got {h}")
+    q = gen.order
+    Bw = np.hstack([-gen.E, gen.G, gen.Pc.reshape(-1, 1)])
+    k = Bw.shape[1]
+    Z = np.zeros((q + k, q + k))
+    Z[:q, :q] = gen.F
+    Z[:q, q:] = Bw
+    Phi = la.expm(Z * h)
+    return DiscreteGenerator(gen.fault, float(h), Phi[:q, :q].copy(), Phi[:q, q:].copy(), gen.M.copy(),
+                             gen.H.copy(), gen.P.copy())
+
+
+def format_design(d, precision=4):
+    """Text report of a design: the linear model, each generator's matrices, poles and the analysis."""
+    fmt = {"float_kind": lambda v: f"{v: .{precision}g}"}
+    m = d.model
+
+    def block(name, a):
+        return f"{name} =\n" + np.array2string(np.atleast_2d(a), formatter=fmt, max_line_width=150)
+
+    out = []
+    if m.point is not None:
+        out.append(f"Operating point: phi = {m.point.phi} rad, VX = {m.point.vx} m/s, VY = {m.point.vy} m/s, "
+                   f"tau* = {np.round(m.u0, 7).tolist()} N m")
+    out += [block("A", m.A), block("B", m.B), block("C", m.C), block("c", m.c.reshape(1, -1)), "",
+            "Isolability analysis:", str(d.analysis), "",
+            "Structure matrix ||P_i L_j|| (row: generator, column: fault):",
+            np.array2string(d.structure_matrix, formatter=fmt)]
+    for g in d.generators:
+        out += ["", f"Residual generator {g.fault} (order {g.order}, blind to the other faults)",
+                block("F", g.F), block("E", g.E), block("G", g.G), block("M", g.M), block("H", g.H),
+                block("P c", g.Pc.reshape(1, -1)),
+                "poles = " + np.array2string(np.sort_complex(np.asarray(g.poles, complex)).real
+                                             if np.all(np.imag(g.poles) == 0) else np.asarray(g.poles),
+                                             formatter=fmt)]
+    return "\n".join(out)

@@ -1,0 +1,320 @@
+"""Residual evaluation: moving average, thresholds, latched flags, supervisor, bookkeeping.
+
+The online objects here (:class:`MovingAverage`, :class:`OnlineDiagnoser`,
+:class:`Supervisor`, :class:`FaultInjector`, :class:`SensorNoise`) step one
+sample at a time.  They are the reference implementation of the simulation
+engine's inner loop and the code the FMUs wrap; the fast engine in
+:mod:`fdi.simulation` is tested against them.
+
+Step semantics at sample ``k`` (time ``t_k = k h``), shared by every engine:
+
+1. the diagnoser takes ``y_k`` and computes ``r_k = M w_k - H y_k``, its moving
+   average and norm, and latches flag ``i`` if ``||rbar_i|| > threshold``;
+2. the supervisor commands ``u_k``: the operating-point torques, or zero once
+   ``t_k >= t_first_flag + stop_delay``;
+3. the diagnoser's state advances with ``(y_k, u_k)``; the fault injector
+   applies ``u_k`` scaled by ``1 - rho_i`` for actuators whose fault time has
+   come, and the plant integrates one step with the applied torques.
+"""
+
+from dataclasses import dataclass
+from math import ceil
+
+import numpy as np
+
+from ._checks import as_vector, finite_scalar
+from .exceptions import ScenarioError
+
+__all__ = ["MovingAverage", "OnlineDiagnoser", "Supervisor", "FaultInjector", "SensorNoise",
+           "Fault", "calibrate_threshold", "summarize", "window_samples", "fault_step"]
+
+#: Time comparisons ``t >= t_event`` are made on sample indices, with this much slack in samples.
+STEP_SLACK = 1e-9
+
+
+def window_samples(window, h):
+    """Number of samples of a moving-average window of ``window`` seconds (at least 1)."""
+    window = finite_scalar("window", window, low=0.0, low_open=True)
+    return max(1, int(round(window / h)))
+
+
+def fault_step(t_event, h):
+    """First sample index ``k`` with ``k h >= t_event``."""
+    return int(ceil(t_event / h - STEP_SLACK))
+
+
+class MovingAverage:
+    """Causal, zero-initialised moving average of a vector signal over ``n`` samples.
+
+    ``out_k = (1/n) sum_{j = k-n+1}^{k} x_j`` with ``x_j = 0`` for ``j < 0``.
+    Kept as a ring buffer with a running sum (the same arithmetic, in the same
+    order, as the compiled engine and the generated C code).
+    """
+
+    def __init__(self, size, n):
+        self.size, self.n = int(size), int(n)
+        if self.n < 1:
+            raise ScenarioError(f"moving-average length must be at least 1 sample; got {n}")
+        self.reset()
+
+    def reset(self):
+        self.buf = np.zeros((self.n, self.size))
+        self.sum = np.zeros(self.size)
+        self.idx = 0
+
+    def update(self, x):
+        self.sum += x - self.buf[self.idx]
+        self.buf[self.idx] = x
+        self.idx = (self.idx + 1) % self.n
+        return self.sum / self.n
+
+
+class OnlineDiagnoser:
+    """A bank of discretised residual generators with evaluation and latched flags.
+
+    Parameters
+    ----------
+    generators : list of fdi.design.DiscreteGenerator
+        One per fault, all at the same sample time.
+    window : float
+        Moving-average window [s].
+    threshold : float
+        Threshold on ``||rbar_i||``.
+    x0 : array_like, optional
+        Initial state estimate; the filters start at ``w_i = P_i x0`` (zero if not given).
+    """
+
+    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None):
+        self.generators = list(generators)
+        self.h = self.generators[0].h
+        self.window = window
+        self.threshold = finite_scalar("threshold", threshold, low=0.0, low_open=True)
+        self.nw = window_samples(window, self.h)
+        self.mas = [MovingAverage(g.M.shape[0], self.nw) for g in self.generators]
+        self.x0 = None if x0 is None else as_vector("x0", x0)
+        self.reset()
+
+    @property
+    def nfaults(self):
+        return len(self.generators)
+
+    def reset(self, x0=None):
+        """Restart: filters at ``P_i x0``, averages at zero, flags cleared."""
+        if x0 is not None:
+            self.x0 = as_vector("x0", x0)
+        self.w = [g.P @ self.x0 if self.x0 is not None else np.zeros(g.order) for g in self.generators]
+        for ma in self.mas:
+            ma.reset()
+        self.flags = np.zeros(self.nfaults, dtype=bool)
+        self.latch_steps = [None] * self.nfaults
+        self.k = 0
+        self.rnorm = np.zeros(self.nfaults)
+
+    def evaluate(self, y):
+        """Residual norms ``||rbar_i||`` at the current sample; latches flags.
+
+        Returns
+        -------
+        rnorm : ndarray
+        flags : ndarray of bool
+        """
+        y = np.asarray(y, dtype=float)
+        if not np.all(np.isfinite(y)):
+            raise ScenarioError(f"measured output y at sample {self.k} is not finite: {y.tolist()}")
+        for i, (g, ma) in enumerate(zip(self.generators, self.mas)):
+            r = g.M @ self.w[i] - g.H @ y
+            rbar = ma.update(r)
+            self.rnorm[i] = np.sqrt(rbar @ rbar)
+            if not self.flags[i] and self.rnorm[i] > self.threshold:
+                self.flags[i] = True
+                self.latch_steps[i] = self.k
+        return self.rnorm.copy(), self.flags.copy()
+
+    def advance(self, y, u):
+        """Advance every filter one sample with ``(y_k, u_k)``."""
+        u = np.asarray(u, dtype=float)
+        if not np.all(np.isfinite(u)):
+            raise ScenarioError(f"commanded input u at sample {self.k} is not finite: {u.tolist()}")
+        z = np.concatenate([np.asarray(y, float), u, [1.0]])
+        for i, g in enumerate(self.generators):
+            self.w[i] = g.Ad @ self.w[i] + g.Bd @ z
+        self.k += 1
+
+    def step(self, y, u):
+        """:meth:`evaluate` then :meth:`advance`; returns ``(rnorm, flags)``."""
+        out = self.evaluate(y)
+        self.advance(y, u)
+        return out
+
+
+class Supervisor:
+    """Commands the operating-point torques, and stops the robot after isolation.
+
+    The torques go to zero at the first sample with ``t >= t_flag + delay``,
+    where ``t_flag`` is the time the first flag latched.
+    """
+
+    def __init__(self, torques, h, stop=True, delay=0.2):
+        self.torques = as_vector("torques", torques, 3)
+        self.h = h
+        self.stop = bool(stop)
+        self.delay = finite_scalar("stop delay", delay, low=0.0)
+        self.delay_steps = fault_step(self.delay, h)
+        self.reset()
+
+    def reset(self):
+        self.first_flag = None
+        self.stopped_at = None
+
+    def command(self, k, any_flag):
+        """Torques commanded at sample ``k`` given whether any flag is latched now."""
+        if any_flag and self.first_flag is None:
+            self.first_flag = k
+        if self.stop and self.first_flag is not None and k >= self.first_flag + self.delay_steps:
+            if self.stopped_at is None:
+                self.stopped_at = k
+            return np.zeros(3)
+        return self.torques.copy()
+
+
+@dataclass(frozen=True)
+class Fault:
+    """An actuator fault: from ``time`` on, actuator ``actuator`` delivers
+    ``(1 - severity)`` of its commanded torque (``severity = 1``: complete failure).
+    In the model's terms ``m_i = -severity * u_i``."""
+
+    actuator: int
+    time: float = 25.0
+    severity: float = 1.0
+
+    def __post_init__(self):
+        if isinstance(self.actuator, bool) or int(self.actuator) != self.actuator or not 1 <= self.actuator <= 3:
+            raise ScenarioError(f"fault actuator must be 1, 2 or 3; got {self.actuator!r}")
+        object.__setattr__(self, "actuator", int(self.actuator))
+        object.__setattr__(self, "time", finite_scalar(f"fault time of actuator {self.actuator}", self.time, low=0.0))
+        object.__setattr__(self, "severity", finite_scalar(f"severity of actuator {self.actuator}", self.severity,
+                                                           low=0.0, high=1.0, low_open=True))
+
+
+class FaultInjector:
+    """Applies actuator faults between the command and the plant."""
+
+    def __init__(self, faults, h):
+        self.h = h
+        self.gain_after = np.ones(3)
+        self.steps = np.full(3, np.iinfo(np.int64).max)
+        for f in faults:
+            self.steps[f.actuator - 1] = fault_step(f.time, h)
+            self.gain_after[f.actuator - 1] = 1.0 - f.severity
+
+    def apply(self, k, u):
+        """Applied torques at sample ``k`` for commanded torques ``u``."""
+        return np.where(k >= self.steps, self.gain_after * u, u)
+
+
+class SensorNoise:
+    """Seeded Gaussian measurement noise, one draw of ``p`` values per sample.
+
+    Draws come from ``numpy.random.default_rng(seed).normal(0, sqrt(variance), p)``
+    sample after sample, which is the same stream as one draw of shape ``(N, p)``.
+    """
+
+    def __init__(self, variance=1e-6, seed=0, p=6):
+        self.variance = finite_scalar("noise variance", variance, low=0.0)
+        self.sigma = np.sqrt(self.variance)
+        self.seed = int(seed)
+        self.p = int(p)
+        self.reset()
+
+    def reset(self):
+        self.rng = np.random.default_rng(self.seed)
+
+    def sample(self):
+        return self.rng.normal(0.0, self.sigma, self.p)
+
+    def block(self, n):
+        """The next ``n`` samples at once, shape ``(n, p)``."""
+        return self.rng.normal(0.0, self.sigma, (int(n), self.p))
+
+
+def calibrate_threshold(rnorm, k_rms=4.0, margin=1.5, skip=0.0, h=None):
+    """Thresholds derived from fault-free evaluated residuals.
+
+    Parameters
+    ----------
+    rnorm : array_like, shape (N, nfaults)
+        ``||rbar_i||`` over a fault-free run.
+    k_rms : float
+        Multiplier for the RMS rule ``threshold = k_rms * RMS``.
+    margin : float
+        Multiplier for the peak rule ``threshold = margin * peak``.
+    skip : float
+        Seconds at the start to leave out (the moving average's start-up); needs ``h``.
+
+    Returns
+    -------
+    dict
+        ``rms``, ``peak`` (per generator and overall), ``k_rms``, ``margin``,
+        ``threshold_rms`` and ``threshold_peak`` (the overall value of each rule,
+        the largest over the generators), and ``threshold`` (the larger of the two).
+    """
+    R = np.atleast_2d(np.asarray(rnorm, dtype=float))
+    if R.shape[0] == 1 and R.shape[1] > 1 and np.ndim(rnorm) == 1:
+        R = R.T
+    if skip and h:
+        R = R[int(round(skip / h)):]
+    if R.size == 0 or not np.all(np.isfinite(R)):
+        raise ScenarioError("fault-free residuals for calibration must be a non-empty array of finite numbers")
+    rms = np.sqrt(np.mean(R ** 2, axis=0))
+    peak = R.max(axis=0)
+    t_rms = float(k_rms * rms.max())
+    t_peak = float(margin * peak.max())
+    return {"rms": rms.tolist(), "peak": peak.tolist(), "k_rms": k_rms, "margin": margin,
+            "threshold_rms": t_rms, "threshold_peak": t_peak, "threshold": max(t_rms, t_peak)}
+
+
+def summarize(latch_times, faults, stopped, nfaults=3, wrong_flag_horizon=None):
+    """The scenario summary of SPEC section 6.
+
+    Parameters
+    ----------
+    latch_times : sequence of float or None
+        Absolute latch time of each flag (None: never latched).
+    faults : sequence of Fault
+    stopped : bool
+        Whether the supervisor stopped the robot.
+    wrong_flag_horizon : float, optional
+        If given, ``wrong_flags_within`` lists the wrong flags that latched within
+        this many seconds after the fault.
+
+    Returns
+    -------
+    dict
+        ``faulty``, ``fault_time``, ``latch_times``, ``detection_delay``
+        (first flag after the fault), ``isolation_delay`` (until every faulty
+        flag latched), ``isolated``, ``missed``, ``false_alarms``, ``wrong_flags``,
+        ``stopped``.
+    """
+    faulty = sorted({f.actuator for f in faults})
+    t_f = min((f.time for f in faults), default=None)
+    lt = {str(i + 1): (None if latch_times[i] is None else float(latch_times[i])) for i in range(nfaults)}
+    if t_f is None:
+        false_alarms = [i for i in range(1, nfaults + 1) if lt[str(i)] is not None]
+    else:
+        false_alarms = [i for i in range(1, nfaults + 1) if lt[str(i)] is not None and lt[str(i)] < t_f]
+    wrong = {}
+    if t_f is not None:
+        wrong = {str(i): lt[str(i)] for i in range(1, nfaults + 1)
+                 if i not in faulty and lt[str(i)] is not None and lt[str(i)] >= t_f}
+    post = [lt[str(i)] for i in range(1, nfaults + 1) if lt[str(i)] is not None and t_f is not None
+            and lt[str(i)] >= t_f]
+    detection = (min(post) - t_f) if post else None
+    missed = [i for i in faulty if lt[str(i)] is None or (t_f is not None and lt[str(i)] < t_f)]
+    isolated = bool(faulty) and not missed
+    isolation = (max(lt[str(i)] for i in faulty) - t_f) if isolated else None
+    out = {"faulty": faulty, "fault_time": t_f, "latch_times": lt, "detection_delay": detection,
+           "isolation_delay": isolation, "isolated": isolated, "missed": missed,
+           "false_alarms": false_alarms, "wrong_flags": wrong, "stopped": bool(stopped)}
+    if wrong_flag_horizon is not None and t_f is not None:
+        out["wrong_flags_within"] = {k: v for k, v in wrong.items() if v - t_f <= wrong_flag_horizon}
+    return out

@@ -1,0 +1,76 @@
+"""Plots in the style of the paper's figures (matplotlib, no display needed)."""
+
+import numpy as np
+
+__all__ = ["plot_residuals", "plot_states"]
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_residuals(t, rnorm, threshold, path=None, fault_time=None, latch_times=None, title=None,
+                   stop_time=None):
+    """One panel per evaluated residual ``||rbar_i||`` against the threshold.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+    rnorm : array_like, shape (N, k)
+    threshold : float
+    path : str or Path, optional
+        Where to save the PNG; the figure is returned either way.
+    fault_time : float, optional
+        Drawn as a vertical line.
+    latch_times : sequence of float or None, optional
+        Marked on each panel.
+    """
+    plt = _plt()
+    rnorm = np.atleast_2d(np.asarray(rnorm))
+    k = rnorm.shape[1]
+    fig, axes = plt.subplots(k, 1, figsize=(8, 2.1 * k + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    for i, ax in enumerate(axes):
+        ax.plot(t, rnorm[:, i], lw=0.8, color="C0", label=fr"$\|\bar r_{i + 1}\|$")
+        ax.axhline(threshold, color="C3", ls="--", lw=0.9, label="threshold")
+        if fault_time is not None:
+            ax.axvline(fault_time, color="0.4", ls=":", lw=0.9, label="fault")
+        if stop_time is not None:
+            ax.axvline(stop_time, color="C2", ls="-.", lw=0.8, label="stop")
+        if latch_times is not None and latch_times[i] is not None:
+            ax.plot([latch_times[i]], [threshold], "v", color="C3", ms=7, label=f"flag {i + 1} at {latch_times[i]:.3f} s")
+        ax.set_ylabel(f"r{i + 1}")
+        ax.set_ylim(0, max(3 * threshold, 1.1 * float(np.nanmax(rnorm[:, i])) if rnorm.size else 1.0))
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=7, ncol=4)
+    axes[-1].set_xlabel("time [s]")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def plot_states(t, x, path=None, title=None):
+    """The six states over time."""
+    from .model import STATE_NAMES, STATE_UNITS
+    plt = _plt()
+    fig, axes = plt.subplots(3, 2, figsize=(9, 6), sharex=True)
+    for j, ax in enumerate(axes.T.ravel()):
+        ax.plot(t, x[:, j], lw=0.8)
+        ax.set_ylabel(f"{STATE_NAMES[j]} [{STATE_UNITS[j]}]")
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig

@@ -1,0 +1,112 @@
+"""Writing run outputs: ``summary.json``, the CSV record, plots, and scenario tables.
+
+Shared by ``fdi simulate``, ``fdi paper``, ``fdi cosim`` and ``fdi demo`` so that
+every run writes the same files in the same format.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_run", "write_summary", "write_csv", "scenario_table", "json_default", "write_json", "verdict"]
+
+
+def json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, complex):
+        return [o.real, o.imag]
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"cannot write {type(o).__name__} as JSON")
+
+
+def write_json(path, obj):
+    Path(path).write_text(json.dumps(obj, indent=2, default=json_default) + "\n")
+
+
+def write_summary(outdir, summary):
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    write_json(outdir / "summary.json", summary)
+    return outdir / "summary.json"
+
+
+def write_csv(path, names, data, precision=12):
+    """Write a CSV with a header row; floats with ``precision`` significant digits."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        fmt = f"{{:.{precision}g}}"
+        for row in np.asarray(data):
+            w.writerow([fmt.format(v) for v in row])
+    return Path(path)
+
+
+def write_run(outdir, summary, names, data, t, rnorm, threshold, title=None, stop_time=None):
+    """Write ``summary.json``, ``run.csv`` and ``residuals.png`` for one run into ``outdir``."""
+    from .plotting import plot_residuals
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    write_summary(outdir, summary)
+    write_csv(outdir / "run.csv", names, data)
+    lt = [summary["latch_times"][str(i + 1)] for i in range(np.shape(rnorm)[1])]
+    plot_residuals(t, rnorm, threshold, outdir / "residuals.png", fault_time=summary.get("fault_time"),
+                   latch_times=lt, title=title, stop_time=stop_time)
+    return outdir
+
+
+def _fmt_t(v):
+    return "-" if v is None else f"{v:.3f}"
+
+
+def scenario_table(rows, markdown=True):
+    """A table of scenario outcomes.
+
+    Parameters
+    ----------
+    rows : list of (name, summary)
+    markdown : bool
+        Markdown table (True) or aligned plain text.
+    """
+    head = ["scenario", "faulty", "flags latched (s)", "isolation delay (ms)", "false alarms", "wrong flags",
+            "stopped", "verdict"]
+    body = []
+    for name, s in rows:
+        lt = s["latch_times"]
+        flags = ", ".join(f"{k}@{_fmt_t(v)}" for k, v in lt.items() if v is not None) or "none"
+        delay = "-" if s.get("isolation_delay") is None else f"{1e3 * s['isolation_delay']:.0f}"
+        wrong = ", ".join(f"{k}@{_fmt_t(v)}" for k, v in s.get("wrong_flags", {}).items()) or "none"
+        ok = verdict(s)
+        body.append([name, ",".join(map(str, s["faulty"])) or "none", flags, delay,
+                     ",".join(map(str, s["false_alarms"])) or "none", wrong, "yes" if s["stopped"] else "no",
+                     "PASS" if ok[0] else "FAIL: " + ok[1]])
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+        lines += ["| " + " | ".join(r) + " |" for r in body]
+        return "\n".join(lines)
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    return "\n".join("  ".join(str(x).ljust(w) for x, w in zip(r, widths)) for r in [head] + body)
+
+
+def verdict(summary, wrong_flag_horizon=1.0):
+    """``(ok, reason)``: every faulty flag latched after the fault, no false alarm,
+    and no wrong flag within ``wrong_flag_horizon`` seconds of the fault."""
+    s = summary
+    if s["false_alarms"]:
+        return False, f"false alarm on {s['false_alarms']}"
+    if s["faulty"] and not s["isolated"]:
+        return False, f"missed {s['missed']}"
+    t_f = s.get("fault_time")
+    early = {k: v for k, v in s.get("wrong_flags", {}).items() if t_f is not None and v - t_f <= wrong_flag_horizon}
+    if early:
+        return False, f"wrong flag {early}"
+    return True, ""

@@ -1,0 +1,397 @@
+"""Closed-loop simulation: nonlinear plant, faults, sensor noise, diagnoser, supervisor.
+
+Two engines run the same step semantics (see :mod:`fdi.evaluation`):
+
+``"fast"`` (default)
+    one compiled loop (Numba) over the whole run: RK4 plant, ZOH filters,
+    moving averages, latches and the supervisor, a few microseconds a step;
+``"reference"``
+    the online objects of :mod:`fdi.evaluation` and :class:`fdi.model.Robot`
+    stepped from Python: slow, simple, and what the FMUs wrap.
+
+The noise is drawn up front with ``default_rng(seed).normal(0, sigma, (N, p))``,
+the same stream the sensor-noise object and FMU draw sample by sample, so every
+engine sees the same noise for the same seed.
+"""
+
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+
+import numpy as np
+
+from ._checks import as_matrix, finite_scalar
+from .design import design_bank
+from .evaluation import (Fault, FaultInjector, OnlineDiagnoser, SensorNoise, Supervisor, fault_step,
+                         summarize, window_samples)
+from .exceptions import ScenarioError
+from .model import STATE_NAMES, OperatingPoint, Robot, RobotParams, linearize
+
+__all__ = ["Scenario", "SimulationResult", "simulate", "bank_arrays", "parse_faults", "paper_scenarios",
+           "run_kernel"]
+
+
+def parse_faults(spec, time=25.0, severity=1.0):
+    """Faults from a string such as ``"1,3"`` (``""``, ``"none"`` or None: fault-free)."""
+    if spec is None:
+        return ()
+    if isinstance(spec, str):
+        s = spec.strip().lower()
+        if s in ("", "none", "0", "-"):
+            return ()
+        parts = [p.strip() for p in s.replace("+", ",").split(",") if p.strip()]
+        out = []
+        for p in parts:
+            try:
+                a = int(p)
+            except ValueError:
+                raise ScenarioError(f"--faults: {p!r} is not an actuator number; expected a list such as 1,3") from None
+            out.append(a)
+        spec = out
+    acts = list(spec)
+    if len(set(acts)) != len(acts):
+        raise ScenarioError(f"--faults lists an actuator twice: {acts}")
+    return tuple(Fault(a, time, severity) for a in acts)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run.
+
+    Parameters
+    ----------
+    point : OperatingPoint
+        Design point of the diagnoser, initial state of the plant, and the
+        torques the supervisor commands.  The paper's point by default.
+    faults : tuple of Fault
+        Actuator faults (empty: fault-free).
+    duration : float
+        Run length [s].
+    h : float
+        Sample time of plant, filters and noise [s].
+    noise_variance : float
+        Variance of the Gaussian noise on each output.
+    seed : int
+        Noise seed.
+    window : float
+        Moving-average window [s].
+    threshold : float
+        Threshold on ``||rbar_i||``.
+    stop : bool
+        Stop the robot after isolation.
+    stop_delay : float
+        Seconds from the first flag to the stop.
+    poles : tuple, optional
+        Poles of every generator (default: :func:`fdi.design.default_poles`).
+    plant_params : RobotParams
+        Parameters of the simulated plant.
+    design_params : RobotParams, optional
+        Parameters the diagnoser is designed with (default: ``plant_params``).
+    C : tuple of tuples, optional
+        Measured outputs ``y = C x`` (default: every state).
+    x0 : tuple, optional
+        Initial plant state (default: ``point.state()``).
+    """
+
+    point: OperatingPoint = field(default_factory=OperatingPoint.paper)
+    faults: tuple = ()
+    duration: float = 35.0
+    h: float = 1e-3
+    noise_variance: float = 1e-6
+    seed: int = 0
+    window: float = 0.1
+    threshold: float = 8e-4
+    stop: bool = True
+    stop_delay: float = 0.2
+    poles: tuple = None
+    plant_params: RobotParams = field(default_factory=RobotParams)
+    design_params: RobotParams = None
+    C: tuple = None
+    x0: tuple = None
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("duration", finite_scalar("duration", self.duration, low=0.0, low_open=True))
+        set_("h", finite_scalar("step h", self.h, low=0.0, low_open=True, high=self.duration))
+        set_("noise_variance", finite_scalar("noise variance", self.noise_variance, low=0.0))
+        set_("window", finite_scalar("window", self.window, low=0.0, low_open=True))
+        set_("threshold", finite_scalar("threshold", self.threshold, low=0.0, low_open=True))
+        set_("stop_delay", finite_scalar("stop delay", self.stop_delay, low=0.0))
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
+            raise ScenarioError(f"seed must be a non-negative integer; got {self.seed!r}")
+        set_("seed", int(self.seed))
+        faults = tuple(self.faults)
+        for f in faults:
+            if not isinstance(f, Fault):
+                raise ScenarioError(f"faults must be Fault objects; got {f!r}")
+            if f.time >= self.duration:
+                raise ScenarioError(f"fault time of actuator {f.actuator} is {f.time} s, beyond the duration "
+                                    f"{self.duration} s; expected a time before the end of the run")
+        acts = [f.actuator for f in faults]
+        if len(set(acts)) != len(acts):
+            raise ScenarioError(f"an actuator has more than one fault: {acts}")
+        set_("faults", tuple(sorted(faults, key=lambda f: f.actuator)))
+        if self.poles is not None:
+            set_("poles", tuple(np.asarray(self.poles).ravel().tolist()))
+        if self.C is not None:
+            set_("C", tuple(map(tuple, as_matrix("C", self.C, cols=6).tolist())))
+        if self.x0 is not None:
+            set_("x0", tuple(float(v) for v in np.asarray(self.x0, float).ravel()))
+            if len(self.x0) != 6 or not np.all(np.isfinite(self.x0)):
+                raise ScenarioError(f"x0 must be 6 finite numbers; got {self.x0}")
+
+    @property
+    def steps(self):
+        return int(round(self.duration / self.h))
+
+    @property
+    def diagnoser_params(self):
+        return self.design_params or self.plant_params
+
+    def initial_state(self):
+        return np.array(self.x0) if self.x0 is not None else self.point.state()
+
+    def torques(self):
+        """The supervisor's operating-point torques (from the diagnoser's model)."""
+        return self.point.torques(self.diagnoser_params)
+
+    def with_(self, **kw):
+        return replace(self, **kw)
+
+    @classmethod
+    def from_options(cls, faults=None, fault_time=25.0, severity=1.0, duration=35.0, seed=0, phi=None,
+                     vx=None, vy=None, window=0.1, threshold=8e-4, stop=True, **kw):
+        """A scenario from the command-line options of SPEC section 6.
+
+        Without ``phi``, ``vx`` or ``vy`` the point is the paper's (torques
+        ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium torques at
+        ``(phi, vx, vy)`` (unset ones default to ``0, 0.02, 0``).
+        """
+        if phi is None and vx is None and vy is None:
+            point = OperatingPoint.paper()
+        else:
+            point = OperatingPoint(0.0 if phi is None else phi, 0.02 if vx is None else vx, 0.0 if vy is None else vy)
+        fault_time = finite_scalar("fault time", fault_time, low=0.0)
+        return cls(point=point, faults=parse_faults(faults, fault_time, severity), duration=duration, seed=seed,
+                   window=window, threshold=threshold, stop=stop, **kw)
+
+    def as_dict(self):
+        return {"point": self.point.as_dict(),
+                "faults": [{"actuator": f.actuator, "time": f.time, "severity": f.severity} for f in self.faults],
+                "duration": self.duration, "h": self.h, "noise_variance": self.noise_variance, "seed": self.seed,
+                "window": self.window, "threshold": self.threshold, "stop": self.stop,
+                "stop_delay": self.stop_delay, "poles": None if self.poles is None else list(self.poles),
+                "plant_params": self.plant_params.as_dict(),
+                "design_params": self.diagnoser_params.as_dict(),
+                "C": None if self.C is None else [list(r) for r in self.C],
+                "x0": self.initial_state().tolist()}
+
+
+def paper_scenarios(**kw):
+    """The paper's seven scenarios: fault-free, each single and each pair of complete failures at 25 s."""
+    sets = [(), (1,), (2,), (3,), (1, 2), (1, 3), (2, 3)]
+    t = kw.pop("fault_time", 25.0)
+    names = ["fault-free" if not s else "fault " + "+".join(map(str, s)) for s in sets]
+    return [(name, Scenario(faults=parse_faults(list(s), t), **kw)) for name, s in zip(names, sets)]
+
+
+@lru_cache(maxsize=64)
+def _design_cached(point, params, C, poles, h):
+    lm = linearize(point, params, None if C is None else np.array(C))
+    d = design_bank(lm, poles=None if poles is None else np.array(poles))
+    return d, d.discretize(h)
+
+
+def bank_arrays(scenario):
+    """The diagnoser of a scenario: its design, discretisation, and padded arrays for the kernel.
+
+    Returns
+    -------
+    design : DiagnoserDesign
+    discrete : list of DiscreteGenerator
+    arrays : dict
+        ``Ad (ng, q, q)``, ``Bd (ng, q, p + 4)``, ``M (ng, r, q)``, ``H (ng, r, p)``,
+        ``P (ng, q, 6)``, zero-padded to the largest order ``q`` and residual size ``r``.
+    """
+    d, disc = _design_cached(scenario.point, scenario.diagnoser_params, scenario.C, scenario.poles, scenario.h)
+    ng = len(disc)
+    q = max(g.order for g in disc)
+    r = max(g.M.shape[0] for g in disc)
+    p = disc[0].H.shape[1]
+    Ad = np.zeros((ng, q, q))
+    Bd = np.zeros((ng, q, p + 4))
+    M = np.zeros((ng, r, q))
+    H = np.zeros((ng, r, p))
+    P = np.zeros((ng, q, 6))
+    for i, g in enumerate(disc):
+        qi, ri = g.order, g.M.shape[0]
+        Ad[i, :qi, :qi] = g.Ad
+        Bd[i, :qi] = g.Bd
+        M[i, :ri, :qi] = g.M
+        H[i, :ri] = g.H
+        P[i, :qi] = g.P
+    return d, disc, {"Ad": Ad, "Bd": Bd, "M": M, "H": H, "P": P}
+
+
+@dataclass
+class SimulationResult:
+    """The record of one run.
+
+    Arrays have one row per sample ``k = 0 .. N-1`` (time ``t = k h``):
+    ``x`` true state, ``y`` measured output, ``u_cmd`` commanded and ``u_applied``
+    applied torques, ``rnorm`` the evaluated residuals ``||rbar_i||``, ``flags``
+    the latched flags.  ``summary`` is the dict of :func:`fdi.evaluation.summarize`
+    plus peaks; ``peak_pre_fault`` is the largest ``||rbar_i||`` before the first
+    fault (the whole run when fault-free).
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    u_cmd: np.ndarray
+    u_applied: np.ndarray
+    rnorm: np.ndarray
+    flags: np.ndarray
+    latch_steps: list
+    stop_step: int
+    summary: dict
+    design: object = None
+
+    @property
+    def latch_times(self):
+        return [None if k is None else k * self.scenario.h for k in self.latch_steps]
+
+    def columns(self):
+        """Column names and the matrix of the CSV record."""
+        names = (["time"] + list(STATE_NAMES) + [f"y_{n}" for n in range(1, self.y.shape[1] + 1)]
+                 + ["tau1_cmd", "tau2_cmd", "tau3_cmd", "tau1", "tau2", "tau3", "r1", "r2", "r3",
+                    "fault1", "fault2", "fault3"])
+        data = np.column_stack([self.t, self.x, self.y, self.u_cmd, self.u_applied, self.rnorm,
+                                self.flags.astype(float)])
+        return names, data
+
+
+def _scenario_inputs(scenario):
+    N = scenario.steps
+    d, disc, arr = bank_arrays(scenario)
+    p = arr["H"].shape[2]
+    C = np.eye(6) if scenario.C is None else np.array(scenario.C)
+    noise = SensorNoise(scenario.noise_variance, scenario.seed, p).block(N)
+    fk = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
+    fg = np.ones(3)
+    for f in scenario.faults:
+        fk[f.actuator - 1] = fault_step(f.time, scenario.h)
+        fg[f.actuator - 1] = 1.0 - f.severity
+    x0 = scenario.initial_state()
+    w0 = np.einsum("iqn,n->iq", arr["P"], x0)
+    return d, disc, arr, C, noise, fk, fg, x0, w0
+
+
+def run_kernel(scenario, record=True, grid=None):
+    """Run the compiled loop for ``scenario``.
+
+    Parameters
+    ----------
+    record : bool
+        Keep full traces (otherwise only latches and peaks, for campaigns).
+    grid : array_like, optional
+        Increasing thresholds; ``cross[i, g]`` is the first sample at which
+        ``||rbar_i||`` exceeded ``grid[g]`` (-1: never).  Lets a campaign find the
+        latch time for any threshold without rerunning (exact while the run is
+        not stopped earlier than that latch).
+
+    Returns
+    -------
+    dict with ``latch`` (3,), ``stop_step``, ``peak_pre`` (3,), ``peak_post`` (3,),
+    ``cross`` (3, G) and, if ``record``, ``x, u_cmd, u_applied, rnorm`` and ``noise``.
+    """
+    from ._kernel import closed_loop
+    d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
+    N = scenario.steps
+    coef = scenario.plant_params.coefficients().as_array()
+    nrec = N if record else 0
+    X = np.zeros((nrec, 6))
+    U = np.zeros((nrec, 3))
+    UA = np.zeros((nrec, 3))
+    RN = np.zeros((nrec, 3))
+    grid = np.zeros(0) if grid is None else np.asarray(grid, dtype=float)
+    if grid.size > 1 and np.any(np.diff(grid) <= 0):
+        raise ScenarioError("threshold grid must be strictly increasing")
+    cross = np.full((3, grid.size), -1, dtype=np.int64)
+    latch = np.full(3, -1, dtype=np.int64)
+    peaks = np.zeros((2, 3))
+    kf_min = int(fk.min())
+    stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, noise, arr["Ad"], arr["Bd"], arr["M"],
+                            arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
+                            bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
+                            grid, X, U, UA, RN, latch, peaks, cross)
+    out = {"latch": [None if k < 0 else int(k) for k in latch], "stop_step": None if stop_step < 0 else int(stop_step),
+           "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d}
+    if record:
+        out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=noise, C=C)
+    return out
+
+
+def _reference(scenario):
+    d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
+    N = scenario.steps
+    robot = Robot(scenario.plant_params)
+    diag = OnlineDiagnoser(disc, scenario.window, scenario.threshold, x0)
+    sup = Supervisor(scenario.torques(), scenario.h, scenario.stop, scenario.stop_delay)
+    inj = FaultInjector(scenario.faults, scenario.h)
+    X, U, UA, RN = (np.zeros((N, k)) for k in (6, 3, 3, 3))
+    x = x0.copy()
+    kf_min = int(fk.min())
+    peaks = np.zeros((2, 3))
+    for k in range(N):
+        y = C @ x + noise[k]
+        rn, flags = diag.evaluate(y)
+        u = sup.command(k, bool(flags.any()))
+        ua = inj.apply(k, u)
+        diag.advance(y, u)
+        X[k], U[k], UA[k], RN[k] = x, u, ua, rn
+        row = 0 if k < kf_min else 1
+        peaks[row] = np.maximum(peaks[row], rn)
+        x = robot.rk4_step(x, ua, scenario.h)
+    return {"latch": list(diag.latch_steps), "stop_step": sup.stopped_at, "peak_pre": peaks[0],
+            "peak_post": peaks[1], "x": X, "u_cmd": U, "u_applied": UA, "rnorm": RN, "noise": noise, "C": C,
+            "design": d}
+
+
+def simulate(scenario, engine="fast"):
+    """Run one scenario and return a :class:`SimulationResult`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    engine : {"fast", "reference"}
+
+    Examples
+    --------
+    >>> res = simulate(Scenario(faults=parse_faults("1"), duration=26.0))
+    >>> res.summary["faulty"], res.summary["isolated"]
+    ([1], True)
+    """
+    if engine == "fast":
+        out = run_kernel(scenario, record=True)
+    elif engine == "reference":
+        out = _reference(scenario)
+    else:
+        raise ScenarioError(f"engine must be 'fast' or 'reference'; got {engine!r}")
+    h = scenario.h
+    N = scenario.steps
+    latch = out["latch"]
+    summary = summarize([None if k is None else k * h for k in latch], scenario.faults,
+                        out["stop_step"] is not None, wrong_flag_horizon=1.0)
+    summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"]]
+    summary["peak_post_fault"] = [float(v) for v in out["peak_post"]]
+    summary["stop_time"] = None if out["stop_step"] is None else out["stop_step"] * h
+    t = np.arange(N) * h
+    flags = np.zeros((N, 3), dtype=bool)
+    for i, k in enumerate(latch):
+        if k is not None:
+            flags[k:, i] = True
+    x = out["x"]
+    y = x @ out["C"].T + out["noise"]
+    return SimulationResult(scenario, t, x, y, out["u_cmd"], out["u_applied"], out["rnorm"], flags,
+                            latch, out["stop_step"], summary, out["design"])
