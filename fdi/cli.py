@@ -154,7 +154,10 @@ def _cmd_paper(a):
     from .simulation import paper_scenarios, simulate
     out = Path(a.out or "out/paper-sim")
     rows = []
-    kw = dict(duration=a.duration, seed=a.seed, window=a.window, threshold=a.threshold, stop=not a.no_stop)
+    if a.fault_time >= a.duration:
+        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    kw = dict(duration=a.duration, seed=a.seed, window=a.window, threshold=a.threshold, stop=not a.no_stop,
+              fault_time=a.fault_time)
     for name, sc in paper_scenarios(**kw):
         res = simulate(sc)
         write_simulation(res, out / name.replace(" ", "_").replace("+", "-"), title=name)
@@ -184,6 +187,7 @@ def build_parser():
     s.set_defaults(func=_cmd_simulate)
     pp = sub.add_parser("paper", help="the paper's seven scenarios with the simulation engine")
     pp.add_argument("--duration", type=_finite("--duration"), default=35.0)
+    pp.add_argument("--fault-time", type=_finite("--fault-time"), default=25.0)
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--window", type=_finite("--window"), default=0.1)
     pp.add_argument("--threshold", type=_finite("--threshold"), default=8e-4)

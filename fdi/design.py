@@ -224,9 +224,15 @@ def default_poles(model, order):
 
 def _place(A0, Mm, poles, fault):
     """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement)."""
+    import warnings
+
     import control
     try:
-        K = control.place(A0.T, Mm.T, poles)
+        with warnings.catch_warnings():
+            # scipy's YT iteration warns when it stops short of its robustness goal; the placed
+            # eigenvalues are checked against the request by the caller, which is what matters here
+            warnings.filterwarnings("ignore", message="Convergence was not reached")
+            K = control.place(A0.T, Mm.T, poles)
     except Exception as exc:  # python-control / scipy raise ValueError and others
         raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: {exc}",
                           fault, "placement") from exc
@@ -421,10 +427,13 @@ def design_bank(model, signatures=None, poles=None, atol=None):
         first = next((f.fault for f in rep.faults if not f.isolable), None)
         raise IsolabilityError("no residual-generator bank exists: " + "; ".join(rep.problems()),
                                first, "rank" if not rep.independent else "isolability")
-    if poles is None or np.ndim(poles) == 1 or (np.ndim(poles) == 2 and len(poles) != len(Ls)):
+    if poles is None or all(np.isscalar(p) for p in poles):
         per = [poles] * len(Ls)
     else:
         per = list(poles)
+        if len(per) != len(Ls):
+            raise DesignError(f"poles: {len(per)} pole lists given for {len(Ls)} generators; give one list for "
+                              "all or one per generator", None, "placement")
     gens = [design_generator(model, i + 1, Ls, per[i], atol, rep) for i in range(len(Ls))]
     return DiagnoserDesign(model, gens, rep)
 

@@ -2,9 +2,12 @@
 
 A subspace of R^n is represented by a matrix whose columns are an orthonormal
 basis of it (shape ``n x k``, ``k = 0`` for the zero subspace).  Ranks are
-decided by singular values: a singular value ``s`` counts when
-``s > tol``, with ``tol = max(rows, cols) * eps * s_max`` by default (NumPy's
-``matrix_rank`` rule) or the absolute ``atol`` given by the caller.
+decided by singular values: a singular value ``s`` counts when ``s > tol``,
+with ``tol = RTOL * s_max`` by default (``RTOL = 1e-10``) or the absolute
+``atol`` given by the caller.  The default is deliberately looser than NumPy's
+``matrix_rank`` rule (``max(shape) * eps * s_max``): the fixed-point algorithms
+chain sums, intersections and preimages, and the round-off they accumulate
+(1e-14 relative and more) must not be mistaken for an extra dimension.
 
 The two fixed-point algorithms return the subspace together with the iteration
 history (the dimension and basis at every step), so that a user can check
@@ -25,12 +28,16 @@ __all__ = ["orth", "kernel", "image", "subspace_sum", "intersection", "preimage"
            "unobservable_subspace"]
 
 
+#: Default relative rank tolerance (see the module docstring).
+RTOL = 1e-10
+
+
 def _tol(s, shape, atol):
     if atol is not None:
         return float(atol)
     if s.size == 0:
         return 0.0
-    return max(shape) * np.finfo(float).eps * s[0]
+    return max(RTOL * s[0], max(shape) * np.finfo(float).eps * s[0])
 
 
 def orth(M, atol=None):

@@ -1,0 +1,138 @@
+"""Residual-generator synthesis: decoupling, defining identities, poles, and every error path."""
+
+import numpy as np
+import pytest
+
+import fdi
+import fdi.geometry as geo
+from fdi.model import STATE_NAMES
+
+DECOUPLED = 1e-9     # ||P_i L_j|| for j != i, relative to ||L||: round-off only
+
+
+def _check_generator(lm, g, Ls):
+    A, B, C = lm.A, lm.B, lm.C
+    scale = max(1.0, np.linalg.norm(A))
+    for j, L in enumerate(Ls):
+        n = np.linalg.norm(g.P @ L)
+        if j + 1 == g.fault:
+            assert n > 1e-3
+        else:
+            assert n < DECOUPLED * max(1.0, np.linalg.norm(L))
+    np.testing.assert_allclose(g.F @ g.P, g.P @ A + g.E @ C, atol=1e-9 * scale)
+    np.testing.assert_allclose(g.M @ g.P, g.H @ C, atol=1e-12)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(g.F)), np.sort_complex(np.asarray(g.poles, complex)),
+                               rtol=1e-8)
+    np.testing.assert_allclose(g.G, g.P @ B)
+    np.testing.assert_allclose(g.Pc, g.P @ lm.c)
+    # S* is exactly what the residual cannot see: the unobservable subspace of (H C, A + D C)
+    assert geo.same_subspace(geo.unobservable_subspace(A + g.D @ C, g.H @ C), g.S, atol=1e-7)
+
+
+def test_paper_design_basis_free_facts():
+    d = fdi.design()
+    lm = d.model
+    Ls = fdi.fault_signatures(lm)
+    for g in d.generators:
+        assert g.order == 4 and geo.dim(g.S) == 2
+        np.testing.assert_allclose(np.linalg.norm(g.P @ Ls[g.fault - 1]), 7.906001702, rtol=1e-9)
+        np.testing.assert_allclose(g.P @ g.P.T, np.eye(4), atol=1e-12)
+        _check_generator(lm, g, Ls)
+    assert d.structure.tolist() == np.eye(3, dtype=bool).tolist()
+    assert d.analysis.isolable
+
+
+def test_default_poles_are_twice_the_model():
+    k = fdi.RobotParams().coefficients()
+    d = fdi.design()
+    np.testing.assert_allclose(np.sort(d.generators[0].poles), np.sort([2 * k.a2, -2 * k.b2, -100, -120]))
+
+
+@pytest.mark.parametrize("point", [fdi.OperatingPoint(0.5, 0.0, 0.02), fdi.OperatingPoint(-2.0, 0.03, 0.01),
+                                   fdi.OperatingPoint(1.0, 0.0, 0.0)])
+def test_design_at_other_points(point):
+    d = fdi.design(point, poles=[-30, -40, -50, -60])
+    for g in d.generators:
+        _check_generator(d.model, g, fdi.fault_signatures(d.model))
+
+
+def test_complex_poles():
+    d = fdi.design(poles=[-50 + 20j, -50 - 20j, -100, -120])
+    for g in d.generators:
+        _check_generator(d.model, g, fdi.fault_signatures(d.model))
+
+
+@pytest.mark.parametrize("measured", [("X", "Y", "phi"), ("X", "Y", "phi", "Vphi"), ("VX", "VY", "Vphi")])
+def test_partial_measurements(measured):
+    C = np.eye(6)[[STATE_NAMES.index(s) for s in measured]]
+    lm = fdi.linearize(C=C)
+    d = fdi.design_bank(lm)
+    for g in d.generators:
+        _check_generator(lm, g, fdi.fault_signatures(lm))
+
+
+def test_unisolable_measurement_is_refused_with_reason():
+    lm = fdi.linearize(C=np.eye(6)[[0, 1]])            # only X and Y
+    rep = fdi.analyze_isolability(lm)
+    assert not rep.isolable
+    with pytest.raises(fdi.IsolabilityError, match=r"fault 1: S\* ∩ Im L_1 != 0.*dim 6") as ei:
+        fdi.design_bank(lm)
+    assert ei.value.fault == 1 and ei.value.condition == "isolability"
+
+
+def test_dependent_signatures_are_refused():
+    lm = fdi.linearize()
+    L = fdi.fault_signatures(lm)
+    with pytest.raises(fdi.IsolabilityError, match=r"dependent: rank \[L_1 \.\.\. L_3\] = 2, expected 3"):
+        fdi.design_bank(lm, signatures=[L[0], L[1], L[0] + L[1]])
+
+
+def test_wrong_number_of_poles():
+    with pytest.raises(fdi.DesignError, match="fault 1: 3 poles given, expected 4"):
+        fdi.design(poles=[-1, -2, -3])
+
+
+def test_placement_failure_is_reported():
+    # a single-output generator cannot get a repeated pole of multiplicity 2 with distinct eigenvectors;
+    # python-control/scipy refuse it and the error names the fault and the poles
+    lm = fdi.linearize(C=np.eye(6)[[STATE_NAMES.index(s) for s in ("X", "Y", "phi")]])
+    with pytest.raises(fdi.DesignError, match=r"fault 1: pole placement failed for poles \[-5\.0, -5\.0\]"):
+        fdi.design_bank(lm, poles=[-5.0, -5.0])
+
+
+def test_nonconjugate_poles():
+    with pytest.raises(fdi.DesignError, match="conjugate pairs"):
+        fdi.design(poles=[-1 + 1j, -1 + 1j, -3, -4])
+
+
+def test_unobservable_pair_is_reported():
+    # A = 0, C measures x1 only, signatures e1 and e2: the x2 direction is never seen
+    model = fdi.LinearModel(A=np.zeros((3, 3)), B=np.eye(3)[:, :2], C=np.array([[1.0, 0, 0], [0, 0, 1]]),
+                            c=np.zeros(3))
+    with pytest.raises(fdi.IsolabilityError, match="fault 2"):
+        fdi.design_bank(model)
+
+
+def test_discretization_is_exact_zoh():
+    d = fdi.design()
+    g = d.generators[0]
+    dg = fdi.discretize(g, 1e-3)
+    import scipy.signal as sig
+    Bw = np.hstack([-g.E, g.G, g.Pc.reshape(-1, 1)])
+    Ad, Bd, *_ = sig.cont2discrete((g.F, Bw, np.eye(4), 0 * Bw[:4]), 1e-3, method="zoh")
+    np.testing.assert_allclose(dg.Ad, Ad, atol=1e-13)
+    np.testing.assert_allclose(dg.Bd, Bd, atol=1e-13)
+    with pytest.raises(fdi.DimensionError, match="sample time h must be positive"):
+        fdi.discretize(g, 0.0)
+
+
+def test_design_export_contract():
+    d = fdi.design()
+    out = d.as_dict()
+    for key in ("A", "B", "C", "c", "generators"):
+        assert key in out
+    g = out["generators"][0]
+    for key in ("actuator", "F", "E", "G", "M", "H", "P", "poles"):
+        assert key in g
+    assert np.array(g["F"]).shape == (4, 4) and np.array(g["E"]).shape == (4, 6)
+    assert "Residual generator 3" in str(d)
