@@ -30,22 +30,36 @@ def plot_residuals(t, rnorm, threshold, path=None, fault_time=None, latch_times=
     """
     plt = _plt()
     rnorm = np.atleast_2d(np.asarray(rnorm))
+    t = np.asarray(t)
     k = rnorm.shape[1]
-    fig, axes = plt.subplots(k, 1, figsize=(8, 2.1 * k + 0.6), sharex=True)
-    axes = np.atleast_1d(axes)
-    for i, ax in enumerate(axes):
-        ax.plot(t, rnorm[:, i], lw=0.8, color="C0", label=fr"$\|\bar r_{i + 1}\|$")
-        ax.axhline(threshold, color="C3", ls="--", lw=0.9, label="threshold")
-        if fault_time is not None:
-            ax.axvline(fault_time, color="0.4", ls=":", lw=0.9, label="fault")
-        if stop_time is not None:
-            ax.axvline(stop_time, color="C2", ls="-.", lw=0.8, label="stop")
-        if latch_times is not None and latch_times[i] is not None:
-            ax.plot([latch_times[i]], [threshold], "v", color="C3", ms=7, label=f"flag {i + 1} at {latch_times[i]:.3f} s")
-        ax.set_ylabel(f"r{i + 1}")
-        ax.set_ylim(0, max(3 * threshold, 1.1 * float(np.nanmax(rnorm[:, i])) if rnorm.size else 1.0))
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper left", fontsize=7, ncol=4)
+    zoom = fault_time is not None
+    fig, axes = plt.subplots(k, 2 if zoom else 1, figsize=(11 if zoom else 8, 2.1 * k + 0.6), squeeze=False,
+                             gridspec_kw={"width_ratios": [2.2, 1]} if zoom else None)
+    for i in range(k):
+        for col, ax in enumerate(axes[i]):
+            sel = slice(None)
+            if col == 1:
+                sel = (t >= fault_time - 0.2) & (t <= fault_time + 0.8)
+            ax.plot(t[sel], rnorm[sel, i], lw=0.8, color="C0", label=fr"$\|\bar r_{i + 1}\|$")
+            ax.axhline(threshold, color="C3", ls="--", lw=0.9, label="threshold")
+            if fault_time is not None:
+                ax.axvline(fault_time, color="0.4", ls=":", lw=0.9, label="fault")
+            if stop_time is not None and (col == 0 or stop_time <= fault_time + 0.8):
+                ax.axvline(stop_time, color="C2", ls="-.", lw=0.8, label="stop")
+            if latch_times is not None and latch_times[i] is not None:
+                ax.plot([latch_times[i]], [threshold], "v", color="C3", ms=7,
+                        label=f"flag {i + 1} at {latch_times[i]:.3f} s")
+            top = float(np.nanmax(rnorm[:, i])) if rnorm.size else 1.0
+            ax.set_ylim(0, max(3 * threshold, 1.1 * top))
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"r{i + 1}")
+                ax.legend(loc="upper left", fontsize=7, ncol=5)
+    axes = axes[:, 0] if not zoom else axes
+    if zoom:
+        axes[0, 1].set_title("around the fault", fontsize=9)
+        axes[-1, 1].set_xlabel("time [s]")
+        axes = axes[:, 0]
     axes[-1].set_xlabel("time [s]")
     if title:
         axes[0].set_title(title)
