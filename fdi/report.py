@@ -4,7 +4,6 @@ Shared by ``fdi simulate``, ``fdi paper``, ``fdi cosim`` and ``fdi demo`` so tha
 every run writes the same files in the same format.
 """
 
-import csv
 import json
 from pathlib import Path
 
@@ -42,12 +41,10 @@ def write_summary(outdir, summary):
 
 def write_csv(path, names, data, precision=12):
     """Write a CSV with a header row; floats with ``precision`` significant digits."""
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(names)
-        fmt = f"{{:.{precision}g}}"
-        for row in np.asarray(data):
-            w.writerow([fmt.format(v) for v in row])
+    data = np.atleast_2d(np.asarray(data, dtype=float))
+    if data.shape[1] != len(names):
+        raise ValueError(f"CSV {path}: {len(names)} column names for {data.shape[1]} columns")
+    np.savetxt(path, data, fmt=f"%.{precision}g", delimiter=",", header=",".join(names), comments="")
     return Path(path)
 
 
