@@ -19,7 +19,7 @@ import numpy as np
 import scipy.linalg as la
 
 from . import geometry as geo
-from ._checks import as_matrix, as_vector
+from ._checks import as_matrix
 from .exceptions import DesignError, DimensionError, IsolabilityError
 from .model import LinearModel, OperatingPoint, RobotParams, linearize
 

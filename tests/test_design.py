@@ -105,11 +105,12 @@ def test_nonconjugate_poles():
         fdi.design(poles=[-1 + 1j, -1 + 1j, -3, -4])
 
 
-def test_unobservable_pair_is_reported():
-    # A = 0, C measures x1 only, signatures e1 and e2: the x2 direction is never seen
+def test_unseen_direction_is_not_isolable():
+    # A = 0, C measures x1 and x3, signatures e1 and e2: x2 is never seen, so S* for fault 2 (blind to e1)
+    # is span{e1, e2} and contains L_2
     model = fdi.LinearModel(A=np.zeros((3, 3)), B=np.eye(3)[:, :2], C=np.array([[1.0, 0, 0], [0, 0, 1]]),
                             c=np.zeros(3))
-    with pytest.raises(fdi.IsolabilityError, match="fault 2"):
+    with pytest.raises(fdi.IsolabilityError, match=r"fault 2: S\* ∩ Im L_2 != 0.*\(dim 2\)"):
         fdi.design_bank(model)
 
 

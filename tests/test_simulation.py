@@ -18,7 +18,8 @@ def test_fast_engine_equals_reference_loop():
     np.testing.assert_array_equal(a.u_cmd, b.u_cmd)
     assert a.latch_steps == b.latch_steps and a.stop_step == b.stop_step
     peaks = ("peak_pre_fault", "peak_post_fault")
-    assert {k: v for k, v in a.summary.items() if k not in peaks} == {k: v for k, v in b.summary.items() if k not in peaks}
+    rest = [{k: v for k, v in r.summary.items() if k not in peaks} for r in (a, b)]
+    assert rest[0] == rest[1]
     for k in peaks:
         np.testing.assert_allclose(a.summary[k], b.summary[k], rtol=1e-12)
 
