@@ -18,7 +18,7 @@ import numpy as np
 
 from .exceptions import FDIError
 
-__all__ = ["main", "add_scenario_options", "scenario_from_args", "parse_float_list"]
+__all__ = ["main", "add_scenario_options", "scenario_from_args", "parse_float_list", "measure_matrix"]
 
 COMMAND_MODULES = ("fdi.cosim", "fdi.build", "fdi.plantswap", "fdi.campaign", "fdi.codegen")
 
@@ -101,20 +101,25 @@ def scenario_from_args(a):
                                  noise_variance=a.noise_variance, h=a.step)
 
 
+def measure_matrix(measure):
+    """``C`` for ``--measure X,Y,phi`` (rows of the identity); None (every state) when not given."""
+    if not measure:
+        return None
+    from .model import STATE_NAMES
+    names = [s.strip() for s in measure.split(",") if s.strip()]
+    bad = [n for n in names if n not in STATE_NAMES]
+    if bad:
+        raise CLIError(f"--measure: unknown state {bad[0]!r}; expected names from {', '.join(STATE_NAMES)}")
+    return np.eye(6)[[STATE_NAMES.index(n) for n in names]]
+
+
 def _cmd_design(a):
     from .design import design_bank
     from .model import OperatingPoint, linearize
     from .report import write_json
     point = (OperatingPoint.paper() if a.phi is None and a.vx is None and a.vy is None else
              OperatingPoint(a.phi or 0.0, 0.02 if a.vx is None else a.vx, a.vy or 0.0))
-    C = None
-    if a.measure:
-        from .model import STATE_NAMES
-        names = [s.strip() for s in a.measure.split(",") if s.strip()]
-        bad = [n for n in names if n not in STATE_NAMES]
-        if bad:
-            raise CLIError(f"--measure: unknown state {bad[0]!r}; expected names from {', '.join(STATE_NAMES)}")
-        C = np.eye(6)[[STATE_NAMES.index(n) for n in names]]
+    C = measure_matrix(a.measure)
     poles = None if a.poles is None else parse_float_list("--poles", a.poles)
     d = design_bank(linearize(point, C=C), poles=poles)
     print(d)
@@ -122,6 +127,7 @@ def _cmd_design(a):
         out = d.as_dict()
         if a.step:
             out["discrete"] = [{"actuator": g.fault, "h": g.h, "Ad": g.Ad.tolist(), "Bd": g.Bd.tolist(),
+                                "M": g.M.tolist(), "H": g.H.tolist(), "P": g.P.tolist(),
                                 "input_order": "y (p), u (3), 1"} for g in d.discretize(a.step)]
         write_json(a.json, out)
         print(f"\ndesign written to {a.json}")

@@ -1,0 +1,601 @@
+/*
+ * FMI 2.0 co-simulation wrapper around the generated diagnoser library
+ * (fdi_diag.h / fdi_diag.c).  Part of fdi's native diagnoser FMU; the variable
+ * table (names, kinds, start values, GUID) is generated into fdi_diag_fmu.h.
+ *
+ * Step convention (the same as the pythonfmu Diagnoser): fmi2DoStep(t, dt)
+ * reads the inputs (the values at t), computes the outputs at t from them
+ * (fdi_diag_evaluate) and then advances the filters with (y(t), u(t)).
+ *
+ * Design parameters are fixed when the code is generated: setting one to a
+ * different value is refused with fmi2Error and a log message.  The initial
+ * state estimate X0..Vphi0 and the threshold can be set (the threshold is
+ * tunable during the run).  A NaN or Inf input makes fmi2DoStep return
+ * fmi2Error with a message naming the input.
+ */
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+#include "fdi_diag.h"
+#include "fdi_diag_fmu.h"
+
+enum mode { M_INSTANTIATED, M_INITIALIZATION, M_STEP, M_TERMINATED, M_ERROR };
+
+typedef struct {
+    const fmi2CallbackFunctions *cb;
+    char name[128];
+    int logging;
+    enum mode mode;
+    double time;
+    double real[FDI_FMU_NREAL];
+    fmi2Boolean boolean[FDI_FMU_NBOOL];
+    fdi_diag_state diag;
+} Instance;
+
+static void logf_(const fmi2CallbackFunctions *cb, const char *name, fmi2Status status, const char *category,
+                  const char *fmt, ...)
+{
+    char msg[512];
+    va_list ap;
+    if (cb == NULL || cb->logger == NULL) {
+        return;
+    }
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    cb->logger(cb->componentEnvironment, name, status, category, "%s", msg);
+}
+
+#define LOG_ERROR(inst, ...) logf_((inst)->cb, (inst)->name, fmi2Error, "logStatusError", __VA_ARGS__)
+
+static void log_call(Instance *inst, const char *fmt, ...)
+{
+    char msg[512];
+    va_list ap;
+    if (!inst->logging || inst->cb->logger == NULL) {
+        return;
+    }
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    inst->cb->logger(inst->cb->componentEnvironment, inst->name, fmi2OK, "logAll", "%s", msg);
+}
+
+static fmi2Status fail(Instance *inst)
+{
+    inst->mode = M_ERROR;
+    return fmi2Error;
+}
+
+static int is_finite(double v)
+{
+    double d = v - v;
+    return d == d;
+}
+
+static double absval(double v)
+{
+    return v < 0.0 ? -v : v;
+}
+
+static void set_defaults(Instance *inst)
+{
+    size_t i;
+    for (i = 0; i < FDI_FMU_NREAL; ++i) {
+        inst->real[i] = fdi_fmu_real_start[i];
+    }
+    for (i = 0; i < FDI_FMU_NBOOL; ++i) {
+        inst->boolean[i] = fdi_fmu_bool_start[i];
+    }
+    inst->time = 0.0;
+}
+
+static int check_mode(Instance *inst, const char *fn, unsigned allowed)
+{
+    if (inst == NULL) {
+        return 0;
+    }
+    if (!((1u << inst->mode) & allowed)) {
+        LOG_ERROR(inst, "%s: not allowed in the current state of the FMU (state %d)", fn, (int)inst->mode);
+        return 0;
+    }
+    return 1;
+}
+
+#define ANY ((1u << M_INSTANTIATED) | (1u << M_INITIALIZATION) | (1u << M_STEP) | (1u << M_TERMINATED) | \
+             (1u << M_ERROR))
+#define SETUP ((1u << M_INSTANTIATED) | (1u << M_INITIALIZATION))
+#define RUNNING ((1u << M_INSTANTIATED) | (1u << M_INITIALIZATION) | (1u << M_STEP))
+
+/* ---------------------------------------------------------------- inquiry */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    Instance *inst = (Instance *)c;
+    (void)nCategories;
+    (void)categories;
+    if (!check_mode(inst, "fmi2SetDebugLogging", ANY)) {
+        return fmi2Error;
+    }
+    inst->logging = loggingOn ? 1 : 0;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------- creation, destruction */
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    Instance *inst;
+    const char *name = instanceName != NULL ? instanceName : "";
+    (void)fmuResourceLocation;
+    (void)visible;
+    if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL) {
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        logf_(functions, name, fmi2Error, "logStatusError",
+              "fmi2Instantiate: " FDI_FMU_MODEL_NAME " supports co-simulation only");
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, FDI_FMU_GUID) != 0) {
+        logf_(functions, name, fmi2Error, "logStatusError",
+              "fmi2Instantiate: GUID %s does not match this binary's %s", fmuGUID ? fmuGUID : "(null)",
+              FDI_FMU_GUID);
+        return NULL;
+    }
+    inst = (Instance *)functions->allocateMemory(1, sizeof(Instance));
+    if (inst == NULL) {
+        logf_(functions, name, fmi2Error, "logStatusError", "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    memset(inst, 0, sizeof *inst);
+    inst->cb = functions;
+    strncpy(inst->name, name, sizeof inst->name - 1);
+    inst->logging = loggingOn ? 1 : 0;
+    inst->mode = M_INSTANTIATED;
+    set_defaults(inst);
+    fdi_diag_init(&inst->diag, NULL);
+    log_call(inst, "fmi2Instantiate: %s, design GUID %s", FDI_FMU_MODEL_NAME, FDI_FMU_GUID);
+    return inst;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    Instance *inst = (Instance *)c;
+    if (inst == NULL) {
+        return;
+    }
+    inst->cb->freeMemory(inst);
+}
+
+/* ------------------------------------------------------- initialization */
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    Instance *inst = (Instance *)c;
+    (void)toleranceDefined;
+    (void)tolerance;
+    (void)stopTimeDefined;
+    (void)stopTime;
+    if (!check_mode(inst, "fmi2SetupExperiment", 1u << M_INSTANTIATED)) {
+        return fmi2Error;
+    }
+    inst->time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    Instance *inst = (Instance *)c;
+    if (!check_mode(inst, "fmi2EnterInitializationMode", 1u << M_INSTANTIATED)) {
+        return fmi2Error;
+    }
+    inst->mode = M_INITIALIZATION;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    Instance *inst = (Instance *)c;
+    size_t i;
+    int bad;
+    if (!check_mode(inst, "fmi2ExitInitializationMode", 1u << M_INITIALIZATION)) {
+        return fmi2Error;
+    }
+    bad = fdi_diag_init(&inst->diag, &inst->real[FDI_FMU_VR_X0]);
+    if (bad) {
+        LOG_ERROR(inst, "fmi2ExitInitializationMode: initial state %s = %g is not finite",
+                  fdi_fmu_real_name[FDI_FMU_VR_X0 + bad - 1], inst->real[FDI_FMU_VR_X0 + bad - 1]);
+        return fail(inst);
+    }
+    inst->diag.threshold = inst->real[FDI_FMU_VR_THRESHOLD];
+    for (i = 0; i < FDI_DIAG_NG; ++i) {
+        inst->real[FDI_FMU_VR_R0 + i] = 0.0;
+        inst->boolean[FDI_FMU_BI_FLAG0 + i] = fmi2False;
+    }
+    inst->boolean[FDI_FMU_BI_DETECTED] = fmi2False;
+    inst->mode = M_STEP;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    Instance *inst = (Instance *)c;
+    if (!check_mode(inst, "fmi2Terminate", (1u << M_STEP) | (1u << M_ERROR))) {
+        return fmi2Error;
+    }
+    inst->mode = M_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    Instance *inst = (Instance *)c;
+    if (!check_mode(inst, "fmi2Reset", ANY)) {
+        return fmi2Error;
+    }
+    set_defaults(inst);
+    fdi_diag_init(&inst->diag, NULL);
+    inst->mode = M_INSTANTIATED;
+    return fmi2OK;
+}
+
+/* --------------------------------------------------------- get and set */
+
+static int real_index(Instance *inst, const char *fn, fmi2ValueReference vr)
+{
+    if (vr >= FDI_FMU_NREAL) {
+        LOG_ERROR(inst, "%s: unknown Real value reference %u", fn, (unsigned)vr);
+        return -1;
+    }
+    return (int)vr;
+}
+
+static int bool_index(Instance *inst, const char *fn, fmi2ValueReference vr)
+{
+    if (vr < FDI_FMU_BOOL_VR0 || vr >= FDI_FMU_BOOL_VR0 + FDI_FMU_NBOOL) {
+        LOG_ERROR(inst, "%s: unknown Boolean value reference %u", fn, (unsigned)vr);
+        return -1;
+    }
+    return (int)(vr - FDI_FMU_BOOL_VR0);
+}
+
+/* Integer and String: this FMU has none; any value reference is an error. */
+static fmi2Status no_such(fmi2Component c, const char *fn, unsigned allowed, const char *type, size_t nvr,
+                          const fmi2ValueReference vr[])
+{
+    Instance *inst = (Instance *)c;
+    if (!check_mode(inst, fn, allowed)) {
+        return fmi2Error;
+    }
+    if (nvr > 0) {
+        LOG_ERROR(inst, "%s: unknown %s value reference %u (this FMU has none)", fn, type, (unsigned)vr[0]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    Instance *inst = (Instance *)c;
+    size_t i;
+    if (!check_mode(inst, "fmi2GetReal", ANY)) {
+        return fmi2Error;
+    }
+    for (i = 0; i < nvr; ++i) {
+        int j = real_index(inst, "fmi2GetReal", vr[i]);
+        if (j < 0) {
+            return fmi2Error;
+        }
+        value[i] = inst->real[j];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
+{
+    (void)value;
+    return no_such(c, "fmi2GetInteger", ANY, "Integer", nvr, vr);
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
+{
+    Instance *inst = (Instance *)c;
+    size_t i;
+    if (!check_mode(inst, "fmi2GetBoolean", ANY)) {
+        return fmi2Error;
+    }
+    for (i = 0; i < nvr; ++i) {
+        int j = bool_index(inst, "fmi2GetBoolean", vr[i]);
+        if (j < 0) {
+            return fmi2Error;
+        }
+        value[i] = inst->boolean[j];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
+{
+    (void)value;
+    return no_such(c, "fmi2GetString", ANY, "String", nvr, vr);
+}
+
+static fmi2Status set_real(Instance *inst, int j, double v)
+{
+    const char *name = fdi_fmu_real_name[j];
+    int kind = fdi_fmu_real_kind[j];
+    double d = fdi_fmu_real_start[j];
+    int setup = inst->mode == M_INSTANTIATED || inst->mode == M_INITIALIZATION;
+    if (kind == FDI_FMU_OUTPUT) {
+        LOG_ERROR(inst, "fmi2SetReal: %s is an output and cannot be set", name);
+        return fmi2Error;
+    }
+    if (!is_finite(v)) {
+        LOG_ERROR(inst, "fmi2SetReal: %s %s = %g is not finite (NaN or Inf); expected a finite number",
+                  kind == FDI_FMU_INPUT ? "input" : "parameter", name, v);
+        return kind == FDI_FMU_INPUT ? fail(inst) : fmi2Error;
+    }
+    if (kind != FDI_FMU_INPUT && kind != FDI_FMU_TUNABLE && !setup) {
+        LOG_ERROR(inst, "fmi2SetReal: parameter %s is fixed; it can be set only before initialization ends", name);
+        return fmi2Error;
+    }
+    if (kind == FDI_FMU_DESIGN && v != d && absval(v - d) > 1e-12 * absval(d)) {
+        LOG_ERROR(inst, "fmi2SetReal: parameter %s = %.15g differs from the design value %.15g this FMU was "
+                  "generated for; the design is fixed at generation time: regenerate it (fdi codegen / fdi build) "
+                  "for another design", name, v, d);
+        return fmi2Error;
+    }
+    if (kind == FDI_FMU_TUNABLE && !(v > 0.0)) {
+        LOG_ERROR(inst, "fmi2SetReal: %s = %g must be positive", name, v);
+        return fmi2Error;
+    }
+    inst->real[j] = v;
+    if (kind == FDI_FMU_TUNABLE && inst->mode == M_STEP) {
+        inst->diag.threshold = v;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    Instance *inst = (Instance *)c;
+    size_t i;
+    if (!check_mode(inst, "fmi2SetReal", RUNNING)) {
+        return fmi2Error;
+    }
+    for (i = 0; i < nvr; ++i) {
+        int j = real_index(inst, "fmi2SetReal", vr[i]);
+        fmi2Status st;
+        if (j < 0) {
+            return fmi2Error;
+        }
+        st = set_real(inst, j, value[i]);
+        if (st != fmi2OK) {
+            return st;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
+{
+    (void)value;
+    return no_such(c, "fmi2SetInteger", RUNNING, "Integer", nvr, vr);
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
+{
+    Instance *inst = (Instance *)c;
+    size_t i;
+    if (!check_mode(inst, "fmi2SetBoolean", RUNNING)) {
+        return fmi2Error;
+    }
+    for (i = 0; i < nvr; ++i) {
+        int j = bool_index(inst, "fmi2SetBoolean", vr[i]);
+        fmi2Boolean v = value[i] ? fmi2True : fmi2False;
+        if (j < 0) {
+            return fmi2Error;
+        }
+        if (fdi_fmu_bool_kind[j] == FDI_FMU_OUTPUT) {
+            LOG_ERROR(inst, "fmi2SetBoolean: %s is an output and cannot be set", fdi_fmu_bool_name[j]);
+            return fmi2Error;
+        }
+        if (inst->mode == M_STEP) {
+            LOG_ERROR(inst, "fmi2SetBoolean: parameter %s is fixed; it can be set only before initialization ends",
+                      fdi_fmu_bool_name[j]);
+            return fmi2Error;
+        }
+        if (v != fdi_fmu_bool_start[j]) {
+            LOG_ERROR(inst, "fmi2SetBoolean: parameter %s = %s differs from the design value %s this FMU was "
+                      "generated for; the design is fixed at generation time: regenerate it for another design",
+                      fdi_fmu_bool_name[j], v ? "true" : "false", fdi_fmu_bool_start[j] ? "true" : "false");
+            return fmi2Error;
+        }
+        inst->boolean[j] = v;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
+{
+    (void)value;
+    return no_such(c, "fmi2SetString", RUNNING, "String", nvr, vr);
+}
+
+/* ------------------------------------------ FMU state, derivatives (not supported) */
+
+static fmi2Status unsupported(fmi2Component c, const char *fn)
+{
+    Instance *inst = (Instance *)c;
+    if (inst != NULL) {
+        LOG_ERROR(inst, "%s: not supported by " FDI_FMU_MODEL_NAME
+                  " (canGetAndSetFMUstate, providesDirectionalDerivative and canInterpolateInputs are false)", fn);
+    }
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    (void)FMUstate;
+    return unsupported(c, "fmi2GetFMUstate");
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    (void)FMUstate;
+    return unsupported(c, "fmi2SetFMUstate");
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    (void)FMUstate;
+    return unsupported(c, "fmi2FreeFMUstate");
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    (void)FMUstate;
+    (void)size;
+    return unsupported(c, "fmi2SerializedFMUstateSize");
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
+{
+    (void)FMUstate;
+    (void)serializedState;
+    (void)size;
+    return unsupported(c, "fmi2SerializeFMUstate");
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    (void)serializedState;
+    (void)size;
+    (void)FMUstate;
+    return unsupported(c, "fmi2DeSerializeFMUstate");
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    (void)vUnknown_ref;
+    (void)nUnknown;
+    (void)vKnown_ref;
+    (void)nKnown;
+    (void)dvKnown;
+    (void)dvUnknown;
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[])
+{
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[])
+{
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+
+/* --------------------------------------------------------------- stepping */
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    Instance *inst = (Instance *)c;
+    double rnorm[FDI_DIAG_NG];
+    int flag[FDI_DIAG_NG];
+    const double h = inst != NULL ? inst->real[FDI_FMU_VR_H] : 0.0;
+    int bad, any = 0;
+    size_t i;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!check_mode(inst, "fmi2DoStep", 1u << M_STEP)) {
+        return fmi2Error;
+    }
+    if (absval(communicationStepSize - h) > 1e-9 * h) {
+        LOG_ERROR(inst, "fmi2DoStep: communication step %.17g s differs from the sample time h = %.17g s the "
+                  "filters were discretised at; step with h", communicationStepSize, h);
+        return fmi2Error;
+    }
+    bad = fdi_diag_step(&inst->diag, &inst->real[FDI_FMU_VR_Y0], &inst->real[FDI_FMU_VR_U0], rnorm, flag);
+    if (bad) {
+        LOG_ERROR(inst, "fmi2DoStep at t = %.17g: input %s = %g is not finite (NaN or Inf); the diagnoser "
+                  "stops instead of producing flags from it", currentCommunicationPoint,
+                  fdi_diag_input_name[bad - 1], inst->real[FDI_FMU_VR_Y0 + bad - 1]);
+        return fail(inst);
+    }
+    for (i = 0; i < FDI_DIAG_NG; ++i) {
+        inst->real[FDI_FMU_VR_R0 + i] = rnorm[i];
+        inst->boolean[FDI_FMU_BI_FLAG0 + i] = flag[i] ? fmi2True : fmi2False;
+        any |= flag[i];
+    }
+    inst->boolean[FDI_FMU_BI_DETECTED] = any ? fmi2True : fmi2False;
+    inst->time = currentCommunicationPoint + communicationStepSize;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    return unsupported(c, "fmi2CancelStep");
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    (void)s;
+    (void)value;
+    return unsupported(c, "fmi2GetStatus");
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    Instance *inst = (Instance *)c;
+    if (s == fmi2LastSuccessfulTime && inst != NULL) {
+        *value = inst->time;
+        return fmi2OK;
+    }
+    return unsupported(c, "fmi2GetRealStatus");
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    (void)s;
+    (void)value;
+    return unsupported(c, "fmi2GetIntegerStatus");
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    (void)s;
+    (void)value;
+    return unsupported(c, "fmi2GetBooleanStatus");
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    (void)s;
+    (void)value;
+    return unsupported(c, "fmi2GetStringStatus");
+}

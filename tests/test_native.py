@@ -1,0 +1,329 @@
+"""The native diagnoser: generated C library, native FMU, and their agreement with OnlineDiagnoser.
+
+Real parts only: the library is compiled with gcc, the FMU with FMPy's CMake tooling, and run by FMPy
+(and by a C host program without Python).  Residual norms are compared at 1e-12 relative: both sides
+use the same discretised matrices in double precision and the same order of operations; what is left
+is the summation order inside numpy's matrix-vector products (measured: ~1e-13).
+"""
+
+import json
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fmpy
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from fdi.cli import main
+from fdi.codegen import (NATIVE_MODEL_NAME, build_native_fmu, generate_library, load_design, replay_fmu,
+                         spec_from_options, write_library)
+from fdi.exceptions import DesignError, DimensionError, IsolabilityError
+from fdi.simulation import Scenario, parse_faults, simulate
+
+HERE = Path(__file__).resolve().parent
+GCC = shutil.which("gcc") or shutil.which("cc")
+CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-ffp-contract=off"]
+FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
+
+#: Relative agreement of residual norms between the C code and numpy (see the module docstring).
+RTOL = 1e-12
+#: Absolute floor for the first samples, where ||rbar|| is ~1e-20 (far below the 8e-4 threshold).
+ATOL = 1e-18
+
+needs_cc = pytest.mark.skipif(GCC is None or shutil.which("cmake") is None, reason="needs a C compiler and cmake")
+
+INTERFACE = {  # the Diagnoser row of the shared FMU interface table
+    "input": {"X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3"},
+    "output": {"r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"},
+    "parameter": {"op_phi", "op_VX", "op_VY", "op_tau1", "op_tau2", "op_tau3", "op_equilibrium", "Rw", "M", "R",
+                  "Io", "IQ", "beta", "K", "pole1", "pole2", "pole3", "pole4", "window", "threshold", "h",
+                  "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0"},
+}
+
+
+@pytest.fixture(scope="session")
+def spec():
+    return spec_from_options()
+
+
+@pytest.fixture(scope="session")
+def recorded():
+    """A recorded closed-loop run with concurrent faults 1 and 3 at 0.5 s (isolated, then stopped)."""
+    res = simulate(Scenario(faults=parse_faults("1,3", 0.5), duration=1.2))
+    assert res.summary["isolated"] and not res.summary["false_alarms"]
+    return res
+
+
+@pytest.fixture(scope="session")
+def reference(spec, recorded):
+    d = spec.diagnoser()
+    out = [d.step(recorded.y[k], recorded.u_cmd[k]) for k in range(len(recorded.t))]
+    R = np.array([o[0] for o in out])
+    F = np.array([o[1] for o in out])
+    assert F[-1, 0] and F[-1, 2] and not F[:, 1].any()  # faults 1 and 3 isolated, 2 never flagged
+    return R, F
+
+
+@pytest.fixture(scope="session")
+def native_fmu(spec, tmp_path_factory):
+    if GCC is None or shutil.which("cmake") is None:
+        pytest.skip("needs a C compiler and cmake")
+    return build_native_fmu(spec, tmp_path_factory.mktemp("native"))
+
+
+def first_true(F):
+    return [int(np.argmax(F[:, i])) if F[:, i].any() else None for i in range(F.shape[1])]
+
+
+def compile_c(out, sources, includes, libs=("-lm",)):
+    cmd = [GCC, *CFLAGS, *[f"-I{d}" for d in includes], *map(str, sources), "-o", str(out), *libs]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0 and not res.stderr, res.stderr
+    return out
+
+
+# --------------------------------------------------------------------------- the C library
+
+@needs_cc
+@pytest.mark.parametrize("measure", [None, "X,Y,phi"])
+def test_library_compiles_warning_free_without_heap(tmp_path, measure):
+    from fdi.cli import measure_matrix
+    s = spec_from_options(C=measure_matrix(measure))
+    h, c = write_library(s, tmp_path, prefix="robot_fdi")
+    assert h.name == "robot_fdi.h" and c.name == "robot_fdi.c"
+    obj = tmp_path / "robot_fdi.o"
+    res = subprocess.run([GCC, *CFLAGS, "-c", str(c), "-o", str(obj)], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    undefined = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
+    assert [u for u in undefined if u != "U"] == ["sqrt"]  # no malloc, no libm but sqrt
+    text = h.read_text()
+    for fact in ("h = 0.001 s", "window 0.1 s = 100 samples", "threshold 0.0008",
+                 "Operating point: phi = 0.0 rad, VX = 0.02", "poles (-78.6655030149159, -154.12233883109832"):
+        assert fact in text
+
+
+def test_constants_are_printed_with_17_digits(spec):
+    src = generate_library(spec)["fdi_diag.c"]
+    ad = spec.generators[0].Ad[0, 0]
+    assert format(ad, ".17g") in src and float(format(ad, ".17g")) == ad
+
+
+@needs_cc
+def test_c_program_reproduces_the_online_diagnoser(tmp_path, spec, recorded, reference):
+    write_library(spec, tmp_path)
+    exe = compile_c(tmp_path / "replay", [HERE / "native" / "replay.c", tmp_path / "fdi_diag.c"], [tmp_path])
+    csv = tmp_path / "inputs.csv"
+    np.savetxt(csv, np.column_stack([recorded.y, recorded.u_cmd]), delimiter=",", fmt="%.17g")
+    res = subprocess.run([str(exe), str(csv)], capture_output=True, text=True, check=True)
+    out = np.loadtxt(res.stdout.splitlines())
+    R, F = reference
+    assert out.shape == (len(recorded.t), 6)
+    np.testing.assert_allclose(out[:, :3], R, rtol=RTOL, atol=ATOL)
+    assert first_true(out[:, 3:] > 0) == first_true(F)
+    assert (out[:, 3:].astype(bool) == F).all()
+
+
+@needs_cc
+def test_c_program_refuses_non_finite_input(tmp_path, spec):
+    write_library(spec, tmp_path)
+    exe = compile_c(tmp_path / "replay", [HERE / "native" / "replay.c", tmp_path / "fdi_diag.c"], [tmp_path])
+    csv = tmp_path / "bad.csv"
+    csv.write_text("0,0,0,0.02,0,0,-0.05,-0.05,0.1\n0,0,0,0.02,0,0,inf,-0.05,0.1\n")
+    res = subprocess.run([str(exe), str(csv)], capture_output=True, text=True)
+    assert res.returncode == 2 and "input tau1 is not finite" in res.stderr
+    assert len(res.stdout.splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- the native FMU
+
+def test_native_fmu_validates_and_ships_sources(native_fmu):
+    assert validate_fmu(str(native_fmu)) == []
+    with zipfile.ZipFile(native_fmu) as z:
+        names = set(z.namelist())
+    assert {"modelDescription.xml", "sources/fdi_diag.c", "sources/fdi_diag.h", "sources/fmi2Functions.c",
+            "sources/fdi_diag_fmu.h", f"binaries/{fmpy.platform}/{NATIVE_MODEL_NAME}{fmpy.sharedLibraryExtension}"} \
+        <= names
+    md = fmpy.read_model_description(str(native_fmu))
+    assert md.modelName == NATIVE_MODEL_NAME
+    assert [f for f in md.buildConfigurations[0].sourceFileSets[0].sourceFiles] == ["fdi_diag.c", "fmi2Functions.c"]
+    by = {}
+    for v in md.modelVariables:
+        by.setdefault(v.causality, set()).add(v.name)
+    assert by == INTERFACE
+    fixed = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    assert all(v.variability == "fixed" for n, v in fixed.items() if n != "threshold")
+    assert fixed["threshold"].variability == "tunable"
+    assert float(fixed["pole1"].start) == pytest.approx(-78.6655, abs=1e-4) and float(fixed["h"].start) == 1e-3
+    assert len(md.outputs) == 7 and len(md.initialUnknowns) == 7
+
+
+def test_native_binary_has_no_python(native_fmu, tmp_path):
+    with zipfile.ZipFile(native_fmu) as z:
+        z.extractall(tmp_path)
+    so = tmp_path / "binaries" / fmpy.platform / f"{NATIVE_MODEL_NAME}{fmpy.sharedLibraryExtension}"
+    syms = subprocess.run(["nm", "-D", str(so)], capture_output=True, text=True, check=True).stdout
+    names = [line.split()[-1] for line in syms.splitlines() if line.strip()]
+    assert "fmi2DoStep" in names and "fmi2Instantiate" in names
+    assert not [n for n in names if n.startswith(("Py", "_Py"))]
+    dyn = subprocess.run(["readelf", "-d", str(so)], capture_output=True, text=True, check=True).stdout
+    needed = [ln for ln in dyn.splitlines() if "NEEDED" in ln]
+    assert needed and not [ln for ln in needed if "python" in ln.lower()]
+
+
+@needs_cc
+def test_native_fmu_runs_in_a_c_host_without_python(native_fmu, tmp_path):
+    """A C program dlopens the FMU binary and steps it: no Python in the process at all."""
+    with zipfile.ZipFile(native_fmu) as z:
+        z.extractall(tmp_path / "fmu")
+    md = fmpy.read_model_description(str(native_fmu))
+    so = tmp_path / "fmu" / "binaries" / fmpy.platform / f"{NATIVE_MODEL_NAME}{fmpy.sharedLibraryExtension}"
+    exe = compile_c(tmp_path / "host", [HERE / "native" / "host.c"], [FMI_HEADERS], libs=("-ldl",))
+    res = subprocess.run([str(exe), str(so), md.guid, "300"], capture_output=True, text=True, env={})
+    assert res.returncode == 0, res.stdout + res.stderr
+    r = [float(v) for v in res.stdout.split()]
+    # a constant input off the operating point: every residual grows and latches
+    d = spec_from_options().diagnoser()
+    y = np.array([0.0, 0.0, 0.0, 0.03, 0.0, 0.0])
+    for _ in range(300):
+        ref, flags = d.step(y, [-0.05, -0.05, 0.1])
+    np.testing.assert_allclose(r[:3], ref, rtol=RTOL)
+    assert r[3:] == [float(f) for f in flags]
+
+
+def test_fmpy_simulate_command_line(native_fmu, tmp_path):
+    out = tmp_path / "out.csv"
+    res = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(native_fmu), "--stop-time", "0.2",
+                          "--output-file", str(out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    data = np.genfromtxt(out, delimiter=",", names=True)
+    assert len(data) == 201 and set(data.dtype.names) >= {"time", "r1", "r2", "r3"}
+    assert np.all(np.isfinite(data["r1"]))
+
+
+def test_native_fmu_matches_online_diagnoser(native_fmu, recorded, reference):
+    out = replay_fmu(native_fmu, recorded.y, recorded.u_cmd, recorded.scenario.h)
+    R, F = reference
+    np.testing.assert_allclose(out["rnorm"], R, rtol=RTOL, atol=ATOL)
+    assert first_true(out["flags"]) == first_true(F)
+    assert (out["flags"] == F).all() and (out["detected"] == F.any(axis=1)).all()
+
+
+def test_initial_state_and_tunable_threshold(native_fmu, spec, recorded):
+    x0 = [0.01, -0.02, 0.05, 0.02, 0.001, 0.0]
+    n = 400
+    out = replay_fmu(native_fmu, recorded.y[:n], recorded.u_cmd[:n], 1e-3,
+                     start_values={**{f"{s}0": v for s, v in zip(("X", "Y", "phi", "VX", "VY", "Vphi"), x0)},
+                                   "threshold": 2e-4})
+    from fdi.evaluation import OnlineDiagnoser
+    d = OnlineDiagnoser(spec.generators, spec.window, 2e-4, x0)
+    R = np.array([d.step(recorded.y[k], recorded.u_cmd[k])[0] for k in range(n)])
+    np.testing.assert_allclose(out["rnorm"], R, rtol=RTOL, atol=ATOL)
+    assert out["flags"].any() and first_true(out["flags"]) == [k for k in d.latch_steps]
+
+
+def test_nan_input_is_an_error_with_a_log(native_fmu, recorded):
+    y = recorded.y[:50].copy()
+    y[20, 3] = np.nan
+    log = []
+    with pytest.raises(FMICallException, match="status 3"):
+        replay_fmu(native_fmu, y, recorded.u_cmd[:50], 1e-3, log=log)
+    assert any(st == 3 and "input VX = nan is not finite" in msg for st, msg in log), log
+
+
+def test_design_parameters_are_fixed(native_fmu, recorded):
+    log = []
+    with pytest.raises(FMICallException):
+        replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 1e-3, start_values={"op_VX": 0.03}, log=log)
+    assert any("op_VX = 0.03 differs from the design value 0.02" in m for _, m in log), log
+    log.clear()
+    with pytest.raises(FMICallException):
+        replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 1e-3, start_values={"op_equilibrium": True},
+                   log=log)
+    assert any("op_equilibrium = true differs" in m for _, m in log), log
+    ok = replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 1e-3, start_values={"op_VX": 0.02, "h": 1e-3})
+    assert ok["rnorm"].shape == (5, 3)
+
+
+def test_wrong_communication_step_is_refused(native_fmu, recorded):
+    log = []
+    with pytest.raises(FMICallException, match="fmi2DoStep"):
+        replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 2e-3, log=log)
+    assert any("communication step 0.002" in m and "h = 0.001" in m for _, m in log), log
+
+
+# --------------------------------------------------------------------------- fdi codegen
+
+def test_codegen_from_design_file_equals_design_options(tmp_path, capsys):
+    design = tmp_path / "design.json"
+    assert main(["design", "--json", str(design), "--step", "0.001"]) == 0
+    assert main(["codegen", "--design", str(design), "--out", str(tmp_path / "file")]) == 0
+    assert main(["codegen", "--out", str(tmp_path / "opts")]) == 0
+    capsys.readouterr()
+    a = (tmp_path / "file" / "fdi_diag.c").read_text()
+    b = (tmp_path / "opts" / "fdi_diag.c").read_text()
+    assert a == b  # the same matrices to the last digit
+    ha = (tmp_path / "file" / "fdi_diag.h").read_text().splitlines()
+    hb = (tmp_path / "opts" / "fdi_diag.h").read_text().splitlines()
+    assert [x for x, y in zip(ha, hb) if x != y] == [" * Design: design file design.json."]
+    # without the discrete section the file's continuous generators are discretised: same code
+    d = json.loads(design.read_text())
+    del d["discrete"]
+    (tmp_path / "cont.json").write_text(json.dumps(d))
+    s = load_design(tmp_path / "cont.json", h=1e-3)
+    assert generate_library(s)["fdi_diag.c"] == b
+
+
+def _export(tmp_path):
+    path = tmp_path / "design.json"
+    assert main(["design", "--json", str(path), "--step", "0.001"]) == 0
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("case, error, message", [
+    ("nan", DesignError, r"generator 2: Ad\[1, 2\] = nan is not finite"),
+    ("inf_B", DesignError, "B has non-finite entries"),
+    ("coupled", IsolabilityError, "unisolable design: generator 1 responds to fault 2"),
+    ("shape", DimensionError, r"generator 3: Bd has shape \(4, 9\); expected \(4, 10\)"),
+    ("unstable", DesignError, "generator 1: the discrete filter is unstable"),
+])
+def test_codegen_refuses_bad_design_files(tmp_path, capsys, case, error, message):
+    d = _export(tmp_path)
+    if case == "nan":
+        d["discrete"][1]["Ad"][1][2] = float("nan")
+    elif case == "inf_B":
+        d["B"][3][0] = float("inf")
+    elif case == "coupled":
+        P1, P2 = np.array(d["discrete"][0]["P"]), np.array(d["discrete"][1]["P"])
+        d["generators"][0]["P"] = (P1 + 0.1 * P2).tolist()
+    elif case == "shape":
+        d["discrete"][2]["Bd"] = [row[:9] for row in d["discrete"][2]["Bd"]]
+    elif case == "unstable":
+        d["discrete"][0]["Ad"] = (1.01 * np.eye(4)).tolist()
+    bad = tmp_path / f"{case}.json"
+    bad.write_text(json.dumps(d))  # json writes NaN / Infinity literals, which it reads back
+    with pytest.raises(error, match=message):
+        load_design(bad)
+    out = tmp_path / "out"
+    assert main(["codegen", "--design", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fdi: error:") and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_codegen_refuses_unisolable_measurements(tmp_path, capsys):
+    assert main(["codegen", "--measure", "X,Y", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "no residual-generator bank exists" in err and "S* ∩ Im L_1 != 0" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_codegen_fmu_needs_the_diagnoser_interface(tmp_path, capsys):
+    assert main(["codegen", "--measure", "X,Y,phi", "--fmu", "--no-compile", "--out", str(tmp_path)]) == 2
+    assert "the native FMU has the Diagnoser interface" in capsys.readouterr().err
+    assert (tmp_path / "fdi_diag.c").exists()  # the library that could be generated was kept
