@@ -1,0 +1,227 @@
+"""Helpers for the pythonfmu slaves in ``fmu_src/`` (FMI plumbing only, no diagnosis math).
+
+The FMUs in ``fmu_src/<Name>/<Name>.py`` are thin adapters over :mod:`fdi`.  pythonfmu 0.7
+finds the slave class of an FMU with the regular expression ``class Name(Fmi2Slave):`` on
+the script's source, so the slaves cannot share a base class; they call the functions
+here instead and are decorated with :func:`fmi_boundary`.
+
+Errors at the FMI boundary (measured with pythonfmu 0.7.0 under FMPy 0.3.32):
+
+* ``do_step`` returning ``False`` gives ``fmi2Discard``; the instance stays usable.  A
+  :class:`StepError` raised inside ``do_step`` (non-finite input, wrong step size, ...)
+  is logged with status error and turned into that return value.
+* Any other exception escaping a callback gives ``fmi2Fatal``, with the messages
+  queued by ``self.log`` delivered to the host's logger.  pythonfmu's wrapper then
+  drops one reference to the slave, its class and its log queue and drops them once
+  more when the instance is freed; without compensation that frees live objects and
+  crashes the host a few calls later (segmentation fault).  :func:`fmi_boundary`
+  compensates by adding exactly one reference to each before re-raising, so the host
+  survives and the instance is still freed normally.
+"""
+
+import ctypes
+import functools
+import math
+import re
+
+import numpy as np
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+from .exceptions import FDIError
+
+__all__ = ["StepError", "fmi_boundary", "reals", "boolean", "integer", "finite_inputs", "unit_of",
+           "check_step", "log_warnings", "torque_descriptions", "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS", "ROBOT_PARAM_NAMES"]
+
+#: Units that may appear in a description ``"text [unit]"``, with their SI base-unit exponents.
+#: ``"-"`` marks a variable without a single physical unit (Booleans, integers, mixed residuals).
+UNITS = {
+    "m": {"m": 1}, "rad": {"rad": 1}, "m/s": {"m": 1, "s": -1}, "rad/s": {"rad": 1, "s": -1},
+    "N.m": {"kg": 1, "m": 2, "s": -2}, "s": {"s": 1}, "1/s": {"s": -1}, "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2}, "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1}, "1": {},
+}
+
+#: Descriptions of the six states (plant outputs, diagnoser inputs, noise ports), in
+#: the order of :data:`fdi.model.STATE_NAMES`.
+STATE_DESCRIPTIONS = {
+    "X": "position of the centre Q along the global X axis [m]",
+    "Y": "position of the centre Q along the global Y axis [m]",
+    "phi": "heading [rad]",
+    "VX": "velocity of Q along X [m/s]",
+    "VY": "velocity of Q along Y [m/s]",
+    "Vphi": "angular velocity [rad/s]",
+}
+
+#: The Table I parameters of :class:`fdi.model.RobotParams` with their descriptions.
+ROBOT_PARAMETERS = {
+    "Rw": "wheel radius [m]",
+    "M": "robot mass [kg]",
+    "R": "distance from the centre Q to each wheel [m]",
+    "Io": "moment of inertia of one wheel about its axle [kg.m2]",
+    "IQ": "moment of inertia of the robot about Q [kg.m2]",
+    "beta": "viscous wheel friction [N.m.s/rad]",
+    "K": "driving torque gain [1]",
+}
+ROBOT_PARAM_NAMES = tuple(ROBOT_PARAMETERS)
+
+#: The default experiment of every fdi FMU: 1 s at the paper's 1 ms step.
+DEFAULT_EXPERIMENT = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+
+_UNIT_RE = re.compile(r"\[([^\[\]]+)\]\s*$")
+
+
+class StepError(FDIError, RuntimeError):
+    """A communication step that cannot be taken (reported as ``fmi2Discard``)."""
+
+
+def unit_of(description):
+    """The unit at the end of a description ``"text [unit]"`` (None for ``[-]``).
+
+    Raises
+    ------
+    ValueError
+        No ``[unit]`` at the end, or a unit not in :data:`UNITS`.
+    """
+    m = _UNIT_RE.search(description or "")
+    if not m:
+        raise ValueError(f"variable description {description!r} does not end with its unit in brackets, "
+                         "e.g. 'heading [rad]' ('[-]' if it has none)")
+    unit = m.group(1).strip()
+    if unit == "-":
+        return None
+    if unit not in UNITS:
+        raise ValueError(f"unit {unit!r} in description {description!r} is not one of {sorted(UNITS)}")
+    return unit
+
+
+def _survive_fatal(slave):
+    # One reference each for the slave, its class and its log queue: pythonfmu 0.7
+    # releases them once when a callback raises and once more in fmi2FreeInstance.
+    for obj in (slave, type(slave), slave.log_queue):
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+
+
+_CALLBACKS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
+              "terminate", "get_real", "get_integer", "get_boolean", "get_string",
+              "set_real", "set_integer", "set_boolean", "set_string")
+
+
+def _guard(name, method):
+    @functools.wraps(method)
+    def guarded(self, *args):
+        try:
+            return method(self, *args)
+        except Exception as exc:
+            if isinstance(exc, StepError) and name == "do_step":
+                self.log(f"{self.modelName} '{self.instance_name}': {exc}", Fmi2Status.error)
+                return False
+            self.log(f"{self.modelName} '{self.instance_name}': {name} failed: {exc}", Fmi2Status.error)
+            _survive_fatal(self)
+            raise
+    return guarded
+
+
+def fmi_boundary(cls):
+    """Class decorator: make every FMI callback of a pythonfmu slave fail safely.
+
+    :class:`StepError` in ``do_step`` -> error message in the log, ``fmi2Discard``;
+    any other exception -> error message in the log, ``fmi2Fatal``, host unharmed.
+    """
+    for name in _CALLBACKS:
+        setattr(cls, name, _guard(name, getattr(cls, name)))
+    return cls
+
+
+def _setter(arr, i, on_set):
+    def set_(value):
+        arr[i] = value
+        if on_set is not None:
+            on_set()
+    return set_
+
+
+def _refuse(slave, name):
+    def set_(value):
+        slave.log(f"{slave.modelName} '{slave.instance_name}': {name} is an output and cannot be set "
+                  f"(value {value!r} ignored)", Fmi2Status.error)
+    return set_
+
+
+def reals(slave, names, descriptions, causality, start=None, variability=None, on_set=None):
+    """Register Real variables backed by one float array and return the array.
+
+    Parameters
+    ----------
+    slave : pythonfmu.Fmi2Slave
+    names : sequence of str
+        Variable names (no dots).
+    descriptions : sequence of str or dict
+        One description per name, each ending with its unit, e.g. ``"heading [rad]"``.
+    causality : pythonfmu.Fmi2Causality
+    start : sequence of float, optional
+        Start values (zeros by default); also the values before the first step.
+    variability : pythonfmu.Fmi2Variability, optional
+        ``fixed`` or ``tunable`` for parameters; continuous (the default) otherwise.
+    on_set : callable, optional
+        Called without arguments after the host sets one of the variables.
+    """
+    if isinstance(descriptions, dict):
+        descriptions = [descriptions[n] for n in names]
+    arr = np.zeros(len(names)) if start is None else np.array(start, dtype=float)
+    if arr.shape != (len(names),) or len(descriptions) != len(names):
+        raise ValueError(f"{len(names)} names need as many start values and descriptions; "
+                         f"got {arr.shape} and {len(descriptions)}")
+    settable = causality in (Fmi2Causality.input, Fmi2Causality.parameter)
+    for i, (name, desc) in enumerate(zip(names, descriptions)):
+        unit_of(desc)
+        setter = _setter(arr, i, on_set) if settable else _refuse(slave, name)
+        slave.register_variable(Real(name, causality=causality, variability=variability, description=desc,
+                                     getter=functools.partial(arr.item, i), setter=setter))
+    return arr
+
+
+def _attribute(slave, kind, convert, name, description, causality, start, variability):
+    unit_of(description)
+    setattr(slave, name, convert(start))
+    setter = (lambda v: setattr(slave, name, convert(v))) if causality != Fmi2Causality.output \
+        else _refuse(slave, name)
+    slave.register_variable(kind(name, causality=causality, variability=variability, description=description,
+                                 getter=lambda: getattr(slave, name), setter=setter))
+
+
+def boolean(slave, name, description, causality, start=False, variability=Fmi2Variability.discrete):
+    """Register a Boolean attribute ``slave.<name>`` (discrete, as FMPy requires)."""
+    _attribute(slave, Boolean, bool, name, description, causality, start, variability)
+
+
+def integer(slave, name, description, causality, start=0, variability=Fmi2Variability.fixed):
+    """Register an Integer attribute ``slave.<name>``."""
+    _attribute(slave, Integer, int, name, description, causality, start, variability)
+
+
+def torque_descriptions(what):
+    """``["torque <what> wheel 1 [N.m]", ...]`` for the three wheels."""
+    return [f"torque {what} wheel {i} [N.m]" for i in (1, 2, 3)]
+
+
+def finite_inputs(names, values, t, what="input"):
+    """Raise :class:`StepError` naming the first non-finite value of ``values``."""
+    for name, v in zip(names, values):
+        if not math.isfinite(v):
+            raise StepError(f"{what} {name} = {v} at t = {t:.9g} s is not finite; expected a finite number "
+                            "(the step was not taken and the outputs keep their previous values)")
+
+
+def check_step(t, dt, h=None):
+    """Raise :class:`StepError` for a non-positive step, or one that differs from ``h``."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise StepError(f"communication step size {dt} at t = {t:.9g} s; expected a positive finite number")
+    if h is not None and abs(dt - h) > 1e-9 * h:
+        raise StepError(f"communication step size {dt!r} s at t = {t:.9g} s differs from the parameter "
+                        f"h = {h!r} s the filters were discretised at; set h to the master's step")
+
+
+def log_warnings(slave, records):
+    """Forward ``warnings.catch_warnings(record=True)`` records to the FMU log (status warning)."""
+    for w in records:
+        slave.log(f"{slave.modelName} '{slave.instance_name}': {w.message}", Fmi2Status.warning)

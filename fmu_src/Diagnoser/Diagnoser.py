@@ -1,0 +1,118 @@
+"""Diagnoser: the bank of Massoumnia residual generators with residual evaluation and latched flags.
+
+At initialisation (exit_initialization_mode) it designs its generators from its parameters,
+exactly as fdi does: the robot (Rw..K) is linearised at the design point (op_phi, op_VX, op_VY
+with the torques op_tau1..3, or the equilibrium torques there when op_equilibrium is true) with
+fdi.model.linearize, one generator per actuator is synthesised with fdi.design.design_bank and
+the poles pole1..pole4, and the filters are discretised exactly (zero-order hold) at the sample
+time h.  The filters start at w_i(0) = P_i x0 with x0 = (X0..Vphi0).  A design that is impossible
+(unisolable faults, poles that cannot be placed, h not positive, invalid robot parameters) makes
+initialisation fail with the reason in the FMU log.
+
+Each do_step(t, dt) reads the measured state y and the commanded torques u at t, evaluates
+fdi.evaluation.OnlineDiagnoser (residuals r_i = M_i w_i - H_i y, moving average over `window`
+seconds, norm, flag i latched the first time the norm exceeds `threshold`), outputs the result
+*at t*, then advances the filters with (y, u).  Before the first step r1..r3 are 0 and the flags
+false.  The step size must equal h (the filters are discretised at h): another step size is an
+error, not a silent re-discretisation.
+"""
+
+import sys
+from pathlib import Path
+
+_RESOURCES = str(Path(__file__).resolve().parent)
+if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
+    sys.path.insert(0, _RESOURCES)
+
+import warnings  # noqa: E402
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+
+from fdi._checks import finite_scalar  # noqa: E402
+from fdi.design import default_poles, design_bank  # noqa: E402
+from fdi.evaluation import OnlineDiagnoser  # noqa: E402
+from fdi.fmuslave import (DEFAULT_EXPERIMENT, ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, STATE_DESCRIPTIONS,  # noqa: E402
+                          boolean, check_step, finite_inputs, fmi_boundary, log_warnings, reals,
+                          torque_descriptions)
+from fdi.model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize  # noqa: E402
+
+FIXED = Fmi2Variability.fixed
+PARAM = Fmi2Causality.parameter
+FLAG_NAMES = ("fault1", "fault2", "fault3")
+R_NAMES = ("r1", "r2", "r3")
+POLE_NAMES = ("pole1", "pole2", "pole3", "pole4")
+X0_NAMES = tuple(n + "0" for n in STATE_NAMES)
+
+
+@fmi_boundary
+class Diagnoser(Fmi2Slave):
+    """Residual-generator bank: measured state and commanded torques in, residual norms and flags out."""
+
+    author = "fdi"
+    description = ("Massoumnia residual generators for the three actuators (fdi.design), designed at "
+                   "initialisation from the parameters, with moving-average evaluation and latched flags "
+                   "(fdi.evaluation.OnlineDiagnoser)")
+    default_experiment = DEFAULT_EXPERIMENT
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        point = OperatingPoint.paper()
+        params = RobotParams()
+        self.y = reals(self, STATE_NAMES, [f"measured {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
+                       Fmi2Causality.input, start=point.state())
+        self.u = reals(self, INPUT_NAMES, torque_descriptions("commanded to"),
+                       Fmi2Causality.input, start=point.tau)
+        self.r = reals(self, R_NAMES, [f"norm ||rbar_{i}|| of the moving-averaged residual of generator {i} "
+                                       "(mixed units of the measured outputs) [-]" for i in (1, 2, 3)],
+                       Fmi2Causality.output)
+        for i, name in enumerate(FLAG_NAMES):
+            boolean(self, name, f"actuator {i + 1} fault isolated: ||rbar_{i + 1}|| exceeded the threshold "
+                    "(latched) [-]", Fmi2Causality.output)
+        boolean(self, "fault_detected", "any of fault1..fault3 [-]", Fmi2Causality.output)
+        self.op = reals(self, ("op_phi", "op_VX", "op_VY"),
+                        ["design point: heading [rad]", "design point: velocity along X [m/s]",
+                         "design point: velocity along Y [m/s]"], PARAM, start=(point.phi, point.vx, point.vy),
+                        variability=FIXED)
+        self.op_tau = reals(self, ("op_tau1", "op_tau2", "op_tau3"),
+                            [f"design point: torque of wheel {i} (unused if op_equilibrium) [N.m]"
+                             for i in (1, 2, 3)], PARAM, start=point.tau, variability=FIXED)
+        boolean(self, "op_equilibrium", "true: design torques from the equilibrium at op_phi, op_VX, op_VY "
+                "instead of op_tau1..3 [-]", PARAM, start=False, variability=FIXED)
+        self.p = reals(self, ROBOT_PARAM_NAMES, {n: f"design model: {d}" for n, d in ROBOT_PARAMETERS.items()},
+                       PARAM, start=[params.as_dict()[n] for n in ROBOT_PARAM_NAMES], variability=FIXED)
+        self.poles = reals(self, POLE_NAMES, [f"eigenvalue {i} of every generator's F [1/s]" for i in (1, 2, 3, 4)],
+                           PARAM, start=default_poles(linearize(point, params), 4), variability=FIXED)
+        self.eval = reals(self, ("window", "threshold", "h"),
+                          ["moving-average window [s]", "threshold on ||rbar_i|| [-]",
+                           "sample time the filters are discretised at; must equal the communication step [s]"],
+                          PARAM, start=(0.1, 8e-4, 1e-3), variability=FIXED)
+        self.x0 = reals(self, X0_NAMES, [f"initial estimate of the {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
+                        PARAM, start=point.state(), variability=FIXED)
+        #: ModelStructure/InitialUnknowns: before the first step the outputs are 0 / false.
+        self.initial_dependencies = {n: [] for n in R_NAMES + FLAG_NAMES + ("fault_detected",)}
+        self.diag = None
+        self.h = None
+
+    def exit_initialization_mode(self):
+        params = RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist())))
+        tau = None if self.op_equilibrium else tuple(self.op_tau.tolist())
+        point = OperatingPoint(*self.op.tolist(), tau=tau)
+        window, threshold, h = self.eval.tolist()
+        self.h = finite_scalar("h (sample time)", h, low=0.0, low_open=True)
+        finite_inputs(X0_NAMES, self.x0, 0.0, what="parameter")
+        with warnings.catch_warnings(record=True) as records:
+            warnings.simplefilter("always")
+            design = design_bank(linearize(point, params), poles=self.poles.copy())
+            self.diag = OnlineDiagnoser(design.discretize(self.h), window, threshold, self.x0.copy())
+        log_warnings(self, records)
+
+    def do_step(self, current_time, step_size):
+        check_step(current_time, step_size, self.h)
+        finite_inputs(STATE_NAMES, self.y, current_time)
+        finite_inputs(INPUT_NAMES, self.u, current_time)
+        rnorm, flags = self.diag.evaluate(self.y)
+        self.diag.advance(self.y, self.u)
+        self.r[:] = rnorm
+        self.fault1, self.fault2, self.fault3 = (bool(f) for f in flags)
+        self.fault_detected = bool(flags.any())
+        return True

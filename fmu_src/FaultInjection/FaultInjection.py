@@ -1,0 +1,96 @@
+"""FaultInjection: actuator faults between the commanded and the applied torques.
+
+Each actuator i has a fault time fault_time_i and a severity rho_i in [0, 1] (0: healthy, the
+default; 1: complete failure).  From t >= fault_time_i on (within 1e-9 communication steps, the
+rule of fdi.evaluation.FaultInjector) actuator i delivers (1 - rho_i) of its commanded torque,
+tau_i = (1 - rho_i) tau_i_cmd, i.e. the fault mode m_i = -rho_i u_i of SPEC section 3; several
+actuators may fail at once.  Memoryless: do_step(t, dt) outputs the applied torques at t from
+the commands at t; before the first step the outputs are those of the start time.  The fault
+times and severities are tunable.
+"""
+
+import sys
+from pathlib import Path
+
+_RESOURCES = str(Path(__file__).resolve().parent)
+if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
+    sys.path.insert(0, _RESOURCES)
+
+import numpy as np  # noqa: E402
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+
+from fdi._checks import finite_scalar  # noqa: E402
+from fdi.evaluation import STEP_SLACK, Fault  # noqa: E402
+from fdi.fmuslave import (DEFAULT_EXPERIMENT, StepError, check_step, finite_inputs, fmi_boundary,  # noqa: E402
+                          reals, torque_descriptions)
+from fdi.model import INPUT_NAMES  # noqa: E402
+
+CMD_NAMES = tuple(n + "_cmd" for n in INPUT_NAMES)
+TIME_NAMES = ("fault_time1", "fault_time2", "fault_time3")
+SEVERITY_NAMES = ("severity1", "severity2", "severity3")
+NEVER = 1e9
+
+
+@fmi_boundary
+class FaultInjection(Fmi2Slave):
+    """Per-actuator loss of effectiveness: commanded torques in, applied torques out."""
+
+    author = "fdi"
+    description = ("Actuator faults (fdi.evaluation.FaultInjector semantics): from fault_time_i on, actuator i "
+                   "delivers (1 - severity_i) of its commanded torque")
+    default_experiment = DEFAULT_EXPERIMENT
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.cmd = reals(self, CMD_NAMES, torque_descriptions("commanded to"),
+                         Fmi2Causality.input)
+        self.tau = reals(self, INPUT_NAMES, torque_descriptions("applied to"),
+                         Fmi2Causality.output)
+        self.fault_time = reals(self, TIME_NAMES, [f"time actuator {i} fails (1e9: never) [s]" for i in (1, 2, 3)],
+                                Fmi2Causality.parameter, start=[NEVER] * 3, variability=Fmi2Variability.tunable,
+                                on_set=self._changed)
+        self.severity = reals(self, SEVERITY_NAMES, [f"loss of effectiveness rho of actuator {i} in [0, 1] "
+                                                     "(0: healthy, 1: complete failure) [1]" for i in (1, 2, 3)],
+                              Fmi2Causality.parameter, start=[0.0] * 3, variability=Fmi2Variability.tunable,
+                              on_set=self._changed)
+        #: ModelStructure/InitialUnknowns: tau_i from tau_i_cmd, fault_time_i and severity_i.
+        self.initial_dependencies = {n: [c, tn, sn] for n, c, tn, sn in
+                                     zip(INPUT_NAMES, CMD_NAMES, TIME_NAMES, SEVERITY_NAMES)}
+        self.gain = None
+        self.start_time = 0.0
+
+    def _changed(self):
+        self.gain = None
+
+    def _gain_after(self):
+        """(1 - rho_i) per actuator, checked as fdi.evaluation.Fault does."""
+        if self.gain is None:
+            gain = np.ones(3)
+            for i in range(3):
+                t = finite_scalar(f"fault time of actuator {i + 1}", self.fault_time[i])
+                rho = finite_scalar(f"severity of actuator {i + 1}", self.severity[i], low=0.0, high=1.0)
+                if rho > 0.0:
+                    gain[i] = 1.0 - Fault(i + 1, max(t, 0.0), rho).severity
+            self.gain = gain
+        return self.gain
+
+    def _apply(self, t, dt):
+        active = t >= self.fault_time - STEP_SLACK * dt
+        self.tau[:] = np.where(active, self._gain_after() * self.cmd, self.cmd)
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self.start_time = start_time
+
+    def exit_initialization_mode(self):
+        self._gain_after()
+        finite_inputs(CMD_NAMES, self.cmd, self.start_time)
+        self._apply(self.start_time, 0.0)
+
+    def do_step(self, current_time, step_size):
+        check_step(current_time, step_size)
+        finite_inputs(CMD_NAMES, self.cmd, current_time)
+        try:
+            self._apply(current_time, step_size)
+        except ValueError as exc:
+            raise StepError(f"fault parameters changed to invalid values: {exc}") from None
+        return True
