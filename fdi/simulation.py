@@ -27,7 +27,7 @@ from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, Robot, RobotParams, linearize
 
 __all__ = ["Scenario", "SimulationResult", "simulate", "bank_arrays", "parse_faults", "paper_scenarios",
-           "run_kernel"]
+           "run_kernel", "run_summary"]
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
@@ -358,6 +358,21 @@ def _reference(scenario):
             "design": d}
 
 
+def run_summary(scenario, out):
+    """The summary of one run from the kernel's output (:func:`run_kernel` or the reference loop).
+
+    :func:`fdi.evaluation.summarize` (wrong flags within 1 s listed apart) plus
+    ``peak_pre_fault``, ``peak_post_fault`` and ``stop_time``.
+    """
+    h = scenario.h
+    summary = summarize([None if k is None else k * h for k in out["latch"]], scenario.faults,
+                        out["stop_step"] is not None, wrong_flag_horizon=1.0)
+    summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"]]
+    summary["peak_post_fault"] = [float(v) for v in out["peak_post"]]
+    summary["stop_time"] = None if out["stop_step"] is None else out["stop_step"] * h
+    return summary
+
+
 def simulate(scenario, engine="fast"):
     """Run one scenario and return a :class:`SimulationResult`.
 
@@ -381,11 +396,7 @@ def simulate(scenario, engine="fast"):
     h = scenario.h
     N = scenario.steps
     latch = out["latch"]
-    summary = summarize([None if k is None else k * h for k in latch], scenario.faults,
-                        out["stop_step"] is not None, wrong_flag_horizon=1.0)
-    summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"]]
-    summary["peak_post_fault"] = [float(v) for v in out["peak_post"]]
-    summary["stop_time"] = None if out["stop_step"] is None else out["stop_step"] * h
+    summary = run_summary(scenario, out)
     t = np.arange(N) * h
     flags = np.zeros((N, 3), dtype=bool)
     for i, k in enumerate(latch):

@@ -1,0 +1,80 @@
+"""Campaign throughput: runs per minute of the campaign path against ``simulate`` in a loop, and 1 vs 2 workers.
+
+Everything is measured in this one invocation, on the same runs (35 s at 1 ms, the paper's point, every
+fault set, complete failures at 25 s, the robot stopped after isolation), so the ratios are meaningful on a
+loaded machine too.  Run from the repository root::
+
+    python benchmarks/bench_campaign.py            # 1,000 runs per campaign (target: <= 60 s on 2 cores)
+    python benchmarks/bench_campaign.py --runs 210 # quicker
+
+Prints runs per minute of
+
+* the single-run engine looped: :func:`fdi.simulation.simulate` (full traces, as ``fdi simulate`` uses it)
+  called in a Python loop, one process;
+* the campaign path (:func:`fdi.campaign.run_campaign`, rows streamed to disk) on 1 and on 2 local
+  worker processes, and its summary (statistics and plots) apart;
+
+with the ratio campaign / looped engine and the 2-worker speed-up (target >= 1.7x on 2 cores).
+"""
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fdi.campaign import parse_campaign, run_campaign, scenario_from_params  # noqa: E402
+from fdi.campaign_stats import write_summary  # noqa: E402
+from fdi.simulation import run_kernel, simulate  # noqa: E402
+
+SETS = ["none", "1", "2", "3", "1,2", "1,3", "2,3"]
+
+
+def campaign_text(runs):
+    seeds = max(1, -(-runs // len(SETS)))
+    return (f"name = 'bench'\nseeds = {seeds}\n[base]\nduration = 35.0\nfault_time = 25.0\n"
+            f"[grid]\nfaults = {SETS!r}\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=1000, help="runs per campaign (default 1000)")
+    ap.add_argument("--loop-runs", type=int, default=70, help="runs of the simulate() loop (default 70)")
+    a = ap.parse_args(argv)
+    campaign = parse_campaign(campaign_text(a.runs))
+    n = len(campaign)
+    run_kernel(scenario_from_params(campaign.runs[0].params), record=False)  # compile / load the kernel
+
+    t0 = time.perf_counter()
+    for r in campaign.runs[:a.loop_runs]:
+        simulate(scenario_from_params(r.params))
+    loop = a.loop_runs / (time.perf_counter() - t0) * 60
+
+    rates, res = {}, {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            res[workers] = run_campaign(campaign, d, workers=workers, progress=False, summarize=False)
+            dt = time.perf_counter() - t0
+            rates[workers] = n / dt * 60
+            print(f"campaign, {workers} worker{'s' if workers > 1 else ' '}: {n} runs in {dt:6.1f} s  "
+                  f"= {rates[workers]:8.0f} runs/min")
+            if workers == 2:
+                t0 = time.perf_counter()
+                write_summary(campaign, res[2]["rows"], d)
+                print(f"summary (statistics and plots) of {n} runs: {time.perf_counter() - t0:.1f} s")
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "elapsed"} for r in rows]  # noqa: E731
+    same = strip(res[1]["rows"]) == strip(res[2]["rows"])
+    print(f"simulate() looped, 1 process: {a.loop_runs} runs          = {loop:8.0f} runs/min")
+    print(f"ratio campaign (2 workers) / simulate() loop: {rates[2] / loop:.1f}x; "
+          f"(1 worker) / loop: {rates[1] / loop:.1f}x")
+    print(f"speed-up 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (target >= 1.7x); "
+          f"identical rows: {'yes' if same else 'NO'}")
+    print(f"1,000 runs of 35 s on 2 workers would take {1000 / rates[2] * 60:.1f} s (target <= 60 s)")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,713 @@
+"""Campaigns: many closed-loop runs, their detection statistics, on all cores or on a Dask cluster.
+
+A campaign file (TOML, see ``docs/campaigns.md``) describes the runs: settings
+shared by all (``[base]``), lists whose every combination is run (``[grid]``),
+random draws (``[random]``) and noise seeds (``seeds``).  :func:`load_campaign`
+checks it and expands it into :class:`Run` objects, each with a stable ``id``
+(a hash of everything that determines its result), so an interrupted campaign
+can be finished with ``resume=True`` without running anything twice.
+
+:func:`run_campaign` runs the missing runs in chunks, on local processes
+(:class:`concurrent.futures.ProcessPoolExecutor`) or on an existing Dask
+distributed cluster, and appends one JSON line per run to ``rows.jsonl`` as the
+chunks finish.  A run that raises is recorded with its error; the others go on.
+The statistics (:mod:`fdi.campaign_stats`) are written at the end to
+``summary.json``, ``summary.md`` and plots.
+
+Engines
+-------
+``fast``
+    :func:`fdi.simulation.run_kernel` without traces (about 17 ms for a 35 s
+    run at 1 ms).  One compiled loop per run measured 4x faster than the same
+    loop vectorised over a batch of runs in NumPy (see ``docs/campaigns.md``).
+``cosim``
+    the FMU co-simulation of :func:`fdi.cosim.cosim_scenario`, optionally with
+    a swapped plant FMU; seconds a run, for checking the fast engine's
+    statistics on the FMUs.
+"""
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from .exceptions import FDIError
+from .model import RobotParams
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["CampaignError", "Campaign", "Run", "load_campaign", "parse_campaign", "run_campaign",
+           "read_rows", "scenario_from_params", "run_one", "first_crossings", "register",
+           "DEFAULT_THRESHOLDS"]
+
+#: Default threshold grid of the trade-off: 49 thresholds from 1e-4 to 1e-2, log-spaced.
+DEFAULT_THRESHOLDS = {"geomspace": [1e-4, 1e-2, 49]}
+ROWS = "rows.jsonl"
+ENGINES = ("fast", "cosim")
+PARAM_NAMES = tuple(f.name for f in fields(RobotParams))
+
+
+class CampaignError(FDIError, ValueError):
+    """A campaign file or campaign option is invalid."""
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the settings a run is made of, with their checks
+
+
+def _number(where, v, low=None, high=None, low_open=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise CampaignError(f"{where} = {v!r}: expected a finite number")
+    v = float(v)
+    if low is not None and (v <= low if low_open else v < low):
+        raise CampaignError(f"{where} = {v!r}: expected a number {'>' if low_open else '>='} {low}")
+    if high is not None and v > high:
+        raise CampaignError(f"{where} = {v!r}: expected a number <= {high}")
+    return v
+
+
+def _faults(where, v):
+    """A fault set: "none", "1,3", "1+3", [1, 3] or 2 -> sorted list of actuators."""
+    given = v
+    if isinstance(v, bool):
+        raise CampaignError(f"{where} = {v!r}: expected a fault set such as \"none\", \"1\", \"1,3\" or [1, 3]")
+    if isinstance(v, int):
+        v = [v]
+    if isinstance(v, str):
+        s = v.strip().lower()
+        parts = [] if s in ("", "none", "-") else s.replace("+", ",").split(",")
+        try:
+            v = [int(p) for p in parts]
+        except ValueError:
+            raise CampaignError(f"{where} = {v!r}: expected a fault set such as \"none\", \"1\" or \"1,3\"") from None
+    if not isinstance(v, list) or any(isinstance(a, bool) or not isinstance(a, int) for a in v):
+        raise CampaignError(f"{where} = {v!r}: expected a fault set such as \"none\", \"1\", \"1,3\" or [1, 3]")
+    if any(not 1 <= a <= 3 for a in v) or len(set(v)) != len(v):
+        raise CampaignError(f"{where} = {given!r}: expected distinct actuator numbers among 1, 2, 3")
+    return sorted(v)
+
+
+def _poles(where, v):
+    if v is None or v == "default":
+        return None
+    if not isinstance(v, list) or not v:
+        raise CampaignError(f"{where} = {v!r}: expected a list of poles, e.g. [-78.67, -154.12, -100, -120]")
+    return [_number(f"{where}[{i}]", p) for i, p in enumerate(v)]
+
+
+def _scale(where, v):
+    if not isinstance(v, dict):
+        raise CampaignError(f"{where} = {v!r}: expected a table of factors of Table I, e.g. {{M = 1.1}}")
+    out = {}
+    for k, f in v.items():
+        if k not in PARAM_NAMES:
+            raise CampaignError(f"{where}.{k}: unknown robot parameter; expected one of {', '.join(PARAM_NAMES)}")
+        out[k] = _number(f"{where}.{k}", f, low=0.0, low_open=True)
+    return dict(sorted(out.items()))
+
+
+def _bool(where, v):
+    if not isinstance(v, bool):
+        raise CampaignError(f"{where} = {v!r}: expected true or false")
+    return v
+
+
+def _point(where, v):
+    return None if v is None else _number(where, v)
+
+
+#: Every setting of a run: checker and default.  phi/vx/vy None everywhere: the paper's point.
+SETTINGS = {
+    "faults": (_faults, []),
+    "fault_time": (lambda w, v: _number(w, v, low=0.0), 25.0),
+    "severity": (lambda w, v: _number(w, v, low=0.0, high=1.0, low_open=True), 1.0),
+    "phi": (_point, None),
+    "vx": (_point, None),
+    "vy": (_point, None),
+    "window": (lambda w, v: _number(w, v, low=0.0, low_open=True), 0.1),
+    "threshold": (lambda w, v: _number(w, v, low=0.0, low_open=True), 8e-4),
+    "poles": (_poles, None),
+    "duration": (lambda w, v: _number(w, v, low=0.0, low_open=True), 35.0),
+    "h": (lambda w, v: _number(w, v, low=0.0, low_open=True), 1e-3),
+    "noise_variance": (lambda w, v: _number(w, v, low=0.0), 1e-6),
+    "stop": (_bool, True),
+    "stop_delay": (lambda w, v: _number(w, v, low=0.0), 0.2),
+    "plant_scale": (_scale, {}),
+    "design_scale": (_scale, {}),
+}
+#: Settings drawn per robot parameter in ``[random]`` (a table of distributions).
+NESTED = ("plant_scale", "design_scale")
+DISTRIBUTIONS = ("uniform", "loguniform", "choice")
+
+
+def _check_setting(where, key, value):
+    if key not in SETTINGS:
+        raise CampaignError(f"{where}: unknown setting {key!r}; expected one of {', '.join(SETTINGS)}")
+    return SETTINGS[key][0](f"{where}.{key}" if not where.endswith("]") else where, value)
+
+
+def _table(spec, name):
+    v = spec.get(name, {})
+    if not isinstance(v, dict):
+        raise CampaignError(f"{name} = {v!r}: expected a table [{name}]")
+    return v
+
+
+def _seeds(v):
+    where = "seeds"
+    if isinstance(v, int) and not isinstance(v, bool):
+        if v < 1:
+            raise CampaignError(f"seeds = {v!r}: expected a positive count, a list of seeds or {{start, count}}")
+        return list(range(v))
+    if isinstance(v, dict):
+        extra = set(v) - {"start", "count"}
+        if extra or "count" not in v:
+            raise CampaignError(f"seeds = {v!r}: expected a table {{start = S, count = N}}")
+        start, count = v.get("start", 0), v["count"]
+        for k, x in (("start", start), ("count", count)):
+            if isinstance(x, bool) or not isinstance(x, int) or x < (1 if k == "count" else 0):
+                raise CampaignError(f"{where}.{k} = {x!r}: expected a {'positive' if k == 'count' else 'non-negative'}"
+                                    " integer")
+        return list(range(start, start + count))
+    if isinstance(v, list) and v:
+        for i, s in enumerate(v):
+            if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+                raise CampaignError(f"seeds[{i}] = {s!r}: expected a non-negative integer")
+        if len(set(v)) != len(v):
+            raise CampaignError(f"seeds = {v!r}: a seed is listed twice")
+        return list(v)
+    raise CampaignError(f"seeds = {v!r}: expected a positive count, a list of seeds or {{start, count}}")
+
+
+def _distribution(where, key, d):
+    """Check one ``[random]`` distribution; returns ``(kind, args)``."""
+    if not isinstance(d, dict) or len(d) != 1 or next(iter(d)) not in DISTRIBUTIONS:
+        raise CampaignError(f"{where} = {d!r}: expected one of {{uniform = [lo, hi]}}, {{loguniform = [lo, hi]}}, "
+                            "{choice = [v1, v2, ...]}")
+    kind, args = next(iter(d.items()))
+    if not isinstance(args, list) or not args:
+        raise CampaignError(f"{where}.{kind} = {args!r}: expected a non-empty list")
+    if kind == "choice":
+        return kind, [key(f"{where}.choice[{i}]", a) for i, a in enumerate(args)]
+    if len(args) != 2:
+        raise CampaignError(f"{where}.{kind} = {args!r}: expected [lo, hi]")
+    lo, hi = (key(f"{where}.{kind}[{i}]", a) for i, a in enumerate(args))
+    if not isinstance(lo, float) or not lo < hi:
+        raise CampaignError(f"{where}.{kind} = {args!r}: expected two numbers lo < hi")
+    if kind == "loguniform" and lo <= 0:
+        raise CampaignError(f"{where}.loguniform = {args!r}: expected 0 < lo < hi")
+    return kind, [lo, hi]
+
+
+def _draw(rng, kind, args):
+    if kind == "choice":
+        return args[int(rng.integers(len(args)))]
+    if kind == "uniform":
+        return float(rng.uniform(args[0], args[1]))
+    return float(np.exp(rng.uniform(np.log(args[0]), np.log(args[1]))))
+
+
+def _thresholds(v):
+    where = "tradeoff.thresholds"
+    if isinstance(v, dict):
+        if set(v) != {"geomspace"} or not isinstance(v["geomspace"], list) or len(v["geomspace"]) != 3:
+            raise CampaignError(f"{where} = {v!r}: expected a list of thresholds or {{geomspace = [lo, hi, n]}}")
+        lo, hi, n = v["geomspace"]
+        lo = _number(f"{where}.geomspace[0]", lo, low=0.0, low_open=True)
+        hi = _number(f"{where}.geomspace[1]", hi, low=lo, low_open=True)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            raise CampaignError(f"{where}.geomspace[2] = {n!r}: expected an integer count >= 2")
+        return [float(t) for t in np.geomspace(lo, hi, n)]
+    if not isinstance(v, list) or not v:
+        raise CampaignError(f"{where} = {v!r}: expected a list of thresholds or {{geomspace = [lo, hi, n]}}")
+    out = [_number(f"{where}[{i}]", t, low=0.0, low_open=True) for i, t in enumerate(v)]
+    if any(b <= a for a, b in zip(out, out[1:])):
+        raise CampaignError(f"{where} = {v!r}: expected strictly increasing thresholds")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the campaign
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a campaign: its stable ``id``, its place ``index`` and its settings ``params``."""
+
+    id: str
+    index: int
+    params: dict
+
+
+@dataclass
+class Campaign:
+    """A checked, expanded campaign.
+
+    Attributes
+    ----------
+    name : str
+    engine : {"fast", "cosim"}
+    runs : list of Run
+    thresholds : list of float
+        Threshold grid of the trade-off (the kernel records the first crossing of each).
+    varying : list of str
+        Settings that differ between runs (``seed`` included).
+    wrong_flag_horizon : float
+        Seconds after the fault within which a healthy flag counts as a wrong isolation.
+    map_axes : list of str
+        Settings of the isolation-rate map (empty: chosen from ``varying``).
+    cosim : dict
+        Options of the ``cosim`` engine (``fmu_dir``, ``plant``).
+    source : str
+        The campaign file's text.
+    """
+
+    name: str
+    engine: str
+    runs: list
+    thresholds: list
+    varying: list
+    wrong_flag_horizon: float = 1.0
+    map_axes: list = field(default_factory=list)
+    cosim: dict = field(default_factory=dict)
+    source: str = ""
+
+    def __len__(self):
+        return len(self.runs)
+
+
+TOP_KEYS = ("name", "engine", "seeds", "base", "grid", "random", "tradeoff", "map", "cosim")
+
+
+def parse_campaign(text, base_dir="."):
+    """Check and expand a campaign from its TOML text; see :func:`load_campaign`."""
+    try:
+        spec = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"campaign file is not valid TOML: {exc}") from None
+    for k in spec:
+        if k not in TOP_KEYS:
+            hint = " (put settings under [base], [grid] or [random])" if k in SETTINGS else ""
+            raise CampaignError(f"unknown key {k!r} in the campaign file{hint}; expected one of {', '.join(TOP_KEYS)}")
+    name = spec.get("name", "campaign")
+    if not isinstance(name, str):
+        raise CampaignError(f"name = {name!r}: expected a string")
+    engine = spec.get("engine", "fast")
+    if engine not in ENGINES:
+        raise CampaignError(f"engine = {engine!r}: expected one of {', '.join(map(repr, ENGINES))}")
+    seeds = _seeds(spec.get("seeds", 1))
+    base = {k: SETTINGS[k][1] for k in SETTINGS}
+    for k, v in _table(spec, "base").items():
+        if k == "seed":
+            raise CampaignError("base.seed: seeds are given by the top-level key `seeds`")
+        base[k] = _check_setting("base", k, v)
+    grid = {}
+    for k, vs in _table(spec, "grid").items():
+        if k in ("seed", "seeds"):
+            raise CampaignError(f"grid.{k}: seeds are given by the top-level key `seeds`")
+        if not isinstance(vs, list) or not vs:
+            raise CampaignError(f"grid.{k} = {vs!r}: expected a non-empty list of values")
+        grid[k] = [_check_setting(f"grid.{k}[{i}]", k, v) for i, v in enumerate(vs)]
+        seen = [json.dumps(v, sort_keys=True) for v in grid[k]]
+        if len(set(seen)) != len(seen):
+            raise CampaignError(f"grid.{k} = {vs!r}: a value is listed twice; expected distinct values")
+    rnd = dict(_table(spec, "random"))
+    samples = rnd.pop("samples", 1 if not rnd else None)
+    rseed = rnd.pop("seed", 0)
+    if samples is None:
+        raise CampaignError("random.samples is missing: expected the number of draws, e.g. samples = 100")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise CampaignError(f"random.samples = {samples!r}: expected a positive number of draws")
+    if isinstance(rseed, bool) or not isinstance(rseed, int) or rseed < 0:
+        raise CampaignError(f"random.seed = {rseed!r}: expected a non-negative integer")
+    dists = {}
+    for k, d in rnd.items():
+        if k in grid:
+            raise CampaignError(f"random.{k}: {k!r} is also in [grid]; give each setting one way of varying")
+        if k not in SETTINGS or k in ("seed", "seeds"):
+            raise CampaignError(f"random: unknown setting {k!r}; expected one of {', '.join(SETTINGS)}")
+        if k in NESTED:
+            if not isinstance(d, dict) or not d:
+                raise CampaignError(f"random.{k} = {d!r}: expected a table of distributions per parameter, "
+                                    "e.g. {M = {uniform = [0.9, 1.1]}}")
+            for p, dp in d.items():
+                if p not in PARAM_NAMES:
+                    raise CampaignError(f"random.{k}.{p}: unknown robot parameter; expected one of "
+                                        f"{', '.join(PARAM_NAMES)}")
+                dists[(k, p)] = _distribution(f"random.{k}.{p}", lambda w, v: _number(w, v, low=0.0, low_open=True),
+                                              dp)
+        else:
+            dists[(k, None)] = _distribution(f"random.{k}", SETTINGS[k][0], d)
+    trade = dict(_table(spec, "tradeoff"))
+    thresholds = _thresholds(trade.pop("thresholds", DEFAULT_THRESHOLDS))
+    horizon = _number("tradeoff.wrong_flag_horizon", trade.pop("wrong_flag_horizon", 1.0), low=0.0, low_open=True)
+    if trade:
+        raise CampaignError(f"tradeoff.{next(iter(trade))}: unknown key; expected thresholds, wrong_flag_horizon")
+    mp = dict(_table(spec, "map"))
+    axes = mp.pop("axes", [])
+    if mp:
+        raise CampaignError(f"map.{next(iter(mp))}: unknown key; expected axes")
+    if not isinstance(axes, list) or len(axes) > 2 or any(a not in SETTINGS for a in axes):
+        raise CampaignError(f"map.axes = {axes!r}: expected one or two setting names, e.g. [\"severity\", "
+                            "\"fault_time\"]")
+    cosim = dict(_table(spec, "cosim"))
+    for k in cosim:
+        if k not in ("fmu_dir", "plant"):
+            raise CampaignError(f"cosim.{k}: unknown key; expected fmu_dir, plant")
+        if not isinstance(cosim[k], str):
+            raise CampaignError(f"cosim.{k} = {cosim[k]!r}: expected a path")
+        cosim[k] = str((Path(base_dir) / cosim[k]).resolve())
+    if engine == "cosim":
+        cosim.setdefault("fmu_dir", str((Path(base_dir) / "fmus").resolve()))
+
+    rng = np.random.default_rng(rseed)
+    draws = []
+    for _ in range(samples):
+        d = {}
+        for (k, p), (kind, args) in dists.items():
+            if p is None:
+                d[k] = _draw(rng, kind, args)
+            else:
+                d.setdefault(k, {})[p] = _draw(rng, kind, args)
+        draws.append({k: dict(sorted(v.items())) if isinstance(v, dict) else v for k, v in d.items()})
+    id_extra = {"engine": engine, "thresholds": thresholds, "cosim": cosim if engine == "cosim" else {}}
+    runs, ids = [], set()
+    keys = list(grid)
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        for draw in draws:
+            for seed in seeds:
+                params = dict(base, **dict(zip(keys, combo)), **draw, seed=seed)
+                if not params["faults"]:  # a fault-free run has no fault time or severity: one run, not several
+                    params.update(fault_time=None, severity=None)
+                run_id = _run_id(params, id_extra)
+                if run_id not in ids:
+                    ids.add(run_id)
+                    runs.append(Run(run_id, len(runs), params))
+    varying = [k for k in list(SETTINGS) + ["seed"] if len({json.dumps(r.params[k]) for r in runs}) > 1]
+    return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
+                    wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text)
+
+
+def load_campaign(path):
+    """Read, check and expand a campaign file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML file (see ``docs/campaigns.md``).  Relative paths in ``[cosim]``
+        are taken from the file's folder.
+
+    Returns
+    -------
+    Campaign
+
+    Raises
+    ------
+    CampaignError
+        Naming the key, its value and what was expected.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CampaignError(f"campaign file {str(path)!r} does not exist")
+    return parse_campaign(path.read_text(), base_dir=path.parent)
+
+
+def _run_id(params, extra):
+    blob = json.dumps({"params": params, **extra}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one run
+
+
+def scenario_from_params(params):
+    """The :class:`fdi.simulation.Scenario` of a run's settings.
+
+    The plant has Table I scaled by ``plant_scale``, the diagnoser is designed
+    with Table I scaled by ``design_scale`` (both empty: no mismatch); without
+    ``phi``, ``vx``, ``vy`` the point is the paper's, else the equilibrium at
+    that point (unset ones ``0, 0.02, 0``), as in ``fdi simulate``.
+    """
+    from .simulation import Scenario
+    p = params
+    return Scenario.from_options(
+        faults=list(p["faults"]), fault_time=p["fault_time"] or 0.0, severity=p["severity"] or 1.0,
+        duration=p["duration"],
+        seed=p["seed"], phi=p["phi"], vx=p["vx"], vy=p["vy"], window=p["window"], threshold=p["threshold"],
+        stop=p["stop"], h=p["h"], noise_variance=p["noise_variance"], stop_delay=p["stop_delay"],
+        poles=None if p["poles"] is None else tuple(p["poles"]),
+        plant_params=RobotParams().scaled(**p["plant_scale"]),
+        design_params=RobotParams().scaled(**p["design_scale"]))
+
+
+def first_crossings(rnorm, thresholds):
+    """``cross[i, g]``: the first sample at which ``rnorm[:, i] > thresholds[g]`` (-1: never).
+
+    The same quantity the compiled kernel records, computed from a trace (for the
+    ``cosim`` engine).
+    """
+    R = np.asarray(rnorm, dtype=float)
+    T = np.asarray(thresholds, dtype=float)
+    above = R[:, :, None] > T[None, None, :]
+    first = np.argmax(above, axis=0)
+    return np.where(above.any(axis=0), first, -1)
+
+
+def _cosim_out(scenario, thresholds, cosim):
+    from .cosim import cosim_scenario
+    res = cosim_scenario(scenario, cosim["fmu_dir"], plant=cosim.get("plant"))
+    return res.summary, first_crossings(res.rnorm, thresholds)
+
+
+def run_one(run, engine="fast", thresholds=(), cosim=None):
+    """Run one campaign run; returns its row (a dict), with ``status`` ``"ok"`` or ``"error"``.
+
+    The row holds the run's ``id``, ``index`` and ``params``, the summary of
+    :func:`fdi.simulation.run_summary` (latch times, detection and isolation
+    delays, missed, false alarms, wrong flags, peaks before and after the fault,
+    stop time), ``cross`` (first sample above each trade-off threshold, per
+    generator; -1 never) and ``elapsed`` [s].  An exception in the run is caught
+    and recorded as ``error`` (``"Type: message"``).
+    """
+    from .simulation import run_kernel, run_summary
+    t0 = time.perf_counter()
+    row = {"id": run.id, "index": run.index, "params": run.params}
+    try:
+        sc = scenario_from_params(run.params)
+        if engine == "fast":
+            out = run_kernel(sc, record=False, grid=thresholds)
+            summary, cross = run_summary(sc, out), out["cross"]
+        else:
+            summary, cross = _cosim_out(sc, thresholds, cosim or {})
+        row.update(status="ok", **summary, cross=np.asarray(cross).tolist())
+    except Exception as exc:  # noqa: BLE001 - any failure of one run is recorded, the campaign goes on
+        row.update(status="error", error=f"{type(exc).__name__}: {exc}")
+    row["elapsed"] = time.perf_counter() - t0
+    return row
+
+
+def _run_chunk(runs, engine, thresholds, cosim):
+    return [run_one(r, engine, thresholds, cosim) for r in runs]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# rows on disk
+
+
+def read_rows(path):
+    """The rows of a ``rows.jsonl`` file, the last one of each id; a torn last line is ignored.
+
+    Returns
+    -------
+    rows : dict
+        ``id -> row``.
+    good_bytes : int
+        Length of the file up to the end of its last complete line.
+    """
+    path = Path(path)
+    rows, good = {}, 0
+    if not path.exists():
+        return rows, 0
+    with open(path, "rb") as fh:
+        for line in fh:
+            if not line.endswith(b"\n"):
+                break
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                break
+            rows[row["id"]] = row
+            good += len(line)
+    return rows, good
+
+
+def _chunks(runs, workers):
+    size = max(1, min(32, math.ceil(len(runs) / (8 * max(1, workers)))))
+    return [runs[i:i + size] for i in range(0, len(runs), size)]
+
+
+def _json_line(row):
+    from .report import json_default
+    return json.dumps(row, default=json_default, separators=(",", ":")) + "\n"
+
+
+def _local_results(chunks, args, workers):
+    """Run the chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
+    import multiprocessing as mp
+    # fork after warming the kernel and the first design here: workers start with both loaded
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    if ctx is not None and args[0] == "fast":
+        _run_chunk(chunks[0][:1], *args)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pending = {pool.submit(_run_chunk, c, *args) for c in chunks}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _dask_results(chunks, args, scheduler):
+    """Run the chunks on a Dask distributed cluster; yields each chunk's rows as it finishes."""
+    from distributed import Client, as_completed
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        engine, thresholds, cosim = args
+        futures = client.map(_run_chunk, chunks, pure=False, engine=engine, thresholds=thresholds, cosim=cosim)
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            client.cancel(futures)
+    finally:
+        if own:
+            client.close()
+
+
+def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, progress=True, limit=None,
+                 summarize=True):
+    """Run a campaign, streaming one row per run to ``out/rows.jsonl``, then write its summary.
+
+    Parameters
+    ----------
+    campaign : Campaign or str or Path
+        A :class:`Campaign` or the path of a campaign file.
+    out : str or Path
+        Output folder: ``rows.jsonl``, ``campaign.toml`` (the file as run),
+        ``summary.json``, ``summary.md`` and the plots.
+    workers : int, optional
+        Local processes (default: every core).  Ignored with ``scheduler``.
+    scheduler : str or distributed.Client, optional
+        Address of a running Dask scheduler (or a client): run there instead.
+    resume : bool
+        Finish a campaign whose ``rows.jsonl`` exists: run only the runs whose id
+        has no row yet (a row with an error counts as done).  Without it an
+        existing non-empty ``rows.jsonl`` is an error, so nothing is overwritten.
+    progress : bool
+        Show a tqdm bar (runs done, failures, time left).
+    limit : int, optional
+        Run at most this many of the missing runs (a partial campaign; finish it
+        with ``resume=True``).
+    summarize : bool
+        Write the summary when every run has a row.
+
+    Returns
+    -------
+    dict
+        ``rows`` (the campaign's rows in run order), ``ran``, ``failed``,
+        ``missing`` (runs without a row) and ``summary`` (or None).
+    """
+    from tqdm import tqdm
+
+    from .campaign_stats import write_summary
+    if not isinstance(campaign, Campaign):
+        campaign = load_campaign(campaign)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows_path = out / ROWS
+    done, good = read_rows(rows_path)
+    if done and not resume:
+        raise CampaignError(f"{rows_path} already holds {len(done)} rows; pass --resume to finish that campaign, "
+                            "or choose another --out")
+    if rows_path.exists() and rows_path.stat().st_size != good:
+        with open(rows_path, "r+b") as fh:  # drop a line torn by an interruption
+            fh.truncate(good)
+    (out / "campaign.toml").write_text(campaign.source)
+    todo = [r for r in campaign.runs if r.id not in done]
+    if limit is not None:
+        todo = todo[:max(0, int(limit))]
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise CampaignError(f"workers = {workers!r}: expected a positive number of processes")
+    args = (campaign.engine, campaign.thresholds, campaign.cosim)
+    chunks = _chunks(todo, 1 if scheduler is not None else int(workers))
+    ran = failed = 0
+    bar = tqdm(total=len(todo), unit="run", desc=campaign.name, disable=not progress or not todo,
+               dynamic_ncols=True)
+    if todo:
+        results = (_dask_results(chunks, args, scheduler) if scheduler is not None
+                   else _local_results(chunks, args, int(workers)))
+        with open(rows_path, "a") as fh:
+            try:
+                for rows in results:
+                    for row in rows:
+                        fh.write(_json_line(row))
+                        done[row["id"]] = row
+                        failed += row["status"] != "ok"
+                    fh.flush()
+                    ran += len(rows)
+                    bar.update(len(rows))
+                    bar.set_postfix(failed=failed, refresh=False)
+            finally:
+                bar.close()
+                results.close()
+    rows = [done[r.id] for r in campaign.runs if r.id in done]
+    missing = len(campaign.runs) - len(rows)
+    summary = write_summary(campaign, rows, out) if summarize and not missing else None
+    return {"rows": rows, "ran": ran, "failed": failed, "missing": missing, "summary": summary}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# command line
+
+
+def _cmd_campaign(a):
+    campaign = load_campaign(a.file)
+    out = Path(a.out or Path("out") / "campaign" / Path(a.file).stem)
+    print(f"{campaign.name}: {len(campaign)} runs ({campaign.engine} engine), "
+          + (f"on the Dask cluster at {a.scheduler}" if a.scheduler else f"on {a.workers or os.cpu_count()} "
+             "local processes") + f"; rows stream to {out / ROWS}")
+    try:
+        res = run_campaign(campaign, out, workers=a.workers, scheduler=a.scheduler, resume=a.resume,
+                           limit=a.limit)
+    except KeyboardInterrupt:
+        rows, _ = read_rows(out / ROWS)
+        print(f"\ninterrupted: {len(rows)} rows kept in {out / ROWS}; finish with --resume", file=sys.stderr)
+        return 130
+    print(f"{res['ran']} runs done now ({res['failed']} failed), {len(res['rows'])} of {len(campaign)} in total")
+    if res["missing"]:
+        print(f"{res['missing']} runs still missing; finish with --resume")
+        return 0
+    print(f"summary written to {out}/ (summary.json, summary.md, plots)")
+    return 0
+
+
+def register(subparsers):
+    """Add ``fdi campaign FILE [--out DIR] [--workers N] [--scheduler ADDRESS] [--resume]``."""
+    def positive_int(s):
+        try:
+            v = int(s)
+        except ValueError:
+            v = 0
+        if v < 1:
+            import argparse
+            raise argparse.ArgumentTypeError(f"expected a positive integer; got {s!r}")
+        return v
+    p = subparsers.add_parser("campaign", help="run many scenarios and their detection statistics",
+                              description="Run the campaign described by FILE (TOML, see docs/campaigns.md), "
+                              "streaming one row per run to OUT/rows.jsonl, then write OUT/summary.json, "
+                              "summary.md and plots.")
+    p.add_argument("file", help="campaign file (TOML)")
+    p.add_argument("--out", help="output folder (default: out/campaign/<file name>)")
+    p.add_argument("--workers", type=positive_int, help="local processes (default: every core)")
+    p.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--resume", action="store_true", help="run only the runs missing from OUT/rows.jsonl")
+    p.add_argument("--limit", type=positive_int, help="run at most this many of the missing runs")
+    p.set_defaults(func=_cmd_campaign)

@@ -1,0 +1,443 @@
+"""Detection statistics of a campaign's rows: rates, delays, false alarms, the threshold trade-off, plots.
+
+Definitions (every rate is over the runs that finished without an error):
+
+* Outcome of a run with faults, one of four: ``false_alarm`` (a flag latched
+  before the fault), ``missed`` (no flag latched after it), ``isolated`` (every
+  faulty flag latched after the fault and no healthy flag within
+  ``wrong_flag_horizon`` seconds of it) and ``wrong`` (detected, but not
+  isolated so).  The isolation rate is ``isolated / runs``.
+* Delays: detection delay (first flag after the fault) over detected runs,
+  isolation delay (until every faulty flag latched) over isolated runs; median,
+  95th percentile (linear interpolation between order statistics) and max.
+* False-alarm rate per hour of fault-free operation: ``k / T`` with ``k`` the
+  runs with a false alarm and ``T`` the fault-free time at risk, summed over
+  every run (fault-free runs and the part of faulty runs before the fault), each
+  run contributing up to its first false alarm (flags latch, so a run shows at
+  most one).  Confidence bounds are the exact Poisson (Garwood) ones:
+  ``[chi2(a/2; 2k) / 2T, chi2(1 - a/2; 2k + 2) / 2T]`` two-sided at 95 %, and
+  the one-sided 95 % upper bound ``chi2(0.95; 2k + 2) / 2T`` (``3.0 / T`` for
+  ``k = 0``).
+* Threshold trade-off: the kernel records, per generator, the first sample at
+  which ``||rbar_i||`` exceeded each threshold of a grid, so latches, false
+  alarms and delays follow for every threshold from one set of runs.  That is
+  exact for runs that were not stopped (``stop = false``, or no flag): their
+  trajectory does not depend on the threshold.  A stopped run's trajectory is
+  the one of its own threshold; for another threshold it is exact when that
+  threshold's first crossing is the same sample as the run's first latch (same
+  stop), and an approximation otherwise.  Every trade-off point reports the
+  fraction of runs it is exact for; run trade-off campaigns with
+  ``stop = false``.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .evaluation import fault_step
+
+__all__ = ["poisson_rate", "distribution", "summarize_rows", "tradeoff", "write_summary", "fault_set_label",
+           "DIAGNOSER_SETTINGS"]
+
+#: Settings that make a diagnoser configuration; statistics are grouped by those that vary.
+DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay")
+#: Settings the isolation-rate map may run over, in order of preference.
+MAP_CANDIDATES = ("severity", "fault_time", "phi", "vx", "vy", "noise_variance", "plant_scale")
+NEVER = np.iinfo(np.int64).max
+
+
+def poisson_rate(events, hours, confidence=0.95):
+    """Rate of a Poisson process from ``events`` in ``hours``, with exact (Garwood) bounds.
+
+    Returns
+    -------
+    dict
+        ``events``, ``hours``, ``rate_per_hour`` (None if ``hours`` is 0),
+        ``ci`` (two-sided Garwood interval at ``confidence``), ``upper``
+        (one-sided upper bound at ``confidence``) and ``confidence``.
+
+    Examples
+    --------
+    >>> round(poisson_rate(0, 1.0)["upper"], 4)  # the "rule of three": -ln(0.05)
+    2.9957
+    """
+    from scipy.stats import chi2
+    k = int(events)
+    a = 1.0 - confidence
+    out = {"events": k, "hours": float(hours), "confidence": confidence, "method": "exact Poisson (Garwood)"}
+    if hours <= 0:
+        return dict(out, rate_per_hour=None, ci=[None, None], upper=None)
+    lo = 0.0 if k == 0 else chi2.ppf(a / 2, 2 * k) / 2
+    hi = chi2.ppf(1 - a / 2, 2 * k + 2) / 2
+    up = chi2.ppf(confidence, 2 * k + 2) / 2
+    return dict(out, rate_per_hour=k / hours, ci=[lo / hours, hi / hours], upper=up / hours)
+
+
+def distribution(values):
+    """``n``, ``median``, ``p95``, ``max`` and ``mean`` of a list of numbers (None when empty)."""
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return {"n": 0, "median": None, "p95": None, "max": None, "mean": None}
+    return {"n": int(v.size), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+            "max": float(v.max()), "mean": float(v.mean())}
+
+
+def fault_set_label(faulty):
+    """``[]`` -> ``"none"``, ``[1, 3]`` -> ``"1+3"``."""
+    return "+".join(map(str, faulty)) or "none"
+
+
+def _outcome(row, horizon):
+    if row["false_alarms"]:
+        return "false_alarm"
+    if not row["faulty"]:
+        return "ok"
+    if row["detection_delay"] is None:
+        return "missed"
+    t_f = row["fault_time"]
+    wrong = any(t - t_f <= horizon for t in row["wrong_flags"].values())
+    return "isolated" if row["isolated"] and not wrong else "wrong"
+
+
+def _fault_free_exposure(row):
+    """Seconds of fault-free operation at risk in a run, and whether it ended in a false alarm."""
+    end = row["fault_time"] if row["fault_time"] is not None else row["params"]["duration"]
+    fa = [row["latch_times"][str(i)] for i in row["false_alarms"]]
+    return (min(fa), True) if fa else (end, False)
+
+
+def _fault_set_stats(rows, horizon):
+    outcomes = [_outcome(r, horizon) for r in rows]
+    n = len(rows)
+    if not rows[0]["faulty"]:
+        k = sum(o == "false_alarm" for o in outcomes)
+        return {"runs": n, "false_alarm_runs": k, "false_alarm_fraction": k / n}
+    count = {o: sum(x == o for x in outcomes) for o in ("isolated", "missed", "wrong", "false_alarm")}
+    return {"runs": n, "isolated": count["isolated"], "isolation_rate": count["isolated"] / n,
+            "missed_detections": count["missed"], "wrong_isolations": count["wrong"],
+            "false_alarms_before_fault": count["false_alarm"],
+            "detection_delay": distribution(r["detection_delay"] for r, o in zip(rows, outcomes)
+                                            if o in ("isolated", "wrong")),
+            "isolation_delay": distribution(r["isolation_delay"] for r, o in zip(rows, outcomes) if o == "isolated")}
+
+
+def tradeoff(rows, thresholds, horizon=1.0):
+    """False-alarm rate, delays and isolation rate for every threshold of the grid, from recorded crossings.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows without error, each with ``cross`` (3 x G first crossings, -1 never).
+    thresholds : sequence of float
+        The grid (G values) the crossings were recorded for.
+    horizon : float
+        Wrong-flag horizon [s].
+
+    Returns
+    -------
+    list of dict, one per threshold
+        ``threshold``, ``false_alarm`` (:func:`poisson_rate`), ``false_alarm_runs``,
+        ``detection_delay`` and ``isolation_delay`` (:func:`distribution`),
+        ``isolation_rate`` and ``missed_rate`` over the runs with faults (None
+        without any) and ``exact_fraction`` (see the module docstring).
+    """
+    if not rows:
+        return []
+    G = len(thresholds)
+    cross = np.array([r["cross"] for r in rows], dtype=np.int64).reshape(len(rows), 3, G)
+    C = np.where(cross < 0, NEVER, cross)
+    h = np.array([r["params"]["h"] for r in rows])
+    N = np.array([int(round(r["params"]["duration"] / r["params"]["h"])) for r in rows])
+    kf = np.array([N[j] if r["fault_time"] is None else fault_step(r["fault_time"], h[j])
+                   for j, r in enumerate(rows)])[:, None]
+    faulty = np.array([[i + 1 in r["faulty"] for i in range(3)] for r in rows])
+    stopped = np.array([r["stop_time"] is not None for r in rows])
+    first_latch = np.array([min((round(t / r["params"]["h"]) for t in r["latch_times"].values() if t is not None),
+                                default=NEVER) for r in rows])
+    first = C.min(axis=1)                                   # (R, G) first crossing of any generator
+    fa = first < kf
+    hours = (np.minimum(first, kf) * h[:, None]).sum(axis=0) / 3600.0
+    has_fault = faulty.any(axis=1)[:, None]
+    detected = has_fault & ~fa & (first < NEVER)
+    Cf = np.where(faulty[:, :, None], C, -1).max(axis=1)    # last faulty crossing (NEVER if one never crossed)
+    all_faulty = has_fault & ~fa & (Cf < NEVER)
+    healthy = np.where(faulty[:, :, None], NEVER, C)
+    wrong = ((healthy >= kf[:, :, None]) & (healthy < NEVER)
+             & ((healthy - kf[:, :, None]) * h[:, None, None] <= horizon + 1e-12)).any(axis=1)
+    isolated = all_faulty & ~wrong
+    exact = (~stopped[:, None]) | (first == first_latch[:, None])
+    nf = int(has_fault.sum())
+    out = []
+    for g, thr in enumerate(thresholds):
+        d = detected[:, g]
+        iso = isolated[:, g]
+        out.append({
+            "threshold": float(thr),
+            "false_alarm": poisson_rate(int(fa[:, g].sum()), float(hours[g])),
+            "false_alarm_runs": int(fa[:, g].sum()),
+            "detection_delay": distribution(((first[d, g] - kf[d, 0]) * h[d]).tolist()),
+            "isolation_delay": distribution(((Cf[iso, g] - kf[iso, 0]) * h[iso]).tolist()),
+            "isolation_rate": iso.sum() / nf if nf else None,
+            "missed_rate": (has_fault[:, 0] & ~fa[:, g] & ~d).sum() / nf if nf else None,
+            "exact_fraction": float(exact[:, g].mean()),
+        })
+    return out
+
+
+def _label(settings, varying):
+    parts = [f"{k}={settings[k]}" for k in DIAGNOSER_SETTINGS if k in varying]
+    return ", ".join(parts) or "all runs"
+
+
+def _map_axes(campaign, rows):
+    if campaign.map_axes:
+        return list(campaign.map_axes)
+    faulty = [r for r in rows if r["faulty"]]
+    return [k for k in MAP_CANDIDATES if len({json.dumps(r["params"][k]) for r in faulty}) > 1][:2]
+
+
+def _isolation_map(rows, axes, horizon):
+    faulty = [r for r in rows if r["faulty"]]
+    if not axes or not faulty:
+        return None
+    key = lambda r, a: json.dumps(r["params"][a], sort_keys=True)  # noqa: E731
+    values = [sorted({key(r, a) for r in faulty}, key=lambda s: (len(s), s) if not s[0].isdigit() and s[0] != "-"
+                     else (0, float(s))) for a in axes]
+    shape = [len(v) for v in values]
+    runs = np.zeros(shape, dtype=int)
+    iso = np.zeros(shape, dtype=int)
+    for r in faulty:
+        idx = tuple(v.index(key(r, a)) for v, a in zip(values, axes))
+        runs[idx] += 1
+        iso[idx] += _outcome(r, horizon) == "isolated"
+    rate = np.where(runs > 0, iso / np.maximum(runs, 1), np.nan)
+    return {"axes": axes, "values": [[json.loads(s) for s in v] for v in values], "runs": runs.tolist(),
+            "isolated": iso.tolist(), "rate": [[None if math.isnan(x) else float(x) for x in row]
+                                               for row in np.atleast_2d(rate)]}
+
+
+def summarize_rows(campaign, rows):
+    """The campaign summary (a JSON-ready dict) from its rows; see the module docstring for the definitions."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    errors = [r for r in rows if r["status"] != "ok"]
+    groups = {}
+    for r in ok:
+        s = {k: r["params"][k] for k in DIAGNOSER_SETTINGS}
+        groups.setdefault(json.dumps(s, sort_keys=True), (s, []))[1].append(r)
+    out_groups = []
+    for s, grows in groups.values():
+        sets = {}
+        for r in grows:
+            sets.setdefault(fault_set_label(r["faulty"]), []).append(r)
+        order = sorted(sets, key=lambda k: (k != "none", len(k), k))
+        exposure = [_fault_free_exposure(r) for r in grows]
+        axes = _map_axes(campaign, grows)
+        out_groups.append({
+            "label": _label(s, campaign.varying), "settings": s, "runs": len(grows),
+            "fault_sets": {k: _fault_set_stats(sets[k], campaign.wrong_flag_horizon) for k in order},
+            "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
+            "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
+            "isolation_map": _isolation_map(grows, axes, campaign.wrong_flag_horizon),
+        })
+    return {"name": campaign.name, "engine": campaign.engine, "runs": len(rows), "ok": len(ok),
+            "errors": len(errors), "error_examples": [{"id": r["id"], "index": r["index"], "error": r["error"]}
+                                                      for r in errors[:10]],
+            "varying": campaign.varying, "wrong_flag_horizon": campaign.wrong_flag_horizon,
+            "thresholds": campaign.thresholds, "groups": out_groups,
+            "definitions": __doc__.split("Definitions", 1)[1].strip()}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# plots and the markdown report
+
+
+def _ms(v):
+    return "-" if v is None else f"{1e3 * v:.1f}"
+
+
+def _rate(v):
+    return "-" if v is None else f"{v:.3g}"
+
+
+def _save(plt, fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_delays(delays, label, path):
+    """Histogram of the isolation delays of each fault set (``delays``: fault set -> list of seconds)."""
+    from .plotting import _plt
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for name, d in delays.items():
+        ms = [1e3 * x for x in d]
+        ax.hist(ms, bins=min(40, max(5, len(ms) // 3)), histtype="step", lw=1.2, label=f"fault {name}")
+    ax.set_xlabel("isolation delay [ms]")
+    ax.set_ylabel("runs")
+    ax.set_title(f"isolation delay ({label})", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(plt, fig, path)
+
+
+def plot_tradeoff(group, path):
+    """False-alarm rate and delays against the threshold, and the rate-against-delay curve."""
+    from .plotting import _plt
+    plt = _plt()
+    t = group["tradeoff"]
+    thr = np.array([p["threshold"] for p in t])
+    rate = np.array([p["false_alarm"]["rate_per_hour"] or 0.0 for p in t])
+    hi = np.array([p["false_alarm"]["ci"][1] or np.nan for p in t])
+    lo = np.array([p["false_alarm"]["ci"][0] or 0.0 for p in t])
+    med = np.array([np.nan if p["detection_delay"]["median"] is None else 1e3 * p["detection_delay"]["median"]
+                    for p in t])
+    p95 = np.array([np.nan if p["detection_delay"]["p95"] is None else 1e3 * p["detection_delay"]["p95"] for p in t])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    ax = axes[0]
+    pos = rate > 0
+    ax.fill_between(thr, np.maximum(lo, 1e-3), hi, color="C0", alpha=0.2, label="95 % Garwood interval")
+    ax.plot(thr[pos], rate[pos], "o-", ms=3, color="C0", label="false alarms / h")
+    ax.plot(thr[~pos], hi[~pos], "v", ms=4, color="C0", label="upper bound (no alarm)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("threshold")
+    ax.set_ylabel("false alarms per hour")
+    ax = axes[1]
+    ax.plot(thr, med, "o-", ms=3, label="median")
+    ax.plot(thr, p95, "s--", ms=3, label="95th percentile")
+    ax.set_xscale("log")
+    ax.set_xlabel("threshold")
+    ax.set_ylabel("detection delay [ms]")
+    ax2 = ax.twinx()
+    iso = [np.nan if p["isolation_rate"] is None else p["isolation_rate"] for p in t]
+    ax2.plot(thr, iso, color="C3", lw=1, label="isolation rate")
+    ax2.set_ylim(0, 1.05)
+    ax2.set_ylabel("isolation rate", color="C3")
+    ax = axes[2]
+    upper = np.array([p["false_alarm"]["upper"] or np.nan for p in t])
+    ax.plot(med, upper, "o-", ms=3, label="95 % upper bound")
+    ax.plot(med[pos], rate[pos], "x", color="C1", label="estimate")
+    ax.set_yscale("log")
+    ax.set_xlabel("median detection delay [ms]")
+    ax.set_ylabel("false alarms per hour")
+    for a in axes[:2]:
+        a.axvline(group["settings"]["threshold"], color="0.5", ls=":", lw=1)
+    for a in axes:
+        a.grid(alpha=0.3, which="both")
+        a.legend(fontsize=7, loc="best")
+    fig.suptitle(f"threshold trade-off ({group['label']})", fontsize=10)
+    _save(plt, fig, path)
+
+
+def plot_isolation_map(group, path):
+    """Isolation rate over one or two settings (e.g. severity x fault time)."""
+    from .plotting import _plt
+    plt = _plt()
+    m = group["isolation_map"]
+    rate = np.array([[np.nan if x is None else x for x in row] for row in m["rate"]], dtype=float)
+    labels = [[json.dumps(v) if isinstance(v, (dict, list)) else f"{v:g}" if isinstance(v, float) else str(v)
+               for v in vals] for vals in m["values"]]
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    if len(m["axes"]) == 1:
+        ax.plot(range(len(labels[0])), rate[0] if rate.shape[0] == 1 else rate[:, 0], "o-")
+        ax.set_xticks(range(len(labels[0])), labels[0], rotation=30, fontsize=8)
+        ax.set_xlabel(m["axes"][0])
+        ax.set_ylabel("isolation rate")
+        ax.set_ylim(0, 1.05)
+        ax.grid(alpha=0.3)
+    else:
+        im = ax.imshow(rate.T, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="viridis")
+        ax.set_xticks(range(len(labels[0])), labels[0], rotation=30, fontsize=8)
+        ax.set_yticks(range(len(labels[1])), labels[1], fontsize=8)
+        ax.set_xlabel(m["axes"][0])
+        ax.set_ylabel(m["axes"][1])
+        for i in range(rate.shape[0]):
+            for j in range(rate.shape[1]):
+                if not np.isnan(rate[i, j]):
+                    ax.text(i, j, f"{rate[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                            color="w" if rate[i, j] < 0.6 else "k")
+        fig.colorbar(im, ax=ax, label="isolation rate")
+    ax.set_title(f"isolation rate over the faulty runs ({group['label']})", fontsize=10)
+    _save(plt, fig, path)
+
+
+def _markdown(summary, plots):
+    s = summary
+    lines = [f"# Campaign `{s['name']}`", "",
+             f"{s['runs']} runs ({s['engine']} engine): {s['ok']} finished, {s['errors']} failed. "
+             f"Varying: {', '.join(s['varying']) or 'nothing'}.", ""]
+    if s["errors"]:
+        lines += ["Failed runs (first ones):", ""] + [f"- run {e['index']} (`{e['id']}`): {e['error']}"
+                                                     for e in s["error_examples"]] + [""]
+    for g, files in zip(s["groups"], plots):
+        lines += [f"## {g['label']} ({g['runs']} runs)", "",
+                  "| fault set | runs | isolated | isolation rate | missed | wrong isolation | false alarm before "
+                  "fault | detection delay median / p95 / max (ms) | isolation delay median / p95 / max (ms) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for name, st in g["fault_sets"].items():
+            if name == "none":
+                lines.append(f"| none | {st['runs']} | - | - | - | - | {st['false_alarm_runs']} runs "
+                             f"({100 * st['false_alarm_fraction']:.1f} %) | - | - |")
+                continue
+            dd, idl = st["detection_delay"], st["isolation_delay"]
+            lines.append(f"| {name} | {st['runs']} | {st['isolated']} | {100 * st['isolation_rate']:.1f} % | "
+                         f"{st['missed_detections']} | {st['wrong_isolations']} | {st['false_alarms_before_fault']} | "
+                         f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
+                         f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
+        fa = g["false_alarm"]
+        lines += ["", f"False alarms: {fa['events']} in {fa['hours']:.3g} h of fault-free operation: "
+                  f"{_rate(fa['rate_per_hour'])} per hour, 95 % interval [{_rate(fa['ci'][0])}, {_rate(fa['ci'][1])}], "
+                  f"one-sided 95 % upper bound {_rate(fa['upper'])} per hour ({fa['method']}).", ""]
+        t = g["tradeoff"]
+        if t:
+            step = max(1, len(t) // 12)
+            lines += ["Threshold trade-off (from the recorded crossings; `exact` is the fraction of runs the "
+                      "point is exact for):", "",
+                      "| threshold | false alarms / h | 95 % upper | detection delay median / p95 (ms) | "
+                      "isolation rate | missed | exact |", "|---|---|---|---|---|---|---|"]
+            for p in t[::step]:
+                dd = p["detection_delay"]
+                iso = "-" if p["isolation_rate"] is None else f"{100 * p['isolation_rate']:.1f} %"
+                mis = "-" if p["missed_rate"] is None else f"{100 * p['missed_rate']:.1f} %"
+                lines.append(f"| {p['threshold']:.3g} | {_rate(p['false_alarm']['rate_per_hour'])} | "
+                             f"{_rate(p['false_alarm']['upper'])} | {_ms(dd['median'])} / {_ms(dd['p95'])} | {iso} | "
+                             f"{mis} | {p['exact_fraction']:.2f} |")
+            lines.append("")
+        lines += [f"![{k}]({v})" for k, v in files.items()] + [""]
+    lines += ["## Definitions", "", s["definitions"], ""]
+    return "\n".join(lines)
+
+
+def write_summary(campaign, rows, out):
+    """Write ``summary.json``, ``summary.md`` and the plots of a campaign into ``out``; returns the summary."""
+    from .report import write_json
+    out = Path(out)
+    summary = summarize_rows(campaign, rows)
+    ok = [r for r in rows if r["status"] == "ok"]
+    plots = []
+    for n, g in enumerate(summary["groups"]):
+        sfx = "" if len(summary["groups"]) == 1 else f"_{n + 1}"
+        files = {}
+        grows = [r for r in ok if all(r["params"][k] == g["settings"][k] for k in DIAGNOSER_SETTINGS)]
+        delays = {}
+        for r in grows:
+            if _outcome(r, campaign.wrong_flag_horizon) == "isolated":
+                delays.setdefault(fault_set_label(r["faulty"]), []).append(r["isolation_delay"])
+        if delays:
+            files["isolation delays"] = f"delay_histogram{sfx}.png"
+            plot_delays(dict(sorted(delays.items(), key=lambda kv: (len(kv[0]), kv[0]))), g["label"],
+                        out / files["isolation delays"])
+        if g["tradeoff"]:
+            files["threshold trade-off"] = f"tradeoff{sfx}.png"
+            plot_tradeoff(g, out / files["threshold trade-off"])
+        if g["isolation_map"]:
+            files["isolation-rate map"] = f"isolation_map{sfx}.png"
+            plot_isolation_map(g, out / files["isolation-rate map"])
+        plots.append(files)
+        g["plots"] = files
+    write_json(out / "summary.json", summary)
+    (out / "summary.md").write_text(_markdown(summary, plots))
+    return summary

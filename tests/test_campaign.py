@@ -1,0 +1,324 @@
+"""Campaigns: rows equal single runs, resume, Dask = local = 1 worker = 2 workers, statistics, errors."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import poisson
+
+from fdi.campaign import (CampaignError, first_crossings, load_campaign, parse_campaign, read_rows,
+                          run_campaign)
+from fdi.campaign_stats import poisson_rate
+from fdi.cli import main
+from fdi.simulation import Scenario, run_kernel, simulate
+
+REPO = Path(__file__).resolve().parents[1]
+
+SMALL = """
+name = "small"
+seeds = [3, 7]
+
+[base]
+duration = 4.0
+fault_time = 2.5
+
+[grid]
+faults = ["none", "1", "2,3"]
+severity = [0.6, 1.0]
+
+[tradeoff]
+thresholds = [2e-4, 5e-4, 8e-4, 1.6e-3, 5e-3]
+"""
+
+
+def _strip(rows):
+    """Rows without the wall-clock field, in run order."""
+    return sorted(({k: v for k, v in r.items() if k != "elapsed"} for r in rows), key=lambda r: r["index"])
+
+
+def _write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def small_one_worker(tmp_path_factory):
+    out = tmp_path_factory.mktemp("one")
+    res = run_campaign(parse_campaign(SMALL), out, workers=1, progress=False)
+    return out, res
+
+
+def test_rows_equal_single_runs(small_one_worker, tmp_path):
+    out, res = small_one_worker
+    rows = res["rows"]
+    # fault-free runs do not depend on the severity: one per seed
+    assert len(rows) == 2 * (1 + 2 * 2) and all(r["status"] == "ok" for r in rows)
+    keys = ("faulty", "fault_time", "latch_times", "detection_delay", "isolation_delay", "isolated", "missed",
+            "false_alarms", "wrong_flags", "stopped", "stop_time", "peak_pre_fault", "peak_post_fault")
+    for row in rows:
+        p = row["params"]
+        faults = ",".join(map(str, p["faults"])) or "none"
+        sc = Scenario.from_options(faults=faults, fault_time=2.5, severity=p["severity"], duration=4.0,
+                                   seed=p["seed"])
+        s = simulate(sc).summary
+        assert {k: row[k] for k in keys} == {k: s[k] for k in keys}
+        # the crossing of the grid point equal to the run's threshold is its latch
+        for i in range(3):
+            lt = row["latch_times"][str(i + 1)]
+            assert row["cross"][i][2] == (-1 if lt is None else round(lt / 1e-3))
+    # and one through the command line, `fdi simulate`, as a user would
+    row = next(r for r in rows if r["params"]["faults"] == [2, 3] and r["params"]["severity"] == 0.6)
+    sim_out = tmp_path / "sim"
+    assert main(["simulate", "--faults", "2,3", "--fault-time", "2.5", "--severity", "0.6", "--duration", "4",
+                 "--seed", str(row["params"]["seed"]), "--out", str(sim_out)]) == 0
+    s = json.loads((sim_out / "summary.json").read_text())
+    assert {k: row[k] for k in keys} == {k: s[k] for k in keys}
+
+
+def test_kernel_crossings_match_trace():
+    grid = np.geomspace(1e-4, 2e-3, 15)
+    sc = Scenario.from_options(faults="1", fault_time=1.5, duration=2.5, seed=4, stop=False)
+    out = run_kernel(sc, record=True, grid=grid)
+    assert np.array_equal(out["cross"], first_crossings(out["rnorm"], grid))
+
+
+def test_summary_files_and_stats(small_one_worker):
+    out, res = small_one_worker
+    for f in ("rows.jsonl", "campaign.toml", "summary.json", "summary.md", "tradeoff.png", "delay_histogram.png",
+              "isolation_map.png"):
+        assert (out / f).is_file(), f
+    s = json.loads((out / "summary.json").read_text())
+    assert s["runs"] == 10 and s["errors"] == 0
+    (g,) = s["groups"]
+    assert list(g["fault_sets"]) == ["none", "1", "2+3"]
+    for name in ("1", "2+3"):
+        st = g["fault_sets"][name]
+        assert st["runs"] == 4
+        assert st["isolated"] + st["missed_detections"] + st["wrong_isolations"] + st["false_alarms_before_fault"] == 4
+        rows = [r for r in res["rows"] if "+".join(map(str, r["faulty"])) == name and r["isolated"]]
+        d = [r["isolation_delay"] for r in rows if not r["false_alarms"]]
+        if st["isolated"] == len(d):
+            assert st["isolation_delay"]["max"] == pytest.approx(max(d))
+            assert st["isolation_delay"]["median"] == pytest.approx(float(np.median(d)))
+    # isolation-rate map over the one setting that varies among faulty runs
+    assert g["isolation_map"]["axes"] == ["severity"]
+    # fault-free exposure: 4 s per fault-free run and 2.5 s before each fault, when no false alarm
+    fa = g["false_alarm"]
+    if fa["events"] == 0:
+        assert fa["hours"] == pytest.approx((2 * 4.0 + 8 * 2.5) / 3600)
+    # the trade-off at the run's own threshold (8e-4, stop=true) agrees with the rows and is exact
+    t = g["tradeoff"][2]
+    assert t["threshold"] == 8e-4 and t["exact_fraction"] == 1.0
+    assert t["false_alarm_runs"] == sum(bool(r["false_alarms"]) for r in res["rows"])
+
+
+def test_resume_after_partial_run(small_one_worker, tmp_path):
+    _, full = small_one_worker
+    c = parse_campaign(SMALL)
+    part = run_campaign(c, tmp_path, workers=1, progress=False, limit=5)
+    assert part["ran"] == 5 and part["missing"] == 5 and part["summary"] is None
+    with open(tmp_path / "rows.jsonl", "a") as fh:  # a line torn by the interruption
+        fh.write('{"id": "abc", "ind')
+    with pytest.raises(CampaignError, match="--resume"):
+        run_campaign(c, tmp_path, workers=1, progress=False)
+    res = run_campaign(c, tmp_path, workers=2, progress=False, resume=True)
+    assert res["ran"] == 5 and res["missing"] == 0
+    lines = (tmp_path / "rows.jsonl").read_text().splitlines()
+    ids = [json.loads(x)["id"] for x in lines]
+    assert len(ids) == len(set(ids)) == 10
+    assert _strip(res["rows"]) == _strip(full["rows"])
+    again = run_campaign(c, tmp_path, workers=1, progress=False, resume=True)
+    assert again["ran"] == 0 and len((tmp_path / "rows.jsonl").read_text().splitlines()) == 10
+
+
+def test_resume_after_kill(tmp_path):
+    """Kill a running `fdi campaign` process group, then resume: every run exactly once."""
+    text = "name = 'killed'\nseeds = 240\n[base]\nduration = 8.0\nfault_time = 5.0\n[grid]\nfaults = ['none', '1']\n"
+    f = _write(tmp_path, text)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "fdi", "campaign", str(f), "--out", str(out), "--workers", "1"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    rows_file = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows_file.exists() and rows_file.stat().st_size > 0:
+            break
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    kept, _ = read_rows(rows_file)
+    assert 0 < len(kept) < 480, "the kill should land while the campaign runs"
+    res = run_campaign(load_campaign(f), out, workers=2, progress=False, resume=True)
+    assert res["missing"] == 0 and res["ran"] == 480 - len(kept)
+    ids = [json.loads(x)["id"] for x in rows_file.read_text().splitlines()]
+    assert len(ids) == len(set(ids)) == 480
+    assert all(r["status"] == "ok" for r in res["rows"])
+
+
+def test_two_workers_equal_one(small_one_worker, tmp_path):
+    _, one = small_one_worker
+    two = run_campaign(parse_campaign(SMALL), tmp_path, workers=2, progress=False)
+    assert _strip(two["rows"]) == _strip(one["rows"])
+    s1 = json.loads((small_one_worker[0] / "summary.json").read_text())
+    s2 = json.loads((tmp_path / "summary.json").read_text())
+    assert s1 == s2
+
+
+def test_dask_local_cluster_equals_local(small_one_worker, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    _, one = small_one_worker
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        res = run_campaign(parse_campaign(SMALL), tmp_path, scheduler=cl.scheduler_address, progress=False)
+        assert _strip(res["rows"]) == _strip(one["rows"])
+        # and through the command line
+        f = _write(tmp_path, SMALL)
+        assert main(["campaign", str(f), "--out", str(tmp_path / "cli"), "--scheduler", cl.scheduler_address]) == 0
+    rows, _ = read_rows(tmp_path / "cli" / "rows.jsonl")
+    assert _strip(rows.values()) == _strip(one["rows"])
+
+
+def test_false_alarm_statistics_known_cases(tmp_path):
+    text = """
+name = "fa"
+seeds = 6
+[base]
+duration = 3.0
+stop = false
+[grid]
+threshold = [1e-7, 10.0]
+[tradeoff]
+thresholds = [1e-7, 1e-3, 10.0]
+"""
+    res = run_campaign(parse_campaign(text), tmp_path, workers=1, progress=False)
+    groups = {g["settings"]["threshold"]: g for g in res["summary"]["groups"]}
+    low, high = groups[1e-7], groups[10.0]
+    # every fault-free run alarms at once with a threshold far below the noise
+    assert low["fault_sets"]["none"] == {"runs": 6, "false_alarm_runs": 6, "false_alarm_fraction": 1.0}
+    assert low["false_alarm"]["events"] == 6
+    first = [min(t for t in r["latch_times"].values() if t is not None) for r in res["rows"]
+             if r["params"]["threshold"] == 1e-7]
+    assert low["false_alarm"]["hours"] == pytest.approx(sum(first) / 3600)
+    # none does with a threshold far above it: rate 0, the bound from 18 s of exposure
+    T = 6 * 3.0 / 3600
+    assert high["fault_sets"]["none"]["false_alarm_runs"] == 0
+    fa = high["false_alarm"]
+    assert fa["events"] == 0 and fa["rate_per_hour"] == 0 and fa["hours"] == pytest.approx(T)
+    assert fa["upper"] == pytest.approx(-math.log(0.05) / T)
+    assert fa["ci"] == pytest.approx([0.0, -math.log(0.025) / T])
+    # the trade-off from the crossings says the same, whatever threshold the runs had
+    for g in (low, high):
+        assert g["tradeoff"][0]["false_alarm_runs"] == 6 and g["tradeoff"][-1]["false_alarm_runs"] == 0
+        assert g["tradeoff"][-1]["false_alarm"]["hours"] == pytest.approx(T)
+
+
+@pytest.mark.parametrize("k", [0, 1, 4, 30])
+def test_garwood_bounds_are_exact(k):
+    """The Garwood bounds are the rates at which observing k (or fewer / more) events has probability a/2."""
+    T = 2.5
+    r = poisson_rate(k, T)
+    lo, hi = r["ci"]
+    assert poisson.cdf(k, hi * T) == pytest.approx(0.025, rel=1e-9)
+    assert poisson.cdf(k, r["upper"] * T) == pytest.approx(0.05, rel=1e-9)
+    if k:
+        assert poisson.sf(k - 1, lo * T) == pytest.approx(0.025, rel=1e-9)
+    else:
+        assert lo == 0.0
+    assert r["rate_per_hour"] == k / T
+
+
+def test_failing_run_is_recorded(tmp_path):
+    text = """
+name = "fails"
+seeds = 2
+[base]
+duration = 2.0
+fault_time = 1.0
+faults = "1"
+[grid]
+poles = ["default", [-100.0, -120.0, -130.0]]
+"""
+    res = run_campaign(parse_campaign(text), tmp_path, workers=2, progress=False)
+    bad = [r for r in res["rows"] if r["status"] == "error"]
+    good = [r for r in res["rows"] if r["status"] == "ok"]
+    assert len(bad) == 2 and len(good) == 2 and res["failed"] == 2
+    assert all(r["params"]["poles"] == [-100.0, -120.0, -130.0] for r in bad)
+    assert all(r["error"].startswith("DesignError") and "3 poles given, expected 4" in r["error"] for r in bad)
+    s = res["summary"]
+    assert s["errors"] == 2 and s["ok"] == 2 and len(s["error_examples"]) == 2
+    assert s["groups"][0]["fault_sets"]["1"]["runs"] == 2
+    assert "3 poles given" in (tmp_path / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("text, match", [
+    ("sedes = 3", r"unknown key 'sedes'"),
+    ("duration = 3.0", r"unknown key 'duration'.*\[base\]"),
+    ("engine = 'gpu'", r"engine = 'gpu': expected one of 'fast', 'cosim'"),
+    ("seeds = 0", r"seeds = 0: expected a positive count"),
+    ("seeds = [1, 1]", r"seeds = \[1, 1\]: a seed is listed twice"),
+    ("[grid]\nseverity = [0.5, 1.5]", r"grid.severity\[1\] = 1.5: expected a number <= 1.0"),
+    ("[grid]\nseverity = 0.5", r"grid.severity = 0.5: expected a non-empty list"),
+    ("[grid]\nfaults = ['1', '4']", r"grid.faults\[1\] = '4': expected distinct actuator numbers"),
+    ("[base]\nwindow = -0.1", r"base.window = -0.1: expected a number > 0.0"),
+    ("[base]\nthreshhold = 1e-3", r"base: unknown setting 'threshhold'"),
+    ("[base]\nplant_scale = {mass = 1.1}", r"base.plant_scale.mass: unknown robot parameter"),
+    ("[base]\nstop = 'yes'", r"base.stop = 'yes': expected true or false"),
+    ("[random]\nsamples = 3\nseverity = {uniform = [0.0, 1.0]}", r"random.severity.uniform\[0\] = 0.0"),
+    ("[random]\nsamples = 3\nphi = {gauss = [0, 1]}", r"random.phi = \{'gauss': \[0, 1\]\}: expected one of"),
+    ("[grid]\nphi = [0.0]\n[random]\nsamples = 2\nphi = {uniform = [0, 1]}", r"random.phi: 'phi' is also in \[grid\]"),
+    ("[tradeoff]\nthresholds = [1e-3, 1e-4]", r"tradeoff.thresholds = .*: expected strictly increasing"),
+    ("[map]\naxes = ['colour']", r"map.axes = \['colour'\]"),
+    ("[grid]\nseverity = [1.0, 1.0]", r"grid.severity = \[1.0, 1.0\]: a value is listed twice"),
+    ("seeds = ", r"not valid TOML"),
+    ("[random]\nphi = {uniform = [0, 1]}", r"random.samples is missing"),
+])
+def test_bad_campaign_files(text, match, tmp_path, capsys):
+    with pytest.raises(CampaignError, match=match):
+        parse_campaign(text)
+    f = _write(tmp_path, text)
+    assert main(["campaign", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fdi: error: ")
+
+
+def test_cli_refuses_to_overwrite(small_one_worker, capsys):
+    out, _ = small_one_worker
+    f = out / "campaign.toml"
+    assert main(["campaign", str(f), "--out", str(out), "--workers", "1"]) == 2
+    assert "already holds 10 rows; pass --resume" in capsys.readouterr().err
+    assert main(["campaign", str(f), "--out", str(out), "--resume"]) == 0
+
+
+def test_random_sampling_and_mismatch_are_reproducible():
+    text = """
+seeds = 2
+[base]
+duration = 2.0
+[random]
+samples = 4
+seed = 11
+fault_time = {uniform = [0.5, 1.5]}
+faults = {choice = ["1", "3"]}
+plant_scale = {M = {uniform = [0.9, 1.1]}}
+"""
+    a, b = parse_campaign(text), parse_campaign(text)
+    assert [r.id for r in a.runs] == [r.id for r in b.runs] and len(a) == 8
+    assert a.varying == ["faults", "fault_time", "plant_scale", "seed"]
+    for r in a.runs:
+        assert 0.5 <= r.params["fault_time"] < 1.5 and 0.9 <= r.params["plant_scale"]["M"] < 1.1
+        assert r.params["design_scale"] == {}
+    c = parse_campaign(text.replace("seed = 11", "seed = 12"))
+    assert not {r.id for r in a.runs} & {r.id for r in c.runs}
+
+
+def test_example_campaign_loads():
+    c = load_campaign(REPO / "examples" / "campaign.toml")
+    assert len(c) == (1 + 6 * 2 * 2) * 10 and c.engine == "fast"
