@@ -34,8 +34,8 @@ from pathlib import Path
 
 from .exceptions import FDIError
 
-__all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus", "register", "STEP_CONVENTION",
-           "RUNTIME_NEEDS"]
+__all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus", "register", "NATIVE_NAME",
+           "STEP_CONVENTION", "RUNTIME_NEEDS"]
 
 #: The rule pythonfmu's binary uses to find the slave class in the script.
 SLAVE_RE = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.M)
@@ -63,6 +63,10 @@ ERRORS = (
     "return fmi2Discard (pythonfmu 0.7 has no way to return fmi2Error from do_step); the outputs keep their "
     "previous values. Invalid parameters, or a design that is impossible, make fmi2ExitInitializationMode fail "
     "(fmi2Fatal) with the reason in the FMU log.")
+
+
+#: The native (C, no Python) diagnoser FMU that build_fmus also builds (fdi.codegen; not a pythonfmu folder).
+NATIVE_NAME = "DiagnoserNative"
 
 
 class BuildError(FDIError, RuntimeError):
@@ -314,13 +318,15 @@ def build_fmus(out_dir="fmus", names=None, src=None):
         An unknown name, no FMU source, or a failing build (the message names the FMU).
     """
     scripts = discover(src)
+    native = names is None or NATIVE_NAME in names
     if names is not None:
-        names = list(names)
+        names = [n for n in names if n != NATIVE_NAME]
         unknown = [n for n in names if n not in scripts]
         if unknown:
-            raise BuildError(f"no FMU source named {unknown[0]!r}; fmu_src has {', '.join(scripts) or 'none'}")
+            raise BuildError(f"no FMU source named {unknown[0]!r}; fmu_src has {', '.join(scripts) or 'none'} "
+                             f"(and {NATIVE_NAME}, the native diagnoser)")
         scripts = {n: scripts[n] for n in names}
-    if not scripts:
+    if not scripts and not native:
         raise BuildError(f"no FMU sources (fmu_src/<Name>/<Name>.py) in {find_fmu_src(src)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -330,7 +336,25 @@ def build_fmus(out_dir="fmus", names=None, src=None):
         _stage_fdi(stage)
         for name, script in scripts.items():
             built[name] = _build_one(name, script, out_dir, stage)
+    if native:
+        path = _build_native(out_dir, required=names is not None)
+        if path is not None:
+            built[NATIVE_NAME] = path
     return built
+
+
+def _build_native(out_dir, required):
+    """``DiagnoserNative.fmu``: the C diagnoser of :mod:`fdi.codegen` for the default design (the interface
+    table's defaults).  Needs cmake and a C compiler; without them it is skipped with a warning unless
+    ``required``."""
+    from .codegen import build_native_fmu, spec_from_options
+    if not (shutil.which("cmake") and (shutil.which("cc") or shutil.which("gcc"))):
+        if required:
+            raise BuildError(f"{NATIVE_NAME} needs cmake and a C compiler on PATH (FMPy compiles it with CMake)")
+        import warnings
+        warnings.warn(f"{NATIVE_NAME} not built: no cmake or C compiler on PATH", RuntimeWarning, stacklevel=3)
+        return None
+    return build_native_fmu(spec_from_options(), out_dir)
 
 
 def ensure_fmus(out_dir="fmus", names=None, src=None):
@@ -347,10 +371,15 @@ def ensure_fmus(out_dir="fmus", names=None, src=None):
     newest_fdi = _newest_mtime([_fdi_package()])
     stale = []
     for n in wanted:
-        if n not in scripts:
+        if n == NATIVE_NAME:
+            from .codegen import TEMPLATE_DIR
+            folder = TEMPLATE_DIR
+        elif n not in scripts:
             raise BuildError(f"no FMU source named {n!r}; fmu_src has {', '.join(scripts) or 'none'}")
+        else:
+            folder = scripts[n].parent
         fmu = out_dir / f"{n}.fmu"
-        newest = max(newest_fdi, _newest_mtime([scripts[n].parent]))
+        newest = max(newest_fdi, _newest_mtime([folder]))
         if not fmu.is_file() or fmu.stat().st_mtime < newest:
             stale.append(n)
     if stale:
@@ -371,7 +400,8 @@ def _cmd_build(a):
 def register(subparsers):
     """Add ``fdi build [--out DIR] [--only NAMES] [--src DIR]``."""
     p = subparsers.add_parser("build", help="build the FMUs of fmu_src/ with pythonfmu",
-                              description="Build every FMU of fmu_src/ (one folder per FMU) into DIR/<Name>.fmu.",
+                              description="Build every FMU of fmu_src/ (one folder per FMU) into DIR/<Name>.fmu, "
+                              f"and {NATIVE_NAME}.fmu (the diagnoser as C, for the default design).",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", default="fmus", help="output folder")
     p.add_argument("--only", default=None, help="comma-separated FMU names (default: all)")

@@ -71,10 +71,12 @@ def reference(spec, recorded):
 
 
 @pytest.fixture(scope="session")
-def native_fmu(spec, tmp_path_factory):
-    if GCC is None or shutil.which("cmake") is None:
-        pytest.skip("needs a C compiler and cmake")
-    return build_native_fmu(spec, tmp_path_factory.mktemp("native"))
+def native_fmu(fmu_dir):
+    """DiagnoserNative.fmu as ``fdi build`` makes it (conftest ``fmu_dir``: every FMU built once)."""
+    path = fmu_dir / f"{NATIVE_MODEL_NAME}.fmu"
+    if not path.exists():
+        pytest.skip("DiagnoserNative was not built (needs a C compiler and cmake)")
+    return path
 
 
 def first_true(F):
@@ -212,6 +214,16 @@ def test_native_fmu_matches_online_diagnoser(native_fmu, recorded, reference):
     np.testing.assert_allclose(out["rnorm"], R, rtol=RTOL, atol=ATOL)
     assert first_true(out["flags"]) == first_true(F)
     assert (out["flags"] == F).all() and (out["detected"] == F.any(axis=1)).all()
+
+
+def test_native_and_pythonfmu_diagnosers_agree_side_by_side(native_fmu, fmu_dir, recorded, reference):
+    """Same recorded inputs (faults 1 and 3) into both FMUs: same flags at the same steps, residuals to 1e-12."""
+    native = replay_fmu(native_fmu, recorded.y, recorded.u_cmd, recorded.scenario.h, instance_name="native")
+    python = replay_fmu(fmu_dir / "Diagnoser.fmu", recorded.y, recorded.u_cmd, recorded.scenario.h,
+                        instance_name="python")
+    np.testing.assert_allclose(native["rnorm"], python["rnorm"], rtol=RTOL, atol=ATOL)
+    assert (native["flags"] == python["flags"]).all() and (native["detected"] == python["detected"]).all()
+    assert first_true(native["flags"]) == first_true(reference[1])
 
 
 def test_initial_state_and_tunable_threshold(native_fmu, spec, recorded):

@@ -1,0 +1,99 @@
+"""Benchmark: per-step cost of the native diagnoser against the pythonfmu one.
+
+Measured in one run on the same recorded inputs (a closed-loop scenario with a
+fault, from ``fdi.simulate``):
+
+* the native FMU ``DiagnoserNative`` through FMPy (set 9 inputs, ``doStep``, get
+  3 residuals and 4 flags: :func:`fdi.codegen.replay_fmu`);
+* the pythonfmu ``Diagnoser`` FMU through FMPy, with the very same loop (skipped,
+  with a message, if ``fdi.build`` is not available);
+* the bare generated C step function (``fdi_diag_step``), in a small C timing
+  harness compiled here with ``-O2`` (``benchmarks/bench_step.c``).
+
+The FMUs are stepped alternately, best of ``--repeat`` passes each, so machine
+load hits both alike.  Targets: native FMU at least 5x cheaper per step through
+FMPy than the pythonfmu one; bare step under 1 microsecond.
+
+    python benchmarks/bench_native.py [--duration 5] [--repeat 3]
+"""
+
+import argparse
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from fdi.codegen import build_native_fmu, replay_fmu, spec_from_options, write_library
+from fdi.simulation import Scenario, parse_faults, simulate
+
+HERE = Path(__file__).resolve().parent
+
+
+def pythonfmu_diagnoser(out):
+    """Build the pythonfmu Diagnoser with fdi.build, or None when that module is not there."""
+    try:
+        from fdi.build import build_fmus
+    except ImportError:
+        return None
+    return build_fmus(out, ["Diagnoser"])["Diagnoser"]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=5.0, help="recorded scenario length [s] (5)")
+    ap.add_argument("--repeat", type=int, default=3, help="passes per FMU, best taken (3)")
+    ap.add_argument("--c-repeat", type=int, default=20, help="passes of the bare C loop, best taken (20)")
+    a = ap.parse_args(argv)
+    sc = Scenario(faults=parse_faults("2", a.duration / 2), duration=a.duration)
+    res = simulate(sc)
+    y, u, n = res.y, res.u_cmd, sc.steps
+    spec = spec_from_options(h=sc.h, window=sc.window, threshold=sc.threshold)
+    with tempfile.TemporaryDirectory(prefix="fdi-bench-native-") as tmp:
+        tmp = Path(tmp)
+        fmus = {"native FMU (C)": build_native_fmu(spec, tmp / "native")}
+        py = pythonfmu_diagnoser(tmp / "py")
+        if py is not None:
+            fmus["pythonfmu FMU"] = py
+        best = {k: float("inf") for k in fmus}
+        outs = {}
+        for _ in range(a.repeat):
+            for name, fmu in fmus.items():
+                o = replay_fmu(fmu, y, u, sc.h)
+                best[name] = min(best[name], o["seconds"] / n)
+                outs[name] = o
+        # bare C step function
+        write_library(spec, tmp / "lib")
+        cc = shutil.which("gcc") or shutil.which("cc")
+        exe = tmp / "bench_step"
+        subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", f"-I{tmp / 'lib'}", str(HERE / "bench_step.c"),
+                        str(tmp / "lib" / "fdi_diag.c"), "-o", str(exe), "-lm"], check=True)
+        csv = tmp / "inputs.csv"
+        np.savetxt(csv, np.column_stack([y, u]), delimiter=",", fmt="%.17g")
+        rows, ns, _ = subprocess.run([str(exe), str(csv), str(a.c_repeat)], capture_output=True, text=True,
+                                     check=True).stdout.split()
+        assert int(rows) == n
+    ns = float(ns)
+    print(f"recorded scenario: {sc.duration:g} s at h = {sc.h * 1e3:g} ms = {n} steps, fault 2 at "
+          f"{sc.duration / 2:g} s")
+    for name, t in best.items():
+        print(f"{name:18s}: {t * 1e6:8.2f} us/step through FMPy (set inputs, doStep, get outputs; best of "
+              f"{a.repeat})")
+    print(f"{'bare C step':18s}: {ns / 1e3:8.4f} us/step (fdi_diag_step, gcc -O2, best of {a.c_repeat})")
+    nat = best["native FMU (C)"]
+    if "pythonfmu FMU" in best:
+        ratio = best["pythonfmu FMU"] / nat
+        a_, b_ = outs["native FMU (C)"], outs["pythonfmu FMU"]
+        rel = np.max(np.abs(a_["rnorm"] - b_["rnorm"]) / np.maximum(np.abs(b_["rnorm"]), 1e-300))
+        same = bool((a_["flags"] == b_["flags"]).all())
+        print(f"pythonfmu / native through FMPy: {ratio:.1f}x  (target >= 5x: {'met' if ratio >= 5 else 'NOT met'})")
+        print(f"agreement: residuals max relative difference {rel:.2e}, flags identical at every step: {same}")
+    else:
+        print("pythonfmu Diagnoser not benchmarked: fdi.build (the pythonfmu FMU builder) is not available")
+    print(f"native FMU / bare C step: {nat * 1e9 / ns:.0f}x (what is left is FMPy's call overhead); bare step "
+          f"target < 1 us: {'met' if ns < 1e3 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
