@@ -18,6 +18,8 @@ with the ratio campaign / looped engine and the 2-worker speed-up (target >= 1.7
 """
 
 import argparse
+import os
+import resource
 import sys
 import tempfile
 import time
@@ -38,6 +40,12 @@ def campaign_text(runs):
             f"[grid]\nfaults = {SETS!r}\n")
 
 
+def _cpu():
+    """CPU seconds of this process and its reaped children (the pool's workers, once shut down)."""
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs per campaign (default 1000)")
@@ -55,12 +63,13 @@ def main(argv=None):
     rates, res = {}, {}
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu()
             res[workers] = run_campaign(campaign, d, workers=workers, progress=False, summarize=False)
-            dt = time.perf_counter() - t0
+            dt, cpu = time.perf_counter() - t0, _cpu() - c0
             rates[workers] = n / dt * 60
             print(f"campaign, {workers} worker{'s' if workers > 1 else ' '}: {n} runs in {dt:6.1f} s  "
-                  f"= {rates[workers]:8.0f} runs/min")
+                  f"= {rates[workers]:8.0f} runs/min  (CPU {cpu:5.1f} s: {cpu / dt:.2f} cores busy; "
+                  f"{1e3 * cpu / n:.1f} ms CPU per run)")
             if workers == 2:
                 t0 = time.perf_counter()
                 write_summary(campaign, res[2]["rows"], d)
@@ -73,6 +82,10 @@ def main(argv=None):
     print(f"speed-up 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (target >= 1.7x); "
           f"identical rows: {'yes' if same else 'NO'}")
     print(f"1,000 runs of 35 s on 2 workers would take {1000 / rates[2] * 60:.1f} s (target <= 60 s)")
+    load = os.getloadavg()[0]
+    if load > 2.5:
+        print(f"note: load average {load:.1f} on {os.cpu_count()} cores: other processes shared the CPU, so the "
+              "wall-clock ratios understate the speed-up (see 'cores busy')")
     return 0 if same else 1
 
 

@@ -351,6 +351,8 @@ def parse_campaign(text, base_dir="."):
             dists[(k, None)] = _distribution(f"random.{k}", SETTINGS[k][0], d)
     trade = dict(_table(spec, "tradeoff"))
     thresholds = _thresholds(trade.pop("thresholds", DEFAULT_THRESHOLDS))
+    # the thresholds the runs use are on the grid too: there the trade-off is the runs' own result
+    thresholds = sorted(set(thresholds) | {base["threshold"]} | set(grid.get("threshold", [])))
     horizon = _number("tradeoff.wrong_flag_horizon", trade.pop("wrong_flag_horizon", 1.0), low=0.0, low_open=True)
     if trade:
         raise CampaignError(f"tradeoff.{next(iter(trade))}: unknown key; expected thresholds, wrong_flag_horizon")
@@ -394,7 +396,9 @@ def parse_campaign(text, base_dir="."):
                 if run_id not in ids:
                     ids.add(run_id)
                     runs.append(Run(run_id, len(runs), params))
-    varying = [k for k in list(SETTINGS) + ["seed"] if len({json.dumps(r.params[k]) for r in runs}) > 1]
+    faulty = [r for r in runs if r.params["faults"]]  # fault time and severity of fault-free runs are None
+    varying = [k for k in list(SETTINGS) + ["seed"]
+               if len({json.dumps(r.params[k]) for r in (faulty if k in ("fault_time", "severity") else runs)}) > 1]
     return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
                     wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text)
 
@@ -580,6 +584,15 @@ def _dask_results(chunks, args, scheduler):
             client.close()
 
 
+def _bar_class():
+    from tqdm import tqdm
+
+    class Bar(tqdm):
+        monitor_interval = 0  # no monitor thread: local workers are forked from this process
+
+    return Bar
+
+
 def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, progress=True, limit=None,
                  summarize=True):
     """Run a campaign, streaming one row per run to ``out/rows.jsonl``, then write its summary.
@@ -613,8 +626,6 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
         ``rows`` (the campaign's rows in run order), ``ran``, ``failed``,
         ``missing`` (runs without a row) and ``summary`` (or None).
     """
-    from tqdm import tqdm
-
     from .campaign_stats import write_summary
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
@@ -639,7 +650,7 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     args = (campaign.engine, campaign.thresholds, campaign.cosim)
     chunks = _chunks(todo, 1 if scheduler is not None else int(workers))
     ran = failed = 0
-    bar = tqdm(total=len(todo), unit="run", desc=campaign.name, disable=not progress or not todo,
+    bar = _bar_class()(total=len(todo), unit="run", desc=campaign.name, disable=not progress or not todo,
                dynamic_ncols=True)
     if todo:
         results = (_dask_results(chunks, args, scheduler) if scheduler is not None

@@ -198,13 +198,36 @@ def _map_axes(campaign, rows):
     return [k for k in MAP_CANDIDATES if len({json.dumps(r["params"][k]) for r in faulty}) > 1][:2]
 
 
+MAP_BINS = 8
+
+
+def _map_keys(faulty, axis):
+    """A cell key per run along ``axis``: the value, or for more than MAP_BINS numbers (random draws) its bin."""
+    vals = [r["params"][axis] for r in faulty]
+    if isinstance(vals[0], dict) and len({json.dumps(v, sort_keys=True) for v in vals}) > MAP_BINS:
+        names = sorted({k for v in vals for k in v})
+        if len(names) == 1:  # one scaled parameter: its factor is the number
+            vals = [v.get(names[0], 1.0) for v in vals]
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
+    if not numeric or len(set(vals)) <= MAP_BINS:
+        return [json.dumps(v, sort_keys=True) for v in vals]
+    edges = np.linspace(min(vals), max(vals), MAP_BINS + 1)
+    idx = np.clip(np.searchsorted(edges, vals, side="right") - 1, 0, MAP_BINS - 1)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    return [json.dumps(float(f"{centres[i]:.4g}")) for i in idx]
+
+
 def _isolation_map(rows, axes, horizon):
     faulty = [r for r in rows if r["faulty"]]
     if not axes or not faulty:
         return None
-    key = lambda r, a: json.dumps(r["params"][a], sort_keys=True)  # noqa: E731
-    values = [sorted({key(r, a) for r in faulty}, key=lambda s: (len(s), s) if not s[0].isdigit() and s[0] != "-"
-                     else (0, float(s))) for a in axes]
+    keys = {a: dict(zip((id(r) for r in faulty), _map_keys(faulty, a))) for a in axes}
+    key = lambda r, a: keys[a][id(r)]  # noqa: E731
+    def order(s):  # numbers by value, then anything else (tables, lists) by its text
+        v = json.loads(s)
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        return (not number, v if number else 0, s)
+    values = [sorted({key(r, a) for r in faulty}, key=order) for a in axes]
     shape = [len(v) for v in values]
     runs = np.zeros(shape, dtype=int)
     iso = np.zeros(shape, dtype=int)
@@ -298,9 +321,11 @@ def plot_tradeoff(group, path):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     ax = axes[0]
     pos = rate > 0
-    ax.fill_between(thr, np.maximum(lo, 1e-3), hi, color="C0", alpha=0.2, label="95 % Garwood interval")
+    ax.fill_between(thr, np.where(pos, lo, np.nan), np.where(pos, hi, np.nan), color="C0", alpha=0.2,
+                    label="95 % Garwood interval")
     ax.plot(thr[pos], rate[pos], "o-", ms=3, color="C0", label="false alarms / h")
-    ax.plot(thr[~pos], hi[~pos], "v", ms=4, color="C0", label="upper bound (no alarm)")
+    upper = np.array([p["false_alarm"]["upper"] or np.nan for p in t])
+    ax.plot(thr[~pos], upper[~pos], "v", ms=4, color="C0", label="95 % upper bound (no alarm)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("threshold")
@@ -317,7 +342,6 @@ def plot_tradeoff(group, path):
     ax2.set_ylim(0, 1.05)
     ax2.set_ylabel("isolation rate", color="C3")
     ax = axes[2]
-    upper = np.array([p["false_alarm"]["upper"] or np.nan for p in t])
     ax.plot(med, upper, "o-", ms=3, label="95 % upper bound")
     ax.plot(med[pos], rate[pos], "x", color="C1", label="estimate")
     ax.set_yscale("log")
