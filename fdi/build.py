@@ -73,6 +73,10 @@ class BuildError(FDIError, RuntimeError):
     """An FMU source folder or build that is not as expected."""
 
 
+def _checkout_fmu_src():
+    return _fdi_package().parent / "fmu_src"
+
+
 def find_fmu_src(src=None):
     """The ``fmu_src`` folder: ``src``, ``$FDI_FMU_SRC``, or the one next to the fdi package.
 
@@ -82,7 +86,7 @@ def find_fmu_src(src=None):
         None of these exists.
     """
     tried = []
-    for cand in (src, os.environ.get("FDI_FMU_SRC"), Path(__file__).resolve().parent.parent / "fmu_src"):
+    for cand in (src, os.environ.get("FDI_FMU_SRC"), _checkout_fmu_src()):
         if cand is None:
             continue
         cand = Path(cand)
