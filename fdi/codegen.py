@@ -498,37 +498,34 @@ def _fmu_variables(spec):
             any(not np.allclose(np.sort(p.real), np.sort(poles[0].real), rtol=1e-12, atol=0) for p in poles):
         raise CodegenError("the native FMU exposes one set of four real poles pole1..pole4 shared by the three "
                            f"generators; this design has {[np.round(p, 6).tolist() for p in poles]}")
+    from .fmuslave import ROBOT_PARAMETERS, STATE_DESCRIPTIONS
     pt = spec.point
     equilibrium = pt.get("tau") is None
-    v = []
-    for n in STATE_NAMES:
-        v.append((n, "Real", "input", spec.x0[STATE_NAMES.index(n)], f"measured {n}"))
-    for j, n in enumerate(_INPUT_NAMES):
-        v.append((n, "Real", "input", spec.u0[j], f"commanded torque {n} [N.m]"))
-    for i in range(3):
-        v.append((f"r{i + 1}", "Real", "output", 0.0, f"evaluated residual ||rbar_{i + 1}|| (moving average, norm)"))
-    v += [("op_phi", "Real", "design", pt["phi"], "design heading [rad]"),
-          ("op_VX", "Real", "design", pt["vx"], "design velocity X [m/s]"),
-          ("op_VY", "Real", "design", pt["vy"], "design velocity Y [m/s]")]
-    for j in range(3):
-        v.append((f"op_tau{j + 1}", "Real", "free" if equilibrium else "design", spec.u0[j],
-                  f"design torque {j + 1} [N.m]" + (" (ignored: op_equilibrium is true)" if equilibrium else "")))
-    for n in _PARAM_NAMES:
-        v.append((n, "Real", "design", spec.params[n], f"robot parameter {n} of the design (Table I)"))
-    for j, p in enumerate(poles[0].real):
-        v.append((f"pole{j + 1}", "Real", "design", float(p), f"pole {j + 1} of every generator [1/s]"))
-    v += [("window", "Real", "design", spec.window, f"moving-average window [s] ({spec.nw} samples)"),
-          ("threshold", "Real", "tunable", spec.threshold, "threshold on ||rbar_i||"),
-          ("h", "Real", "design", spec.h, "sample time of the filters [s]; must equal the communication step")]
-    for n in STATE_NAMES:
-        v.append((f"{n}0", "Real", "free", spec.x0[STATE_NAMES.index(n)],
-                  f"initial state estimate {n} (w(0) = P x0)"))
+    x0 = dict(zip(STATE_NAMES, spec.x0))
+    v = [(n, "Real", "input", x0[n], f"measured {STATE_DESCRIPTIONS[n]}") for n in STATE_NAMES]
+    v += [(n, "Real", "input", spec.u0[j], f"torque commanded to wheel {j + 1} [N.m]")
+          for j, n in enumerate(_INPUT_NAMES)]
+    v += [(f"r{i}", "Real", "output", 0.0, f"norm ||rbar_{i}|| of the moving-averaged residual of generator {i} "
+           "(mixed units of the measured outputs) [-]") for i in (1, 2, 3)]
+    v += [("op_phi", "Real", "design", pt["phi"], "design point: heading [rad]"),
+          ("op_VX", "Real", "design", pt["vx"], "design point: velocity along X [m/s]"),
+          ("op_VY", "Real", "design", pt["vy"], "design point: velocity along Y [m/s]")]
+    v += [(f"op_tau{j + 1}", "Real", "free" if equilibrium else "design", spec.u0[j],
+           f"design point: torque of wheel {j + 1} (unused if op_equilibrium) [N.m]") for j in range(3)]
+    v += [(n, "Real", "design", spec.params[n], f"design model: {ROBOT_PARAMETERS[n]}") for n in _PARAM_NAMES]
+    v += [(f"pole{j + 1}", "Real", "design", float(p), f"eigenvalue {j + 1} of every generator's F [1/s]")
+          for j, p in enumerate(poles[0].real)]
+    v += [("window", "Real", "design", spec.window, f"moving-average window ({spec.nw} samples) [s]"),
+          ("threshold", "Real", "tunable", spec.threshold, "threshold on ||rbar_i|| (tunable) [-]"),
+          ("h", "Real", "design", spec.h, "sample time the filters are discretised at; must equal the "
+           "communication step [s]")]
+    v += [(f"{n}0", "Real", "free", x0[n], f"initial estimate of the {STATE_DESCRIPTIONS[n]}") for n in STATE_NAMES]
     reals = v
     bools = [("op_equilibrium", "Boolean", "design", equilibrium,
-              "design torques from the equilibrium at op_phi/op_VX/op_VY (true) or op_tau (false)")]
-    for i in range(3):
-        bools.append((f"fault{i + 1}", "Boolean", "output", False, f"latched flag of actuator {i + 1}"))
-    bools.append(("fault_detected", "Boolean", "output", False, "any flag latched"))
+              "true: design torques from the equilibrium at op_phi, op_VX, op_VY instead of op_tau1..3 [-]")]
+    bools += [(f"fault{i}", "Boolean", "output", False, f"actuator {i} fault isolated: ||rbar_{i}|| exceeded the "
+               "threshold (latched) [-]") for i in (1, 2, 3)]
+    bools.append(("fault_detected", "Boolean", "output", False, "any of fault1..fault3 [-]"))
     return reals, bools
 
 
@@ -570,11 +567,16 @@ def _model_description(spec, guid, reals, bools, source_files):
              "tunable": 'causality="parameter" variability="tunable" initial="exact"'}
     battrs = {"design": 'causality="parameter" variability="fixed" initial="exact"',
               "output": 'causality="output" variability="discrete" initial="calculated"'}
-    sv, outputs = [], []
+    from .fmuslave import UNITS, unit_of
+    sv, outputs, units = [], [], []
     rows = [(vr, v, attrs, _c(v[3])) for vr, v in enumerate(reals)] + \
         [(_BOOL_VR0 + j, v, battrs, "true" if v[3] else "false") for j, v in enumerate(bools)]
     for vr, (name, typ, kind, _start, desc), table, start in rows:
         st = "" if kind == "output" else f' start="{start}"'
+        unit = unit_of(desc) if typ == "Real" else None
+        if unit:
+            st += f' unit="{unit}"'
+            units += [unit] if unit not in units else []
         sv.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" description="{escape(desc)}" '
                   f'{table[kind]}>\n      <{typ}{st}/>\n    </ScalarVariable>')
         if kind == "output":
@@ -582,6 +584,8 @@ def _model_description(spec, guid, reals, bools, source_files):
     desc = (f"Native (C, no Python) residual-generator bank: {spec.source}; h = {spec.h:g} s, window "
             f"{spec.window:g} s, threshold {spec.threshold:g}. Design parameters are fixed at generation time.")
     files = "\n".join(f'      <File name="{f}"/>' for f in source_files)
+    unit_defs = "\n".join(f'    <Unit name="{u}"><BaseUnit' + "".join(f' {k}="{e}"' for k, e in UNITS[u].items())
+                          + "/></Unit>" for u in units)
     unknowns = "\n".join(f'      <Unknown index="{i}"/>' for i in outputs)
     initial = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
     return f"""<?xml version="1.0" encoding="UTF-8"?>
@@ -606,6 +610,9 @@ def _model_description(spec, guid, reals, bools, source_files):
 {files}
     </SourceFiles>
   </CoSimulation>
+  <UnitDefinitions>
+{unit_defs}
+  </UnitDefinitions>
   <LogCategories>
     <Category name="logStatusError" description="errors: refused values, non-finite inputs, wrong step"/>
     <Category name="logAll" description="calls"/>

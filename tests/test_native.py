@@ -165,6 +165,20 @@ def test_native_fmu_validates_and_ships_sources(native_fmu):
     assert len(md.outputs) == 7 and len(md.initialUnknowns) == 7
 
 
+def test_native_fmu_has_the_pythonfmu_diagnosers_variables(native_fmu, fmu_dir):
+    """Same names, types, causalities, units and start values as the pythonfmu Diagnoser (defaults of both)."""
+    def table(path):
+        md = fmpy.read_model_description(str(path))
+        return {v.name: (v.type, v.causality, v.unit, None if v.start is None else float(v.start == "true")
+                         if v.type == "Boolean" else float(v.start)) for v in md.modelVariables}
+    native, python = table(native_fmu), table(fmu_dir / "Diagnoser.fmu")
+    assert set(native) == set(python)
+    for name, (typ, causality, unit, start) in python.items():
+        assert native[name][:3] == (typ, causality, unit), name
+        if start is not None:
+            assert native[name][3] == pytest.approx(start, rel=1e-15, abs=0), name
+
+
 def test_native_binary_has_no_python(native_fmu, tmp_path):
     with zipfile.ZipFile(native_fmu) as z:
         z.extractall(tmp_path)
