@@ -332,6 +332,7 @@ def test_non_finite_input_is_an_error_status_with_a_log_message(fmus, name, vari
 
 
 def test_diagnoser_refuses_a_step_size_other_than_h(fmus):
+    assert read_model_description(str(fmus["Diagnoser"])).coSimulation.canHandleVariableCommunicationStepSize is False
     unit = Unit(fmus["Diagnoser"], "d")
     try:
         unit.init()
@@ -403,15 +404,25 @@ def test_fault_injection_follows_fault_injector(fmus):
         unit.free()
 
 
-def test_fault_injection_rejects_a_severity_outside_0_1(fmus):
-    unit = Unit(fmus["FaultInjection"], "fi")
+@pytest.mark.parametrize("name,params,reason", [
+    ("FaultInjection", {"severity2": 1.5}, "severity of actuator 2 must be in [0.0, 1.0]; got 1.5"),
+    ("FaultInjection", {"fault_time1": float("nan")}, "fault time of actuator 1 must be a finite number"),
+    ("SensorNoise", {"seed": -3}, "seed must be a non-negative integer; got -3"),
+    ("SensorNoise", {"variance": -1.0}, "noise variance must be at least 0.0; got -1.0"),
+    ("Supervisor", {"stop_delay": -0.1}, "stop_delay must be at least 0.0; got -0.1"),
+    ("RobotPlant", {"IQ": 0.0}, "robot parameter IQ must be positive; got 0.0"),
+    ("RobotPlant", {"phi0": float("inf")}, "parameter phi0 = inf"),
+])
+def test_invalid_parameters_fail_initialisation_with_the_reason_in_the_log(fmus, name, params, reason):
+    unit = Unit(fmus[name], "bad")
     try:
         unit.fmu.setupExperiment(startTime=0.0)
         unit.fmu.enterInitializationMode()
-        unit.set(severity2=1.5)
+        unit.set(**params)
         with pytest.raises(FMICallException):
             unit.fmu.exitInitializationMode()
-        assert "severity of actuator 2 must be in [0.0, 1.0]; got 1.5" in unit.log_text()
+        assert f"{name} 'bad': exit_initialization_mode failed" in unit.log_text()
+        assert reason in unit.log_text()
     finally:
         unit.fmu.freeInstance()
 

@@ -53,6 +53,8 @@ class Diagnoser(Fmi2Slave):
                    "initialisation from the parameters, with moving-average evaluation and latched flags "
                    "(fdi.evaluation.OnlineDiagnoser)")
     default_experiment = DEFAULT_EXPERIMENT
+    #: the filters are discretised at h: the communication step must stay h
+    fmu_options = {"canHandleVariableCommunicationStepSize": False}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
