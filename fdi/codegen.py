@@ -27,7 +27,7 @@ import subprocess
 import tempfile
 import uuid
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from string import Template
 from xml.sax.saxutils import escape as _escape
@@ -40,10 +40,10 @@ from .evaluation import window_samples
 from .exceptions import DesignError, DimensionError, FDIError, IsolabilityError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 
-__all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "load_design",
-           "check_spec", "generate_library", "write_library", "fmu_sources", "build_native_fmu",
-           "replay_fmu", "NATIVE_MODEL_NAME", "TEMPLATE_DIR", "DIAGNOSER_INPUTS", "DIAGNOSER_OUTPUTS",
-           "DIAGNOSER_FLAGS", "register"]
+__all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
+           "load_design", "check_spec", "generate_library", "write_library", "fmu_sources", "native_guid",
+           "build_native_fmu", "native_fmu_for", "replay_fmu", "NATIVE_MODEL_NAME", "TEMPLATE_DIR",
+           "DIAGNOSER_INPUTS", "DIAGNOSER_OUTPUTS", "DIAGNOSER_FLAGS", "register"]
 
 #: Model name (and model identifier) of the native diagnoser FMU.
 NATIVE_MODEL_NAME = "DiagnoserNative"
@@ -633,14 +633,47 @@ def _model_description(spec, guid, reals, bools, source_files):
 """
 
 
+def native_guid(spec):
+    """The GUID of the native FMU for ``spec``: a hash of what it computes (matrices, variables, wrapper),
+    not of where the design came from, so equal designs give equal GUIDs."""
+    reals, bools = _fmu_variables(spec)
+    lib = generate_library(replace(spec, source="-"), FMU_PREFIX)
+    wrapper = (TEMPLATE_DIR / "fmi2Functions.c").read_text()
+    digest = hashlib.sha256("".join(lib.values()).encode() + wrapper.encode()
+                            + repr([(r[0], r[2], _c(r[3])) for r in reals + bools]).encode()).hexdigest()
+    return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "fdi-native-diagnoser:" + digest)) + "}"
+
+
+def native_fmu_for(spec, folder):
+    """A native FMU for ``spec`` in ``folder``: ``DiagnoserNative.fmu`` or a ``DiagnoserNative-<id>.fmu``
+    built earlier when one has this design's GUID, else a new ``DiagnoserNative-<id>.fmu``."""
+    guid = native_guid(spec)
+    folder = Path(folder)
+    for cand in [folder / f"{NATIVE_MODEL_NAME}.fmu", *sorted(folder.glob(f"{NATIVE_MODEL_NAME}-*.fmu"))]:
+        try:
+            with zipfile.ZipFile(cand) as z:
+                if f'guid="{guid}"' in z.read("modelDescription.xml").decode("utf-8", "replace"):
+                    return cand
+        except (OSError, KeyError, zipfile.BadZipFile):
+            continue
+    return build_native_fmu(spec, folder / f"{NATIVE_MODEL_NAME}-{guid[1:9]}.fmu")
+
+
+def spec_from_scenario(scenario):
+    """The :class:`NativeSpec` of the diagnoser of a :class:`fdi.simulation.Scenario`: its design point,
+    design parameters, measured outputs, poles, sample time, window, threshold and initial state."""
+    from .simulation import bank_arrays
+    design = bank_arrays(scenario)[0]
+    return spec_from_design(design, scenario.h, scenario.window, scenario.threshold, scenario.initial_state(),
+                            source="fdi.simulation.Scenario")
+
+
 def fmu_sources(spec):
     """The files of the native FMU except its binary: ``{path inside the FMU: text}``."""
     reals, bools = _fmu_variables(spec)
     lib = generate_library(spec, FMU_PREFIX)
     wrapper = (TEMPLATE_DIR / "fmi2Functions.c").read_text()
-    digest = hashlib.sha256("".join(lib.values()).encode() + wrapper.encode()
-                            + repr([(r[0], r[2], _c(r[3])) for r in reals + bools]).encode()).hexdigest()
-    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "fdi-native-diagnoser:" + digest)) + "}"
+    guid = native_guid(spec)
     header = _fmu_header(spec, guid, reals, bools)
     c_files = [f"{FMU_PREFIX}.c", "fmi2Functions.c"]
     files = {f"sources/{n}": t for n, t in lib.items()}

@@ -21,8 +21,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from fdi.cli import main
-from fdi.codegen import (NATIVE_MODEL_NAME, build_native_fmu, generate_library, load_design, replay_fmu,
-                         spec_from_options, write_library)
+from fdi.codegen import (NATIVE_MODEL_NAME, generate_library, load_design, native_fmu_for, native_guid,
+                         replay_fmu, spec_from_options, spec_from_scenario, write_library)
 from fdi.exceptions import DesignError, DimensionError, IsolabilityError
 from fdi.simulation import Scenario, parse_faults, simulate
 
@@ -281,6 +281,14 @@ def test_wrong_communication_step_is_refused(native_fmu, recorded):
     with pytest.raises(FMICallException, match="fmi2DoStep"):
         replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 2e-3, log=log)
     assert any("communication step 0.002" in m and "h = 0.001" in m for _, m in log), log
+
+
+def test_a_scenario_and_the_design_options_give_the_same_fmu(native_fmu, tmp_path):
+    for kw in ({}, dict(phi=0.5, vx=0.0, vy=0.02)):
+        assert native_guid(spec_from_scenario(Scenario.from_options(**kw))) == native_guid(spec_from_options(**kw))
+    assert native_guid(spec_from_options()) != native_guid(spec_from_options(window=0.2))
+    shutil.copy(native_fmu, tmp_path / native_fmu.name)
+    assert native_fmu_for(spec_from_scenario(Scenario()), tmp_path) == tmp_path / native_fmu.name  # reused
 
 
 # --------------------------------------------------------------------------- fdi codegen
