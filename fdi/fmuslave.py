@@ -110,7 +110,13 @@ def _guard(name, method):
     @functools.wraps(method)
     def guarded(self, *args):
         try:
-            return method(self, *args)
+            if name == "do_step" and not self.__dict__.get("_initialized"):
+                raise StepError("do_step before initialisation; expected fmi2EnterInitializationMode and a "
+                                "successful fmi2ExitInitializationMode first")
+            result = method(self, *args)
+            if name == "exit_initialization_mode":
+                self._initialized = True
+            return result
         except Exception as exc:
             if isinstance(exc, StepError) and name == "do_step":
                 self.log(f"{self.modelName} '{self.instance_name}': {exc}", Fmi2Status.error)
@@ -126,6 +132,7 @@ def fmi_boundary(cls):
 
     :class:`StepError` in ``do_step`` -> error message in the log, ``fmi2Discard``;
     any other exception -> error message in the log, ``fmi2Fatal``, host unharmed.
+    ``do_step`` before a successful ``exit_initialization_mode`` is a :class:`StepError`.
     """
     for name in _CALLBACKS:
         setattr(cls, name, _guard(name, getattr(cls, name)))

@@ -520,3 +520,16 @@ def test_all_five_fmus_in_one_process_reproduce_fdi_simulate(fmus, recorded):
     # the diagnoser advances with u of step k-1: identical until the stop instant
     before = slice(0, res.stop_step + 1)
     np.testing.assert_allclose(R[before], res.rnorm[before], rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", sorted(TABLE))
+def test_do_step_before_initialisation_is_an_error_not_a_crash(fmus, name):
+    unit = Unit(fmus[name], "early")
+    try:
+        with pytest.raises(FMICallException, match="discard"):
+            unit.fmu.doStep(0.0, H)
+        assert "do_step before initialisation" in unit.log_text()
+        unit.init()
+        unit.fmu.doStep(0.0, H)
+    finally:
+        unit.free()
