@@ -547,8 +547,9 @@ def _json_line(row):
     return json.dumps(row, default=json_default, separators=(",", ":")) + "\n"
 
 
-def _local_results(chunks, args, workers):
-    """Run the chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
+def _local_results(runs, args, workers):
+    """Run ``runs`` in chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
+    chunks = _chunks(runs, workers)
     import multiprocessing as mp
     # fork after warming the kernel and the first design here: workers start with both loaded
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
@@ -566,12 +567,13 @@ def _local_results(chunks, args, workers):
                 fut.cancel()
 
 
-def _dask_results(chunks, args, scheduler):
-    """Run the chunks on a Dask distributed cluster; yields each chunk's rows as it finishes."""
+def _dask_results(runs, args, scheduler):
+    """Run ``runs`` in chunks on a Dask distributed cluster; yields each chunk's rows as it finishes."""
     from distributed import Client, as_completed
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
+        chunks = _chunks(runs, sum(client.nthreads().values()))
         engine, thresholds, cosim = args
         futures = client.map(_run_chunk, chunks, pure=False, engine=engine, thresholds=thresholds, cosim=cosim)
         try:
@@ -648,13 +650,12 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise CampaignError(f"workers = {workers!r}: expected a positive number of processes")
     args = (campaign.engine, campaign.thresholds, campaign.cosim)
-    chunks = _chunks(todo, 1 if scheduler is not None else int(workers))
     ran = failed = 0
     bar = _bar_class()(total=len(todo), unit="run", desc=campaign.name, disable=not progress or not todo,
                dynamic_ncols=True)
     if todo:
-        results = (_dask_results(chunks, args, scheduler) if scheduler is not None
-                   else _local_results(chunks, args, int(workers)))
+        results = (_dask_results(todo, args, scheduler) if scheduler is not None
+                   else _local_results(todo, args, int(workers)))
         with open(rows_path, "a") as fh:
             try:
                 for rows in results:
