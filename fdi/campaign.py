@@ -55,6 +55,8 @@ __all__ = ["CampaignError", "Campaign", "Run", "load_campaign", "parse_campaign"
 DEFAULT_THRESHOLDS = {"geomspace": [1e-4, 1e-2, 49]}
 ROWS = "rows.jsonl"
 ENGINES = ("fast", "cosim")
+#: Most runs in one task, per engine (fast: ~17 ms a run; cosim: about a second a run).
+CHUNK = {"fast": 32, "cosim": 4}
 PARAM_NAMES = tuple(f.name for f in fields(RobotParams))
 
 
@@ -469,13 +471,20 @@ def first_crossings(rnorm, thresholds):
     return np.where(above.any(axis=0), first, -1)
 
 
-def _cosim_out(scenario, thresholds, cosim):
+def _cosim_out(scenario, thresholds, cosim, session=None):
     from .cosim import cosim_scenario
-    res = cosim_scenario(scenario, cosim["fmu_dir"], plant=cosim.get("plant"))
+    res = cosim_scenario(scenario, cosim["fmu_dir"], plant=cosim.get("plant"), cosim=session)
     return res.summary, first_crossings(res.rnorm, thresholds)
 
 
-def run_one(run, engine="fast", thresholds=(), cosim=None):
+def _open_cosim(cosim):
+    """One co-simulation of the FMUs (and the swapped plant), reused by every run of a chunk."""
+    from .cosim import CoSimulation, _default_system
+    plant = cosim.get("plant")
+    return CoSimulation(_default_system(), fmus=cosim["fmu_dir"], replace={"RobotPlant": plant} if plant else None)
+
+
+def run_one(run, engine="fast", thresholds=(), cosim=None, session=None):
     """Run one campaign run; returns its row (a dict), with ``status`` ``"ok"`` or ``"error"``.
 
     The row holds the run's ``id``, ``index`` and ``params``, the summary of
@@ -483,7 +492,8 @@ def run_one(run, engine="fast", thresholds=(), cosim=None):
     delays, missed, false alarms, wrong flags, peaks before and after the fault,
     stop time), ``cross`` (first sample above each trade-off threshold, per
     generator; -1 never) and ``elapsed`` [s].  An exception in the run is caught
-    and recorded as ``error`` (``"Type: message"``).
+    and recorded as ``error`` (``"Type: message"``).  ``cosim`` holds the ``[cosim]``
+    options of the ``cosim`` engine; ``session``, an open co-simulation to reuse.
     """
     from .simulation import run_kernel, run_summary
     t0 = time.perf_counter()
@@ -494,7 +504,7 @@ def run_one(run, engine="fast", thresholds=(), cosim=None):
             out = run_kernel(sc, record=False, grid=thresholds)
             summary, cross = run_summary(sc, out), out["cross"]
         else:
-            summary, cross = _cosim_out(sc, thresholds, cosim or {})
+            summary, cross = _cosim_out(sc, thresholds, cosim or {}, session)
         row.update(status="ok", **summary, cross=np.asarray(cross).tolist())
     except Exception as exc:  # noqa: BLE001 - any failure of one run is recorded, the campaign goes on
         row.update(status="error", error=f"{type(exc).__name__}: {exc}")
@@ -503,7 +513,17 @@ def run_one(run, engine="fast", thresholds=(), cosim=None):
 
 
 def _run_chunk(runs, engine, thresholds, cosim):
-    return [run_one(r, engine, thresholds, cosim) for r in runs]
+    if engine != "cosim":
+        return [run_one(r, engine, thresholds) for r in runs]
+    try:
+        session = _open_cosim(cosim)
+    except Exception as exc:  # noqa: BLE001 - recorded on every run of the chunk, the campaign goes on
+        return [{"id": r.id, "index": r.index, "params": r.params, "status": "error",
+                 "error": f"{type(exc).__name__}: {exc}", "elapsed": 0.0} for r in runs]
+    try:
+        return [run_one(r, engine, thresholds, cosim, session) for r in runs]
+    finally:
+        session.close()
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -537,8 +557,8 @@ def read_rows(path):
     return rows, good
 
 
-def _chunks(runs, workers):
-    size = max(1, min(32, math.ceil(len(runs) / (8 * max(1, workers)))))
+def _chunks(runs, workers, most=32):
+    size = max(1, min(most, math.ceil(len(runs) / (8 * max(1, workers)))))
     return [runs[i:i + size] for i in range(0, len(runs), size)]
 
 
@@ -549,7 +569,7 @@ def _json_line(row):
 
 def _local_results(runs, args, workers):
     """Run ``runs`` in chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
-    chunks = _chunks(runs, workers)
+    chunks = _chunks(runs, workers, CHUNK[args[0]])
     import multiprocessing as mp
     # fork after warming the kernel and the first design here: workers start with both loaded
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
@@ -573,7 +593,7 @@ def _dask_results(runs, args, scheduler):
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
-        chunks = _chunks(runs, sum(client.nthreads().values()))
+        chunks = _chunks(runs, sum(client.nthreads().values()), CHUNK[args[0]])
         engine, thresholds, cosim = args
         futures = client.map(_run_chunk, chunks, pure=False, engine=engine, thresholds=thresholds, cosim=cosim)
         try:

@@ -322,3 +322,39 @@ plant_scale = {M = {uniform = [0.9, 1.1]}}
 def test_example_campaign_loads():
     c = load_campaign(REPO / "examples" / "campaign.toml")
     assert len(c) == (1 + 6 * 2 * 2) * 10 and c.engine == "fast"
+
+
+def test_cosim_engine_equals_fast_engine(fmu_dir, tmp_path):
+    """The cosim engine (the five FMUs, and a swapped plant FMU) gives the fast engine's latches."""
+    pytest.importorskip("fdi.cosim")
+    import shutil
+    shutil.copy(fmu_dir / "RobotPlant.fmu", tmp_path / "OtherPlant.fmu")
+    text = f"""
+seeds = [5]
+[base]
+duration = 1.2
+fault_time = 1.0
+[grid]
+faults = ["none", "3", "1,2"]
+[cosim]
+fmu_dir = "{fmu_dir}"
+"""
+    fast = run_campaign(parse_campaign(text), tmp_path / "fast", workers=1, progress=False)
+    keys = ("faulty", "latch_times", "detection_delay", "isolation_delay", "false_alarms", "wrong_flags")
+    for plant in ("", f'plant = "{tmp_path / "OtherPlant.fmu"}"\n'):
+        co = run_campaign(parse_campaign("engine = 'cosim'\n" + text + plant), tmp_path / f"co{len(plant)}",
+                          workers=2, progress=False)
+        assert all(r["status"] == "ok" for r in co["rows"]), [r.get("error") for r in co["rows"]]
+        for a, b in zip(fast["rows"], co["rows"]):
+            assert {k: a[k] for k in keys} == {k: b[k] for k in keys}
+            # same arithmetic in another order (FMU by FMU): equal to rounding
+            assert b["peak_pre_fault"] == pytest.approx(a["peak_pre_fault"], rel=1e-9)
+        assert any(r["latch_times"]["3"] is not None for r in co["rows"])
+
+
+def test_cosim_engine_records_missing_fmus(tmp_path):
+    pytest.importorskip("fdi.cosim")
+    text = f"engine = 'cosim'\nseeds = 2\n[base]\nduration = 0.5\n[cosim]\nfmu_dir = '{tmp_path / 'nowhere'}'\n"
+    res = run_campaign(parse_campaign(text), tmp_path / "o", workers=1, progress=False)
+    assert res["failed"] == 2 and all(r["status"] == "error" for r in res["rows"])
+    assert all("nowhere" in r["error"] for r in res["rows"])
