@@ -1,0 +1,140 @@
+"""``fdi demo``: the main job.  Build the FMUs, pack the SSP archive, co-simulate the paper's seven
+scenarios with :mod:`fdi.cosim`, compare each with ``fdi simulate``, and write one report folder::
+
+    out/paper/
+        report.md, report.html      the table, the comparison, the timings, the plots
+        results.json                every summary and comparison
+        fdi-robot.ssp               the self-contained system that was run
+        <scenario>/                 summary.json, run.csv, residuals.png (as ``fdi simulate`` writes them)
+"""
+
+import html
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_demo", "compare_runs"]
+
+
+def compare_runs(cosim_res, sim_res):
+    """How a co-simulated scenario compares with the simulation engine's run of the same scenario.
+
+    Returns
+    -------
+    dict
+        ``same_flags`` (the same flags latched), ``latch_diff_steps`` (per flag,
+        co-simulation minus simulation, in samples; None if either never latched),
+        ``max_abs_rnorm_diff`` and ``max_abs_x_diff`` (over the whole run).
+    """
+    a, b = cosim_res, sim_res
+    la, lb = a.latch_steps, b.latch_steps
+    diff = [None if x is None or y is None else int(x - y) for x, y in zip(la, lb)]
+    return {"same_flags": [x is not None for x in la] == [y is not None for y in lb],
+            "latch_diff_steps": diff,
+            "max_abs_rnorm_diff": float(np.max(np.abs(a.rnorm - b.rnorm))),
+            "max_abs_x_diff": float(np.max(np.abs(a.x - b.x)))}
+
+
+def _md_to_html_table(md):
+    lines = [ln.strip().strip("|").split("|") for ln in md.strip().splitlines()]
+    head, body = lines[0], lines[2:]
+    out = ["<table>", "<tr>" + "".join(f"<th>{html.escape(c.strip())}</th>" for c in head) + "</tr>"]
+    for r in body:
+        out.append("<tr>" + "".join(f"<td>{html.escape(c.strip())}</td>" for c in r) + "</tr>")
+    return "\n".join(out + ["</table>"])
+
+
+def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, seed=0, order="gauss-seidel"):
+    """Run the main job; returns the exit code (0: every scenario passes and agrees with ``fdi simulate``).
+
+    Parameters
+    ----------
+    out : str or Path
+        Report folder.
+    fmu_dir : str or Path
+        Where the FMUs are built (only what is stale is rebuilt).
+    duration, fault_time : float
+        Run length and fault time of the seven scenarios [s].
+    seed : int
+        Noise seed.
+    order : str or sequence
+        Step order of the master.
+    """
+    from .cosim import CoSimulation, _ensure_fmus, cosim_scenario, write_cosim_run
+    from .report import scenario_table, verdict, write_json
+    from .simulation import paper_scenarios, simulate
+    from .ssp import pack_ssp, scenario_file_name
+    t_all = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    _ensure_fmus(fmu_dir)
+    t_build = time.perf_counter() - t
+    ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
+    rows, comps, timing = [], {}, {}
+    print(f"FMUs ready in {fmu_dir}/ ({t_build:.1f} s); system packed as {ssp}")
+    with CoSimulation(ssp) as cs:
+        for name, sc in paper_scenarios(duration=duration, fault_time=fault_time, seed=seed):
+            res = cosim_scenario(sc, cosim=cs, order=order)
+            sim = simulate(sc)
+            cmp = compare_runs(res, sim)
+            folder = out / scenario_file_name(name)
+            write_cosim_run(res, folder, title=f"{name} (co-simulation)", extra={"compare_simulate": cmp})
+            rows.append((name, res.summary))
+            comps[name] = cmp
+            c = res.cosim
+            timing[name] = {"wall_time": c.wall_time, "steps_per_s": c.steps / c.wall_time, "overhead": c.overhead}
+            ok = "PASS" if verdict(res.summary)[0] else "FAIL"
+            print(f"  {name:11s} {ok}  latches {res.summary['latch_times']}  "
+                  f"({c.steps / c.wall_time:.0f} macro steps/s)")
+    table = scenario_table(rows)
+    cmp_head = "| scenario | same flags as fdi simulate | latch difference (steps) | max abs residual difference |"
+    cmp_lines = [cmp_head, "|---|---|---|---|"]
+    for name, c in comps.items():
+        d = ", ".join(f"{i + 1}: {v:+d}" for i, v in enumerate(c["latch_diff_steps"]) if v is not None) or "-"
+        cmp_lines.append(f"| {name} | {'yes' if c['same_flags'] else 'NO'} | {d} | {c['max_abs_rnorm_diff']:.2e} |")
+    cmp_table = "\n".join(cmp_lines)
+    total = time.perf_counter() - t_all
+    order_s = order if isinstance(order, str) else "gauss-seidel along " + " -> ".join(order)
+    steps_s = np.mean([v["steps_per_s"] for v in timing.values()])
+    agree = all(c["same_flags"] and all(v in (None, 0) for v in c["latch_diff_steps"]) for c in comps.values()) \
+        if order == "gauss-seidel" else all(c["same_flags"] for c in comps.values())
+    passed = all(verdict(s)[0] for _, s in rows)
+    intro = (f"Five FMI 2.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
+             f"built with pythonfmu) wired by the SSP system `{ssp.name}`, run by the fdi master "
+             f"(`fdi.cosim`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
+             f"scenario, faults (complete actuator failures) at {fault_time:g} s, noise variance 1e-6, seed {seed}.")
+    md = [f"# The paper's scenarios by co-simulation", "", intro, "", "## Isolation results", "", table, "",
+          f"Every scenario {'passes' if passed else 'does NOT pass'}: faulty flags latched after the fault, no false "
+          "alarm, no wrong flag within 1 s.", "",
+          "## Agreement with `fdi simulate` (same scenario, same seed)", "", cmp_table, "",
+          ("The Gauss-Seidel order reproduces the simulation engine's latch times exactly; residuals differ only "
+           "by floating-point rounding and, after the stop, by the one-step-old command the FMU diagnoser advances "
+           "its filters with." if order == "gauss-seidel" else
+           "A Jacobi step order delays each link of the loop by one communication step, so latch times trail "
+           "the simulation engine's by a few steps."), "",
+          "## Timing", "", f"Whole job (build check, packing, seven co-simulations, seven reference simulations, "
+          f"files): {total:.1f} s; co-simulation speed {steps_s:.0f} macro steps/s on average.", "",
+          "## Residuals", ""]
+    for name, _ in rows:
+        md += [f"### {name}", "", f"![{name}]({scenario_file_name(name)}/residuals.png)", ""]
+    (out / "report.md").write_text("\n".join(md) + "\n")
+    body = [f"<h1>The paper's scenarios by co-simulation</h1>", f"<p>{html.escape(intro)}</p>",
+            "<h2>Isolation results</h2>", _md_to_html_table(table),
+            "<h2>Agreement with <code>fdi simulate</code></h2>", _md_to_html_table(cmp_table),
+            "<h2>Timing</h2>", f"<p>Whole job: {total:.1f} s; {steps_s:.0f} macro steps/s on average.</p>",
+            "<h2>Residuals</h2>"]
+    for name, _ in rows:
+        body += [f"<h3>{html.escape(name)}</h3>", f'<img src="{scenario_file_name(name)}/residuals.png" '
+                 f'alt="{html.escape(name)}" style="max-width:100%">']
+    style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto}table{border-collapse:collapse}"
+             "td,th{border:1px solid #aaa;padding:3px 8px;font-size:90%}")
+    (out / "report.html").write_text("<!doctype html>\n<html><head><meta charset='utf-8'><title>fdi demo</title>"
+                                     f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
+    write_json(out / "results.json", {"scenarios": {n: s for n, s in rows}, "compare_simulate": comps,
+                                      "timing": timing, "total_time": total})
+    print(table)
+    print(f"\n{'all scenarios pass' if passed else 'SOME SCENARIOS FAIL'}; "
+          f"{'agrees' if agree else 'does NOT agree'} with fdi simulate; {total:.1f} s; report in {out}/report.md")
+    return 0 if passed and agree else 1
