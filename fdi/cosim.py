@@ -241,7 +241,13 @@ class _Instance:
                           f"FMU log:\n    {log}", self.name, self.log)
 
     def free(self):
-        """Terminate (if initialised and healthy) and free; never raises."""
+        """Terminate (if initialised and healthy) and free the instance; never raises.
+
+        The shared library stays loaded (FMPy's ``freeInstance`` would also unload it): a pythonfmu
+        library unloaded while the interpreter still holds an object it created (an exception
+        traceback that references the slave, say) crashes the interpreter at the next garbage
+        collection.  Loading the same library again later just finds it loaded.
+        """
         if getattr(self, "instantiated", False):
             if self.initialized and not self.failed:
                 try:
@@ -249,15 +255,10 @@ class _Instance:
                 except Exception:  # noqa: BLE001 - cleanup must go on
                     pass
             try:
-                self.fmu.freeInstance()  # also unloads the library
-                return
+                self.fmu.fmi2FreeInstance(self.fmu.component)
             except Exception:  # noqa: BLE001
                 pass
-        if getattr(self, "loaded", False):
-            try:
-                self.fmu.freeLibrary()
-            except Exception:  # noqa: BLE001
-                pass
+            self.instantiated = False
 
 
 class CoSimulation:
@@ -320,7 +321,7 @@ class CoSimulation:
         for name, comp in s.components.items():
             u = self.units[name]
             for con in comp.connectors:
-                v = u.var(con.name, f"SSD connector {con.name!r}")
+                v = u.var(con.name, "SSD connector")
                 if not _kind_ok(con.kind, v.causality):
                     raise CosimError(f"component {name!r} ({u.path.name}): SSD connector {con.name!r} is of kind "
                                      f"{con.kind!r} but FMU variable {v.name!r} has causality {v.causality!r}; "
@@ -596,12 +597,16 @@ class CoSimulation:
                 S = SR if kind == "r" else SI
                 src = np.array([i for _, i in items], dtype=np.intp)
                 if np.all(np.diff(src) == 1):  # contiguous in the signal buffer: pass a pointer into it
-                    buf, ptr, src = None, ctypes.cast(S.ctypes.data + int(src[0]) * S.itemsize, P), None
+                    lo = int(src[0])
+                    buf, src = S[lo:lo + len(items)], None
+                    ptr = ctypes.cast(S.ctypes.data + lo * S.itemsize, P)
                 else:
                     buf = np.zeros(len(items), dtype=S.dtype)
                     ptr = buf.ctypes.data_as(P)
-                sets.append((getattr(dll, fname), fname, c, vr_array([vr for vr, _ in items]), len(items), buf,
-                             ptr, S, src))
+                # [last bytes sent]: an input is set again only when its value changed (FMI inputs keep
+                # their values), which saves most calls into FMUs whose inputs are constant for long spans
+                sets.append([getattr(dll, fname), fname, c, vr_array([vr for vr, _ in items]), len(items), buf,
+                             ptr, S, src, None])
             for kind, fname, P, S in (("r", "fmi2GetReal", P_real, SR), ("i", "fmi2GetInteger", P_int, SI),
                                       ("b", "fmi2GetBoolean", P_int, SI)):
                 items = p["outs"][kind]
@@ -624,11 +629,16 @@ class CoSimulation:
                     raise _Failed(inst, fname)
 
         def set_all(inst, sets):
-            for fn, fname, c, vr, n, buf, ptr, S, src in sets:
+            for entry in sets:
+                fn, fname, c, vr, n, buf, ptr, S, src, last = entry
                 if src is not None:
                     take(S, src, out=buf)
+                now = buf.tobytes()
+                if now == last:
+                    continue
                 if fn(c, vr, n, ptr) > 1:
                     raise _Failed(inst, fname)
+                entry[9] = now
 
         try:
             # Initialisation: read what every FMU outputs in initialisation mode, then, along the sequence
@@ -932,6 +942,7 @@ def register(subparsers):
     d.add_argument("--fault-time", type=float, default=25.0, help="fault time [s] (25)")
     d.add_argument("--seed", type=int, default=0, help="noise seed (0)")
     d.add_argument("--order", type=_order_arg, default="gauss-seidel", help="step order (gauss-seidel)")
+    d.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core for runs of 10 s or more)")
     d.set_defaults(func=_cmd_demo)
 
 
@@ -943,4 +954,5 @@ def _cmd_cosim_entry(a):
 
 def _cmd_demo(a):
     from .demo import run_demo
-    return run_demo(a.out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order)
+    return run_demo(a.out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
+                    jobs=a.jobs)

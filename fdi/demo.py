@@ -9,6 +9,7 @@ scenarios with :mod:`fdi.cosim`, compare each with ``fdi simulate``, and write o
 """
 
 import html
+import os
 import time
 from pathlib import Path
 
@@ -45,7 +46,25 @@ def _md_to_html_table(md):
     return "\n".join(out + ["</table>"])
 
 
-def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, seed=0, order="gauss-seidel"):
+def _run_chunk(ssp, tasks, order):
+    """Co-simulate scenarios from the packed system (FMUs extracted once), run ``fdi simulate`` on
+    each, write each scenario's folder; returns ``[(name, summary, comparison, timing)]``."""
+    from .cosim import CoSimulation, cosim_scenario, write_cosim_run
+    from .simulation import simulate
+    out = []
+    with CoSimulation(ssp) as cs:
+        for name, sc, folder in tasks:
+            res = cosim_scenario(sc, cosim=cs, order=order)
+            cmp = compare_runs(res, simulate(sc))
+            write_cosim_run(res, folder, title=f"{name} (co-simulation)", extra={"compare_simulate": cmp})
+            c = res.cosim
+            out.append((name, res.summary, cmp, {"wall_time": c.wall_time, "steps_per_s": c.steps / c.wall_time,
+                                                 "overhead": c.overhead}))
+    return out
+
+
+def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, seed=0, order="gauss-seidel",
+             jobs=None):
     """Run the main job; returns the exit code (0: every scenario passes and agrees with ``fdi simulate``).
 
     Parameters
@@ -60,10 +79,13 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
         Noise seed.
     order : str or sequence
         Step order of the master.
+    jobs : int, optional
+        Worker processes (default: one per core for runs of 10 s or more, else 1); 1 runs
+        everything in this process.
     """
-    from .cosim import CoSimulation, _ensure_fmus, cosim_scenario, write_cosim_run
+    from .cosim import _ensure_fmus
     from .report import scenario_table, verdict, write_json
-    from .simulation import paper_scenarios, simulate
+    from .simulation import paper_scenarios
     from .ssp import pack_ssp, scenario_file_name
     t_all = time.perf_counter()
     out = Path(out)
@@ -72,22 +94,29 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     _ensure_fmus(fmu_dir)
     t_build = time.perf_counter() - t
     ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
-    rows, comps, timing = [], {}, {}
     print(f"FMUs ready in {fmu_dir}/ ({t_build:.1f} s); system packed as {ssp}")
-    with CoSimulation(ssp) as cs:
-        for name, sc in paper_scenarios(duration=duration, fault_time=fault_time, seed=seed):
-            res = cosim_scenario(sc, cosim=cs, order=order)
-            sim = simulate(sc)
-            cmp = compare_runs(res, sim)
-            folder = out / scenario_file_name(name)
-            write_cosim_run(res, folder, title=f"{name} (co-simulation)", extra={"compare_simulate": cmp})
-            rows.append((name, res.summary))
-            comps[name] = cmp
-            c = res.cosim
-            timing[name] = {"wall_time": c.wall_time, "steps_per_s": c.steps / c.wall_time, "overhead": c.overhead}
-            ok = "PASS" if verdict(res.summary)[0] else "FAIL"
-            print(f"  {name:11s} {ok}  latches {res.summary['latch_times']}  "
-                  f"({c.steps / c.wall_time:.0f} macro steps/s)")
+    scenarios = paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)
+    if jobs is None:  # worker start-up (a fresh interpreter and FMU instances) pays off for long runs only
+        jobs = (os.cpu_count() or 1) if duration >= 10 else 1
+    jobs = max(1, min(int(jobs), len(scenarios)))
+    tasks = [(name, sc, out / scenario_file_name(name)) for name, sc in scenarios]
+    if jobs == 1:
+        results = _run_chunk(ssp, tasks, order)
+    else:  # one worker process per core, each with its own FMU instances (a fresh interpreter: spawn)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        chunks = [tasks[i::jobs] for i in range(jobs)]
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
+            parts = list(pool.map(_run_chunk, [ssp] * jobs, chunks, [order] * jobs))
+        done = {r[0]: r for part in parts for r in part}
+        results = [done[name] for name, _ in scenarios]
+    rows, comps, timing = [], {}, {}
+    for name, summary, cmp, tm in results:
+        rows.append((name, summary))
+        comps[name] = cmp
+        timing[name] = tm
+        ok = "PASS" if verdict(summary)[0] else "FAIL"
+        print(f"  {name:11s} {ok}  latches {summary['latch_times']}  ({tm['steps_per_s']:.0f} macro steps/s)")
     table = scenario_table(rows)
     cmp_head = "| scenario | same flags as fdi simulate | latch difference (steps) | max abs residual difference |"
     cmp_lines = [cmp_head, "|---|---|---|---|"]
