@@ -68,7 +68,7 @@ def main(argv=None):
     h, n = 1e-3, a.steps
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        paths = build_fmus(Path(tmp) / "fmus")
+        paths = build_fmus(Path(tmp) / "fmus", names=list(PORTS))
         print(f"built {len(paths)} FMUs in {time.perf_counter() - t0:.2f} s")
         print(f"{'FMU':15s} {'doStep':>9s} {'set+step+get':>13s} {'fdi object':>11s} {'FMI / fdi':>10s}  (us/step)")
         for name, (inputs, reals, bools) in PORTS.items():

@@ -376,6 +376,12 @@ def test_host_survives_repeated_failures(fmus, recorded):
         unit.set(h=0.0)
         with pytest.raises(FMICallException):
             unit.fmu.exitInitializationMode()
+        if i % 2:  # a reset after the failure gives a fresh, working instance
+            unit.fmu.reset()
+            gc.collect()
+            unit.init()
+            unit.fmu.doStep(0.0, H)
+            unit.fmu.terminate()
         unit.fmu.freeInstance()
         gc.collect()
     unit = Unit(fmus["Diagnoser"], "good")
@@ -386,6 +392,8 @@ def test_host_survives_repeated_failures(fmus, recorded):
     finally:
         unit.free()
     gc.collect()
+    # the compensation is exact: every slave is gone once its instance is freed (no leak)
+    assert not [o for o in gc.get_objects() if type(o).__name__ == "Diagnoser"]
 
 
 def test_fault_injection_follows_fault_injector(fmus):
