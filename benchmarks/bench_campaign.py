@@ -27,9 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fdi.campaign import parse_campaign, run_campaign, scenario_from_params  # noqa: E402
-from fdi.campaign_stats import write_summary  # noqa: E402
-from fdi.simulation import run_kernel, simulate  # noqa: E402
+from fdi.campaign import parse_campaign, run_campaign, scenario_from_params
+from fdi.campaign_stats import write_summary
+from fdi.simulation import run_kernel, simulate
 
 SETS = ["none", "1", "2", "3", "1,2", "1,3", "2,3"]
 
@@ -74,7 +74,7 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 write_summary(campaign, res[2]["rows"], d)
                 print(f"summary (statistics and plots) of {n} runs: {time.perf_counter() - t0:.1f} s")
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "elapsed"} for r in rows]  # noqa: E731
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "elapsed"} for r in rows]
     same = strip(res[1]["rows"]) == strip(res[2]["rows"])
     print(f"simulate() looped, 1 process: {a.loop_runs} runs          = {loop:8.0f} runs/min")
     print(f"ratio campaign (2 workers) / simulate() loop: {rates[2] / loop:.1f}x; "

@@ -47,9 +47,20 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["CampaignError", "Campaign", "Run", "load_campaign", "parse_campaign", "run_campaign",
-           "read_rows", "scenario_from_params", "run_one", "first_crossings", "register",
-           "DEFAULT_THRESHOLDS"]
+__all__ = [
+    "DEFAULT_THRESHOLDS",
+    "Campaign",
+    "CampaignError",
+    "Run",
+    "first_crossings",
+    "load_campaign",
+    "parse_campaign",
+    "read_rows",
+    "register",
+    "run_campaign",
+    "run_one",
+    "scenario_from_params",
+]
 
 #: Default threshold grid of the trade-off: 49 thresholds from 1e-4 to 1e-2, log-spaced.
 DEFAULT_THRESHOLDS = {"geomspace": [1e-4, 1e-2, 49]}
@@ -234,7 +245,7 @@ def _thresholds(v):
     if not isinstance(v, list) or not v:
         raise CampaignError(f"{where} = {v!r}: expected a list of thresholds or {{geomspace = [lo, hi, n]}}")
     out = [_number(f"{where}[{i}]", t, low=0.0, low_open=True) for i, t in enumerate(v)]
-    if any(b <= a for a, b in zip(out, out[1:])):
+    if any(b <= a for a, b in itertools.pairwise(out)):
         raise CampaignError(f"{where} = {v!r}: expected strictly increasing thresholds")
     return out
 
@@ -366,12 +377,12 @@ def parse_campaign(text, base_dir="."):
         raise CampaignError(f"map.axes = {axes!r}: expected one or two setting names, e.g. [\"severity\", "
                             "\"fault_time\"]")
     cosim = dict(_table(spec, "cosim"))
-    for k in cosim:
+    for k, v in cosim.items():
         if k not in ("fmu_dir", "plant"):
             raise CampaignError(f"cosim.{k}: unknown key; expected fmu_dir, plant")
-        if not isinstance(cosim[k], str):
-            raise CampaignError(f"cosim.{k} = {cosim[k]!r}: expected a path")
-        cosim[k] = str((Path(base_dir) / cosim[k]).resolve())
+        if not isinstance(v, str):
+            raise CampaignError(f"cosim.{k} = {v!r}: expected a path")
+        cosim[k] = str((Path(base_dir) / v).resolve())
     if engine == "cosim":
         cosim.setdefault("fmu_dir", str((Path(base_dir) / "fmus").resolve()))
 
@@ -651,6 +662,10 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     from .campaign_stats import write_summary
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise CampaignError(f"workers = {workers!r}: expected a positive number of processes")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_path = out / ROWS
@@ -665,17 +680,13 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     todo = [r for r in campaign.runs if r.id not in done]
     if limit is not None:
         todo = todo[:max(0, int(limit))]
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise CampaignError(f"workers = {workers!r}: expected a positive number of processes")
     args = (campaign.engine, campaign.thresholds, campaign.cosim)
     ran = failed = 0
     bar = _bar_class()(total=len(todo), unit="run", desc=campaign.name, disable=not progress or not todo,
-               dynamic_ncols=True)
+                       dynamic_ncols=True, postfix={"failed": 0})
     if todo:
         results = (_dask_results(todo, args, scheduler) if scheduler is not None
-                   else _local_results(todo, args, int(workers)))
+                   else _local_results(todo, args, workers))
         with open(rows_path, "a") as fh:
             try:
                 for rows in results:

@@ -38,8 +38,15 @@ import numpy as np
 
 from .evaluation import fault_step
 
-__all__ = ["poisson_rate", "distribution", "summarize_rows", "tradeoff", "write_summary", "fault_set_label",
-           "DIAGNOSER_SETTINGS"]
+__all__ = [
+    "DIAGNOSER_SETTINGS",
+    "distribution",
+    "fault_set_label",
+    "poisson_rate",
+    "summarize_rows",
+    "tradeoff",
+    "write_summary",
+]
 
 #: Settings that make a diagnoser configuration; statistics are grouped by those that vary.
 DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay")
@@ -149,7 +156,7 @@ def tradeoff(rows, thresholds, horizon=1.0):
     cross = np.array([r["cross"] for r in rows], dtype=np.int64).reshape(len(rows), 3, G)
     C = np.where(cross < 0, NEVER, cross)
     h = np.array([r["params"]["h"] for r in rows])
-    N = np.array([int(round(r["params"]["duration"] / r["params"]["h"])) for r in rows])
+    N = np.array([round(r["params"]["duration"] / r["params"]["h"]) for r in rows])
     kf = np.array([N[j] if r["fault_time"] is None else fault_step(r["fault_time"], h[j])
                    for j, r in enumerate(rows)])[:, None]
     faulty = np.array([[i + 1 in r["faulty"] for i in range(3)] for r in rows])
@@ -222,7 +229,7 @@ def _isolation_map(rows, axes, horizon):
     if not axes or not faulty:
         return None
     keys = {a: dict(zip((id(r) for r in faulty), _map_keys(faulty, a))) for a in axes}
-    key = lambda r, a: keys[a][id(r)]  # noqa: E731
+    key = lambda r, a: keys[a][id(r)]
     def order(s):  # numbers by value, then anything else (tables, lists) by its text
         v = json.loads(s)
         number = isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -391,15 +398,15 @@ def plot_isolation_map(group, path):
 def _markdown(summary, plots):
     s = summary
     lines = [f"# Campaign `{s['name']}`", "",
-             f"{s['runs']} runs ({s['engine']} engine): {s['ok']} finished, {s['errors']} failed. "
-             f"Varying: {', '.join(s['varying']) or 'nothing'}.", ""]
+             (f"{s['runs']} runs ({s['engine']} engine): {s['ok']} finished, {s['errors']} failed. "
+              f"Varying: {', '.join(s['varying']) or 'nothing'}."), ""]
     if s["errors"]:
         lines += ["Failed runs (first ones):", ""] + [f"- run {e['index']} (`{e['id']}`): {e['error']}"
                                                      for e in s["error_examples"]] + [""]
     for g, files in zip(s["groups"], plots):
         lines += [f"## {g['label']} ({g['runs']} runs)", "",
-                  "| fault set | runs | isolated | isolation rate | missed | wrong isolation | false alarm before "
-                  "fault | detection delay median / p95 / max (ms) | isolation delay median / p95 / max (ms) |",
+                  ("| fault set | runs | isolated | isolation rate | missed | wrong isolation | false alarm before "
+                   "fault | detection delay median / p95 / max (ms) | isolation delay median / p95 / max (ms) |"),
                   "|---|---|---|---|---|---|---|---|---|"]
         for name, st in g["fault_sets"].items():
             if name == "none":
@@ -412,16 +419,17 @@ def _markdown(summary, plots):
                          f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
                          f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
         fa = g["false_alarm"]
-        lines += ["", f"False alarms: {fa['events']} in {fa['hours']:.3g} h of fault-free operation: "
-                  f"{_rate(fa['rate_per_hour'])} per hour, 95 % interval [{_rate(fa['ci'][0])}, {_rate(fa['ci'][1])}], "
-                  f"one-sided 95 % upper bound {_rate(fa['upper'])} per hour ({fa['method']}).", ""]
+        lines += ["", (f"False alarms: {fa['events']} in {fa['hours']:.3g} h of fault-free operation: "
+                       f"{_rate(fa['rate_per_hour'])} per hour, 95 % interval [{_rate(fa['ci'][0])}, "
+                       f"{_rate(fa['ci'][1])}], one-sided 95 % upper bound {_rate(fa['upper'])} per hour "
+                       f"({fa['method']})."), ""]
         t = g["tradeoff"]
         if t:
             step = max(1, len(t) // 12)
-            lines += ["Threshold trade-off (from the recorded crossings; `exact` is the fraction of runs the "
-                      "point is exact for):", "",
-                      "| threshold | false alarms / h | 95 % upper | detection delay median / p95 (ms) | "
-                      "isolation rate | missed | exact |", "|---|---|---|---|---|---|---|"]
+            lines += [("Threshold trade-off (from the recorded crossings; `exact` is the fraction of runs the "
+                       "point is exact for):"), "",
+                      ("| threshold | false alarms / h | 95 % upper | detection delay median / p95 (ms) | "
+                       "isolation rate | missed | exact |"), "|---|---|---|---|---|---|---|"]
             for p in t[::step]:
                 dd = p["detection_delay"]
                 iso = "-" if p["isolation_rate"] is None else f"{100 * p['isolation_rate']:.1f} %"

@@ -13,8 +13,14 @@ import numpy as np
 import pytest
 from scipy.stats import poisson
 
-from fdi.campaign import (CampaignError, first_crossings, load_campaign, parse_campaign, read_rows,
-                          run_campaign)
+from fdi.campaign import (
+    CampaignError,
+    first_crossings,
+    load_campaign,
+    parse_campaign,
+    read_rows,
+    run_campaign,
+)
 from fdi.campaign_stats import poisson_rate
 from fdi.cli import main
 from fdi.simulation import Scenario, run_kernel, simulate
@@ -57,7 +63,7 @@ def small_one_worker(tmp_path_factory):
 
 
 def test_rows_equal_single_runs(small_one_worker, tmp_path):
-    out, res = small_one_worker
+    _, res = small_one_worker
     rows = res["rows"]
     # fault-free runs do not depend on the severity: one per seed
     assert len(rows) == 2 * (1 + 2 * 2) and all(r["status"] == "ok" for r in rows)
