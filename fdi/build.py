@@ -62,7 +62,9 @@ ERRORS = (
     "the Diagnoser, differs from h) makes do_step log an error message naming the variable and its value and "
     "return fmi2Discard (pythonfmu 0.7 has no way to return fmi2Error from do_step); the outputs keep their "
     "previous values. Invalid parameters, or a design that is impossible, make fmi2ExitInitializationMode fail "
-    "(fmi2Fatal) with the reason in the FMU log.")
+    "(fmi2Fatal) with the reason in the FMU log. pythonfmu 0.7 passes log messages, errors included, to the "
+    "host only when the instance was created with loggingOn = true (fmi2Instantiate; fmpy simulate "
+    "--debug-logging).")
 
 
 #: The native (C, no Python) diagnoser FMU that build_fmus also builds (fdi.codegen; not a pythonfmu folder).

@@ -186,6 +186,17 @@ def test_fmu_runs_alone_under_the_fmpy_command_line(fmus, name, tmp_path):
             x = robot.rk4_step(x, np.array(PAPER_TORQUES), H)
 
 
+def test_impossible_design_under_the_fmpy_command_line_names_the_reason(fmus, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus["Diagnoser"]), "--start-values",
+                           "h", "0", "--stop-time", "0.01", "--debug-logging", "--output-file",
+                           str(tmp_path / "out.csv")], capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    assert proc.returncode != 0
+    assert ("Diagnoser 'Diagnoser': exit_initialization_mode failed: h (sample time) must be greater than 0.0; "
+            "got 0.0") in proc.stdout
+    assert "Segmentation" not in proc.stderr and proc.returncode > 0  # an orderly failure, not a crash
+
+
 def test_plant_reproduces_rk4_step(fmus):
     plant = Unit(fmus["RobotPlant"], "plant")
     try:
