@@ -62,7 +62,7 @@ from .simulation import SimulationResult
 from .ssp import SystemStructure, read_ssd
 
 __all__ = ["CosimError", "CoSimulation", "CosimResult", "CosimScenarioResult", "cosim_scenario", "scenario_parameters",
-           "ROBOT_SEQUENCE", "ORDERS", "register"]
+           "native_diagnoser", "ROBOT_SEQUENCE", "ORDERS", "register"]
 
 #: Gauss-Seidel sequence along the robot system's signal flow (see the module docstring).
 ROBOT_SEQUENCE = ("SensorNoise", "Diagnoser", "Supervisor", "FaultInjection", "RobotPlant")
@@ -767,7 +767,8 @@ def _default_system():
     return SSP_DIR if (SSP_DIR / "SystemStructure.ssd").is_file() else robot_system()
 
 
-def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None):
+def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
+                   diagnoser="python"):
     """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
 
     Parameters
@@ -785,6 +786,8 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         ``{contract name: FMU name}`` for the swapped plant.
     cosim : CoSimulation, optional
         Reuse an open co-simulation (FMUs extracted once) instead of building one.
+    diagnoser : {"python", "native"}
+        Run the pythonfmu Diagnoser or the native one (:func:`native_diagnoser`) as ``Diagnoser``.
 
     Returns
     -------
@@ -800,12 +803,19 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
     samples at which the recorded flags are true.
     """
     own = cosim is None
+    if diagnoser not in ("python", "native"):
+        raise CosimError(f"diagnoser must be 'python' or 'native'; got {diagnoser!r}")
+    if not own and diagnoser != "python":
+        raise CosimError("diagnoser= applies when cosim_scenario opens the co-simulation; for an open one, "
+                         "give CoSimulation replace={'Diagnoser': native_diagnoser(scenario)}")
     if own:
         system = ssp if ssp is not None else _default_system()
         is_archive = ssp is not None and Path(ssp).suffix.lower() == ".ssp"
         fmus = fmu_dir if fmu_dir is not None else (None if is_archive else Path("fmus"))
-        replace = {"RobotPlant": plant} if plant is not None else None
-        cosim = CoSimulation(system, fmus=fmus, replace=replace,
+        replace = {"RobotPlant": plant} if plant is not None else {}
+        if diagnoser == "native":
+            replace["Diagnoser"] = native_diagnoser(scenario, fmus)
+        cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
                              mapping={"RobotPlant": mapping} if mapping else None)
     try:
         params = scenario_parameters(scenario)
@@ -821,6 +831,19 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         if own:
             cosim.close()
     return _scenario_result(scenario, res)
+
+
+def native_diagnoser(scenario, fmu_dir=None):
+    """The native (C) diagnoser FMU for ``scenario``'s design, in ``fmu_dir`` (default ``fmus/``).
+
+    The design parameters of that FMU are fixed when it is generated, so each design has its own:
+    ``DiagnoserNative.fmu`` (what ``fdi build`` makes, the default design) or a
+    ``DiagnoserNative-<id>.fmu`` built earlier for the same design is reused, else one is built there.
+    """
+    from .codegen import native_fmu_for, spec_from_scenario
+    folder = Path(fmu_dir if fmu_dir is not None else "fmus")
+    folder.mkdir(parents=True, exist_ok=True)
+    return native_fmu_for(spec_from_scenario(scenario), folder)
 
 
 @dataclass
@@ -910,9 +933,10 @@ def _cmd_cosim(a):
         _ensure_fmus(fmu_dir)
     else:
         fmu_dir = None
-    res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order)
+    res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser)
     out = Path(a.out or "out/cosim")
-    write_cosim_run(res, out, title=f"co-simulation, faults {a.faults or 'none'}")
+    write_cosim_run(res, out, title=f"co-simulation, faults {a.faults or 'none'}"
+                    + (", native diagnoser" if a.diagnoser == "native" else ""), extra={"diagnoser": a.diagnoser})
     print(json.dumps({k: res.summary[k] for k in ("faulty", "fault_time", "latch_times", "isolation_delay",
                                                    "false_alarms", "wrong_flags", "stopped")}, indent=1))
     c = res.cosim
@@ -933,6 +957,9 @@ def register(subparsers):
     p.add_argument("--plant", default=None, help="run this plant FMU as RobotPlant")
     p.add_argument("--order", type=_order_arg, default="gauss-seidel",
                    help="gauss-seidel (default), jacobi, or a comma-separated Gauss-Seidel sequence")
+    p.add_argument("--diagnoser", choices=("python", "native"), default="python",
+                   help="the pythonfmu Diagnoser (default) or the native C one (DiagnoserNative, generated for the "
+                        "scenario's design and built into --fmus if not there yet)")
     p.set_defaults(func=_cmd_cosim_entry)
     d = subparsers.add_parser("demo", help="the main job: build the FMUs, pack the .ssp, co-simulate the paper's "
                                            "seven scenarios and write a report")

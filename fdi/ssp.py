@@ -42,7 +42,7 @@ from .exceptions import FDIError
 
 __all__ = ["SSPError", "Connector", "Component", "Connection", "ParameterSet", "SystemStructure",
            "read_ssd", "read_ssv", "write_ssd", "write_ssv", "write_system", "pack_ssp", "robot_system",
-           "paper_parameter_sets", "fault_parameter_set", "scenario_file_name", "fmpy_parameter_set", "validate_xml", "COMPONENTS",
+           "paper_parameter_sets", "fault_parameter_set", "DIAGNOSER_FMUS", "scenario_file_name", "fmpy_parameter_set", "validate_xml", "COMPONENTS",
            "CONNECTIONS", "SSP_DIR"]
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -657,7 +657,12 @@ def fault_parameter_set(name, faults, severity=None):
     return ParameterSet.from_values(name, vals)
 
 
-def robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step_size=1e-3):
+#: The FMU of the ``Diagnoser`` component for each diagnoser variant (the same interface either way):
+#: the pythonfmu one, or the native C one of :mod:`fdi.codegen` (needs no Python).
+DIAGNOSER_FMUS = {"python": "Diagnoser.fmu", "native": "DiagnoserNative.fmu"}
+
+
+def robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step_size=1e-3, diagnoser="python"):
     """The project's system structure: five components, their connections, the scenario parameter sets.
 
     Parameters
@@ -668,6 +673,8 @@ def robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step
         FaultInjection parameter sets, one ``.ssv`` each (default: :func:`paper_parameter_sets`).
     stop_time, step_size : float
         ``DefaultExperiment`` stop time and fixed step.
+    diagnoser : {"python", "native"}
+        Which FMU the ``Diagnoser`` component is (:data:`DIAGNOSER_FMUS`).
 
     Returns
     -------
@@ -682,6 +689,9 @@ def robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step
     comps = {}
     for cname, cons in COMPONENTS.items():
         comps[cname] = Component(cname, f"resources/{cname}.fmu", [Connector(*c) for c in cons])
+    if diagnoser not in DIAGNOSER_FMUS:
+        raise SSPError(f"diagnoser {diagnoser!r} is not a variant; expected one of {', '.join(DIAGNOSER_FMUS)}")
+    comps["Diagnoser"].source = f"resources/{DIAGNOSER_FMUS[diagnoser]}"
     rel = f"resources/{scenario_file_name(binding)}.ssv"
     comps["FaultInjection"].bindings.append((rel, ssv[rel]))
     return SystemStructure("fdi-robot", "RobotFDI", comps, [Connection(*c) for c in CONNECTIONS], 0.0,

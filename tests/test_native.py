@@ -361,3 +361,65 @@ def test_codegen_fmu_needs_the_diagnoser_interface(tmp_path, capsys):
     assert main(["codegen", "--measure", "X,Y,phi", "--fmu", "--no-compile", "--out", str(tmp_path)]) == 2
     assert "the native FMU has the Diagnoser interface" in capsys.readouterr().err
     assert (tmp_path / "fdi_diag.c").exists()  # the library that could be generated was kept
+
+
+# --------------------------------------------------------------------------- co-simulation with either diagnoser
+
+def test_fdi_cosim_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path, capsys):
+    """fdi cosim --diagnoser native: the same summary as fdi simulate and as the pythonfmu diagnoser."""
+    args = ["--faults", "1,3", "--fault-time", "1", "--duration", "1.3"]
+    assert main(["simulate", *args, "--out", str(tmp_path / "sim")]) == 0
+    assert main(["cosim", *args, "--fmus", str(fmu_dir), "--out", str(tmp_path / "py")]) == 0
+    assert main(["cosim", *args, "--fmus", str(fmu_dir), "--diagnoser", "native", "--out", str(tmp_path / "c")]) == 0
+    capsys.readouterr()
+    s = {k: json.loads((tmp_path / k / "summary.json").read_text()) for k in ("sim", "py", "c")}
+    assert s["c"]["diagnoser"] == "native" and s["py"]["diagnoser"] == "python"
+    assert s["sim"]["isolated"] and s["sim"]["faulty"] == [1, 3]
+    for key in ("faulty", "fault_time", "latch_times", "isolation_delay", "false_alarms", "wrong_flags", "stopped"):
+        assert s["c"][key] == s["py"][key] == s["sim"][key], key
+    runs = {k: np.genfromtxt(tmp_path / k / "run.csv", delimiter=",", names=True) for k in ("py", "c")}
+    for r in ("r1", "r2", "r3"):  # run.csv keeps 12 significant digits: 1e-11 is its resolution, not ours
+        np.testing.assert_allclose(runs["c"][r], runs["py"][r], rtol=1e-11, atol=ATOL)
+    assert not list(fmu_dir.glob(f"{NATIVE_MODEL_NAME}-*.fmu"))  # the default design's FMU was reused
+
+
+def test_cosim_builds_a_native_diagnoser_for_another_design(fmu_dir, tmp_path):
+    from fdi.cosim import cosim_scenario
+    from fdi.ssp import COMPONENTS
+    fmus = tmp_path / "fmus"
+    fmus.mkdir()
+    for n in COMPONENTS:
+        shutil.copy(fmu_dir / f"{n}.fmu", fmus)
+    sc = Scenario.from_options(faults="2", fault_time=0.5, duration=0.8, window=0.05, threshold=6e-4)
+    co = cosim_scenario(sc, fmu_dir=fmus, diagnoser="native")
+    built = list(fmus.glob(f"{NATIVE_MODEL_NAME}-*.fmu"))
+    assert len(built) == 1
+    md = fmpy.read_model_description(str(built[0]))
+    assert {v.name: v.start for v in md.modelVariables}["window"] == "0.050000000000000003"
+    ref = simulate(sc)
+    assert co.latch_steps == ref.latch_steps and co.summary["isolated"]
+
+
+def test_ssp_variant_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path):
+    """robot_system(diagnoser="native") packs DiagnoserNative.fmu as the Diagnoser component; the archive
+    validates against FMPy's SSP schemas and runs like the pythonfmu variant."""
+    from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
+    from fdi.cosim import CoSimulation
+    from fdi.evaluation import Fault
+    from fdi.ssp import fault_parameter_set, pack_ssp, robot_system
+    ps = fault_parameter_set("fault 1+3 at 1 s", [Fault(1, 1.0), Fault(3, 1.0)])
+    runs = {}
+    for variant in ("python", "native"):
+        system = robot_system("fault 1+3 at 1 s", parameter_sets=[("fault 1+3 at 1 s", ps)], stop_time=1.3,
+                              diagnoser=variant)
+        ssp = pack_ssp(tmp_path / f"{variant}.ssp", fmu_dir, system=system)
+        fmpy_read_ssd(str(ssp), validate=True)
+        with zipfile.ZipFile(ssp) as z:
+            assert (f"resources/{NATIVE_MODEL_NAME}.fmu" in z.namelist()) == (variant == "native")
+        with CoSimulation(ssp) as cs:
+            runs[variant] = cs.run(order="gauss-seidel").data
+    for i in (1, 2, 3):
+        np.testing.assert_array_equal(runs["native"][f"Diagnoser.fault{i}"], runs["python"][f"Diagnoser.fault{i}"])
+        np.testing.assert_allclose(runs["native"][f"Diagnoser.r{i}"], runs["python"][f"Diagnoser.r{i}"],
+                                   rtol=RTOL, atol=ATOL)
+    assert runs["native"]["Diagnoser.fault1"][-1] and runs["native"]["Diagnoser.fault3"][-1]
