@@ -83,9 +83,9 @@ def main(argv=None):
             ivr, ival = [vr[k] for k in inputs], list(inputs.values())
             rvr, bvr = [vr[k] for k in reals], [vr[k] for k in bools]
             try:
-                step = per_step(lambda k: fmu.doStep(k * h, h), n)
+                step = per_step(lambda k, fmu=fmu: fmu.doStep(k * h, h), n)
 
-                def rnd(k):
+                def rnd(k, fmu=fmu, ivr=ivr, ival=ival, rvr=rvr, bvr=bvr):
                     if ivr:
                         fmu.setReal(ivr, ival)
                     fmu.doStep((n + k) * h, h)

@@ -38,7 +38,7 @@ __all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus"
            "STEP_CONVENTION", "RUNTIME_NEEDS"]
 
 #: The rule pythonfmu's binary uses to find the slave class in the script.
-SLAVE_RE = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.M)
+SLAVE_RE = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.MULTILINE)
 
 STEP_CONVENTION = (
     "In do_step(t, dt) every FMU reads its inputs, the values at t. RobotPlant integrates one RK4 step and "

@@ -171,8 +171,8 @@ def test_fmu_runs_alone_under_the_fmpy_command_line(fmus, name, tmp_path):
     # a fresh interpreter without this checkout on its path: the FMU runs its bundled fdi
     proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus[name]), "--input-file",
                            str(tmp_path / "in.csv"), "--stop-time", "0.02", "--output-interval", repr(H),
-                           "--output-file", str(out)], capture_output=True, text=True, timeout=120,
-                          cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+                           "--output-file", str(out)], check=False, capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
     assert proc.returncode == 0, proc.stdout + proc.stderr
     res = _read_csv(out)
     assert len(res["time"]) == 21
@@ -189,7 +189,8 @@ def test_fmu_runs_alone_under_the_fmpy_command_line(fmus, name, tmp_path):
 def test_impossible_design_under_the_fmpy_command_line_names_the_reason(fmus, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus["Diagnoser"]), "--start-values",
                            "h", "0", "--stop-time", "0.01", "--debug-logging", "--output-file",
-                           str(tmp_path / "out.csv")], capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                           str(tmp_path / "out.csv")], check=False, capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path,
                           env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
     assert proc.returncode != 0
     assert ("Diagnoser 'Diagnoser': exit_initialization_mode failed: h (sample time) must be greater than 0.0; "

@@ -25,6 +25,7 @@ if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code 
     sys.path.insert(0, _RESOURCES)
 
 import warnings  # noqa: E402
+from typing import ClassVar  # noqa: E402
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
@@ -54,7 +55,7 @@ class Diagnoser(Fmi2Slave):
                    "(fdi.evaluation.OnlineDiagnoser)")
     default_experiment = DEFAULT_EXPERIMENT
     #: the filters are discretised at h: the communication step must stay h
-    fmu_options = {"canHandleVariableCommunicationStepSize": False}
+    fmu_options: ClassVar[dict] = {"canHandleVariableCommunicationStepSize": False}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

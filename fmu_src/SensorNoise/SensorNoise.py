@@ -40,8 +40,8 @@ class SensorNoise(Fmi2Slave):
                        Fmi2Causality.input)
         self.y = reals(self, STATE_NAMES, [f"measured {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
                        Fmi2Causality.output)
-        self.var = reals(self, ("variance",), ["variance of the noise on each output, in that output's "
-                                               "unit squared [-]"], Fmi2Causality.parameter, start=(1e-6,),
+        self.var = reals(self, ("variance",), [("variance of the noise on each output, in that output's "
+                                                "unit squared [-]")], Fmi2Causality.parameter, start=(1e-6,),
                          variability=Fmi2Variability.fixed)
         integer(self, "seed", "seed of the noise stream, a non-negative integer [-]", Fmi2Causality.parameter,
                 start=0, variability=Fmi2Variability.fixed)
