@@ -763,7 +763,7 @@ def _compile(unzipdir, build_dir):
         raise CodegenError("compiling the native FMU needs cmake (FMPy's build uses it); none on PATH")
     build_dir.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-c", _BUILD_SCRIPT, str(unzipdir), str(build_dir), json.dumps(_cmake_options())]
-    res = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    res = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, check=False)
     if res.returncode:
         raise CodegenError(f"compiling {NATIVE_MODEL_NAME} with fmpy.build.build_platform_binary failed (exit "
                            f"{res.returncode}):\n{res.stdout[-4000:]}")
@@ -812,8 +812,15 @@ def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnos
     import time
 
     from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Boolean, fmi2Real, \
-        fmi2ValueReference, defaultCallbacks
+    from fmpy.fmi2 import (
+        FMU2Slave,
+        defaultCallbacks,
+        fmi2Boolean,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+        fmi2Real,
+        fmi2ValueReference,
+    )
 
     y = np.asarray(y, dtype=float)
     u = np.asarray(u, dtype=float)
@@ -878,7 +885,7 @@ def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnos
         if slave is not None:
             try:
                 slave.freeInstance()
-            except Exception:  # the instance may already be unusable after an error status
+            except OSError:  # unloading the library failed: keep the original error, if any
                 pass
         shutil.rmtree(tmp, ignore_errors=True)
     return {"rnorm": R, "flags": F[:, :3], "detected": F[:, 3], "seconds": seconds}

@@ -13,16 +13,24 @@ import sys
 import zipfile
 from pathlib import Path
 
+import fmpy
 import numpy as np
 import pytest
-
-import fmpy
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from fdi.cli import main
-from fdi.codegen import (NATIVE_MODEL_NAME, generate_library, load_design, native_fmu_for, native_guid,
-                         replay_fmu, spec_from_options, spec_from_scenario, write_library)
+from fdi.codegen import (
+    NATIVE_MODEL_NAME,
+    generate_library,
+    load_design,
+    native_fmu_for,
+    native_guid,
+    replay_fmu,
+    spec_from_options,
+    spec_from_scenario,
+    write_library,
+)
 from fdi.exceptions import DesignError, DimensionError, IsolabilityError
 from fdi.simulation import Scenario, parse_faults, simulate
 
@@ -404,6 +412,7 @@ def test_ssp_variant_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path):
     """robot_system(diagnoser="native") packs DiagnoserNative.fmu as the Diagnoser component; the archive
     validates against FMPy's SSP schemas and runs like the pythonfmu variant."""
     from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
+
     from fdi.cosim import CoSimulation
     from fdi.evaluation import Fault
     from fdi.ssp import fault_parameter_set, pack_ssp, robot_system
