@@ -50,6 +50,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs per campaign (default 1000)")
     ap.add_argument("--loop-runs", type=int, default=70, help="runs of the simulate() loop (default 70)")
+    ap.add_argument("--repeat", type=int, default=1, help="alternate 1 and 2 workers this often, keep the best")
     a = ap.parse_args(argv)
     campaign = parse_campaign(campaign_text(a.runs))
     n = len(campaign)
@@ -60,23 +61,26 @@ def main(argv=None):
         simulate(scenario_from_params(r.params))
     loop = a.loop_runs / (time.perf_counter() - t0) * 60
 
-    rates, res = {}, {}
-    for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as d:
-            t0, c0 = time.perf_counter(), _cpu()
-            res[workers] = run_campaign(campaign, d, workers=workers, progress=False, summarize=False)
-            dt, cpu = time.perf_counter() - t0, _cpu() - c0
-            rates[workers] = n / dt * 60
-            print(f"campaign, {workers} worker{'s' if workers > 1 else ' '}: {n} runs in {dt:6.1f} s  "
-                  f"= {rates[workers]:8.0f} runs/min  (CPU {cpu:5.1f} s: {cpu / dt:.2f} cores busy; "
-                  f"{1e3 * cpu / n:.1f} ms CPU per run)")
-            if workers == 2:
-                t0 = time.perf_counter()
-                write_summary(campaign, res[2]["rows"], d)
-                print(f"summary (statistics and plots) of {n} runs: {time.perf_counter() - t0:.1f} s")
+    rates, res = {1: 0.0, 2: 0.0}, {}
+    for rep in range(a.repeat):  # 1 and 2 workers alternate; the best of each counts
+        for workers in (1, 2):
+            with tempfile.TemporaryDirectory() as d:
+                t0, c0 = time.perf_counter(), _cpu()
+                res[workers] = run_campaign(campaign, d, workers=workers, progress=False, summarize=False)
+                dt, cpu = time.perf_counter() - t0, _cpu() - c0
+                rates[workers] = max(rates[workers], n / dt * 60)
+                print(f"campaign, {workers} worker{'s' if workers > 1 else ' '}: {n} runs in {dt:6.1f} s  "
+                      f"= {n / dt * 60:8.0f} runs/min  (CPU {cpu:5.1f} s: {cpu / dt:.2f} cores busy; "
+                      f"{1e3 * cpu / n:.1f} ms CPU per run)")
+                if workers == 2 and rep == 0:
+                    t0 = time.perf_counter()
+                    write_summary(campaign, res[2]["rows"], d)
+                    print(f"summary (statistics and plots) of {n} runs: {time.perf_counter() - t0:.1f} s")
     strip = lambda rows: [{k: v for k, v in r.items() if k != "elapsed"} for r in rows]
     same = strip(res[1]["rows"]) == strip(res[2]["rows"])
     print(f"simulate() looped, 1 process: {a.loop_runs} runs          = {loop:8.0f} runs/min")
+    if a.repeat > 1:
+        print(f"best of {a.repeat}: 1 worker {rates[1]:.0f} runs/min, 2 workers {rates[2]:.0f} runs/min")
     print(f"ratio campaign (2 workers) / simulate() loop: {rates[2] / loop:.1f}x; "
           f"(1 worker) / loop: {rates[1] / loop:.1f}x")
     print(f"speed-up 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (target >= 1.7x); "

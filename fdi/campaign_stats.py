@@ -48,6 +48,8 @@ __all__ = [
     "write_summary",
 ]
 
+#: The definitions above, written into every summary.
+DEFINITIONS = __doc__.split("Definitions", 1)[1].strip() if __doc__ else ""
 #: Settings that make a diagnoser configuration; statistics are grouped by those that vary.
 DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay")
 #: Settings the isolation-rate map may run over, in order of preference.
@@ -276,7 +278,7 @@ def summarize_rows(campaign, rows):
                                                       for r in errors[:10]],
             "varying": campaign.varying, "wrong_flag_horizon": campaign.wrong_flag_horizon,
             "thresholds": campaign.thresholds, "groups": out_groups,
-            "definitions": __doc__.split("Definitions", 1)[1].strip()}
+            "definitions": DEFINITIONS}
 
 
 # ---------------------------------------------------------------------------------------------------------------
