@@ -304,9 +304,10 @@ def plot_delays(delays, label, path):
     from .plotting import _plt
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.6))
+    every = [1e3 * x for d in delays.values() for x in d]
+    bins = np.histogram_bin_edges(every, bins=min(50, max(5, len(every) // 5)))  # one set of bins for all
     for name, d in delays.items():
-        ms = [1e3 * x for x in d]
-        ax.hist(ms, bins=min(40, max(5, len(ms) // 3)), histtype="step", lw=1.2, label=f"fault {name}")
+        ax.hist([1e3 * x for x in d], bins=bins, histtype="step", lw=1.2, label=f"fault {name}")
     ax.set_xlabel("isolation delay [ms]")
     ax.set_ylabel("runs")
     ax.set_title(f"isolation delay ({label})", fontsize=10)
