@@ -220,6 +220,22 @@ def test_native_fmu_runs_in_a_c_host_without_python(native_fmu, tmp_path):
     assert r[3:] == [float(f) for f in flags]
 
 
+@needs_cc
+def test_source_only_fmu_compiles_with_fmpy_compile(spec, recorded, reference, tmp_path):
+    """sources/ is enough to build the binary elsewhere: `fmpy compile` (all warnings, warnings as errors)."""
+    from fdi.codegen import build_native_fmu
+    fmu = build_native_fmu(spec, tmp_path / "src.fmu", compile=False)
+    with zipfile.ZipFile(fmu) as z:
+        assert not [n for n in z.namelist() if n.startswith("binaries/")]
+    res = subprocess.run([sys.executable, "-m", "fmpy", "compile", "--all-warnings", "--warning-as-error", str(fmu)],
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert validate_fmu(str(fmu)) == []
+    n = 600
+    out = replay_fmu(fmu, recorded.y[:n], recorded.u_cmd[:n], 1e-3)
+    np.testing.assert_allclose(out["rnorm"], reference[0][:n], rtol=RTOL, atol=ATOL)
+
+
 def test_fmpy_simulate_command_line(native_fmu, tmp_path):
     out = tmp_path / "out.csv"
     res = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(native_fmu), "--stop-time", "0.2",
