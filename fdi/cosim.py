@@ -178,9 +178,13 @@ class _Unit:
         shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
+#: FMI 2.0 causalities an SSD connector kind stands for.
+_KIND_CAUSALITY = {"input": ("input",), "output": ("output",), "parameter": ("parameter",),
+                   "calculatedParameter": ("calculatedParameter",), "inout": ("input", "output")}
+
+
 def _kind_ok(kind, causality):
-    return {"input": ("input",), "output": ("output",), "parameter": ("parameter",),
-            "calculatedParameter": ("calculatedParameter",), "inout": ("input", "output")}[kind].__contains__(causality)
+    return causality in _KIND_CAUSALITY[kind]
 
 
 class _Instance:
@@ -504,14 +508,12 @@ class CoSimulation:
         finally:
             for inst in insts.values():
                 inst.free()
-        names = ["time"] + record
         dtype = [("time", "f8")] + [(n, plan["rec_dtype"][n]) for n in record]
         out = np.empty(N + 1, dtype=dtype)
         out["time"] = t0 + np.arange(N + 1) * h
         for n in record:
             kind, col = plan["rec_col"][n]
             out[n] = data[kind][:, col]
-        del names
         return CosimResult(out, order, h, wall, {n: insts[n].step_time for n in seq}, init_time,
                            {n: list(insts[n].log) for n in seq})
 
