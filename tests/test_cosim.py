@@ -425,3 +425,16 @@ def test_fdi_demo_end_to_end(fmu_dir, tmp_path):
         for f in ("summary.json", "run.csv", "residuals.png"):
             assert (out / folder / f).is_file()
     assert read_ssd(out / "fdi-robot.ssp", validate=True).components.keys() == robot_system().components.keys()
+
+
+@pytest.mark.slow
+def test_paper_timing_end_to_end(robot):
+    """One scenario at the paper's timing (concurrent failures of 1 and 3 at 25 s): 25 s without a false
+    alarm and with the fault-free peak well below the threshold, then isolation within tens of ms,
+    sample for sample as fdi simulate."""
+    sc = Scenario(faults=parse_faults("1,3", 25.0), duration=26.0)
+    co = cosim_scenario(sc, cosim=robot)
+    assert verdict(co.summary)[0] and co.summary["false_alarms"] == []
+    assert max(co.summary["peak_pre_fault"]) < 3e-4  # SPEC section 5: about 2.5e-4 over 60 s
+    assert 0.015 <= co.summary["isolation_delay"] <= 0.035
+    assert co.latch_steps == simulate(sc).latch_steps
