@@ -168,7 +168,9 @@ def reals(slave, names, descriptions, causality, start=None, variability=None, o
     start : sequence of float, optional
         Start values (zeros by default); also the values before the first step.
     variability : pythonfmu.Fmi2Variability, optional
-        ``fixed`` or ``tunable`` for parameters; continuous (the default) otherwise.
+        ``fixed`` or ``tunable`` for parameters; ``discrete`` for the outputs of a
+        sampled-data block (FMI 2.0: they change only at communication points);
+        continuous (the default) otherwise.
     on_set : callable, optional
         Called without arguments after the host sets one of the variables.
     """

@@ -127,6 +127,8 @@ def test_fmu_validates_and_follows_the_interface_table(fmus, name):
             assert v.start is None and v.initial in (None, "calculated")
         if v.causality == "parameter":
             assert v.variability in ("fixed", "tunable")
+        if v.causality == "output":  # the plant's state is continuous; the other blocks are sampled
+            assert v.variability == ("continuous" if name == "RobotPlant" else "discrete")
     assert {u.variable.name for u in md.initialUnknowns} == {v.name for v in md.modelVariables
                                                               if v.causality == "output"}
     with zipfile.ZipFile(fmus[name]) as z:

@@ -67,7 +67,7 @@ class Diagnoser(Fmi2Slave):
                        Fmi2Causality.input, start=point.tau)
         self.r = reals(self, R_NAMES, [f"norm ||rbar_{i}|| of the moving-averaged residual of generator {i} "
                                        "(mixed units of the measured outputs) [-]" for i in (1, 2, 3)],
-                       Fmi2Causality.output)
+                       Fmi2Causality.output, variability=Fmi2Variability.discrete)
         for i, name in enumerate(FLAG_NAMES):
             boolean(self, name, f"actuator {i + 1} fault isolated: ||rbar_{i + 1}|| exceeded the threshold "
                     "(latched) [-]", Fmi2Causality.output)

@@ -45,7 +45,7 @@ class FaultInjection(Fmi2Slave):
         self.cmd = reals(self, CMD_NAMES, torque_descriptions("commanded to"),
                          Fmi2Causality.input)
         self.tau = reals(self, INPUT_NAMES, torque_descriptions("applied to"),
-                         Fmi2Causality.output)
+                         Fmi2Causality.output, variability=Fmi2Variability.discrete)
         self.fault_time = reals(self, TIME_NAMES, [f"time actuator {i} fails (1e9: never) [s]" for i in (1, 2, 3)],
                                 Fmi2Causality.parameter, start=[NEVER] * 3, variability=Fmi2Variability.tunable,
                                 on_set=self._changed)

@@ -39,7 +39,7 @@ class SensorNoise(Fmi2Slave):
         self.x = reals(self, TRUE_NAMES, [f"true {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
                        Fmi2Causality.input)
         self.y = reals(self, STATE_NAMES, [f"measured {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
-                       Fmi2Causality.output)
+                       Fmi2Causality.output, variability=Fmi2Variability.discrete)
         self.var = reals(self, ("variance",), [("variance of the noise on each output, in that output's "
                                                 "unit squared [-]")], Fmi2Causality.parameter, start=(1e-6,),
                          variability=Fmi2Variability.fixed)

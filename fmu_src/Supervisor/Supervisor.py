@@ -40,7 +40,7 @@ class Supervisor(Fmi2Slave):
         boolean(self, "fault_detected", "a fault has been isolated (the Diagnoser's fault_detected) [-]",
                 Fmi2Causality.input, start=False)
         self.tau = reals(self, INPUT_NAMES, torque_descriptions("commanded to"),
-                         Fmi2Causality.output, start=PAPER_TORQUES)
+                         Fmi2Causality.output, start=PAPER_TORQUES, variability=Fmi2Variability.discrete)
         boolean(self, "stopped", "the stop is in force (torques zero) [-]", Fmi2Causality.output)
         self.ref = reals(self, REF_NAMES, [f"operating-point torque of wheel {i} [N.m]" for i in (1, 2, 3)],
                          Fmi2Causality.parameter, start=PAPER_TORQUES, variability=TUNABLE)
