@@ -277,13 +277,59 @@ def test_initial_state_and_tunable_threshold(native_fmu, spec, recorded):
     assert out["flags"].any() and first_true(out["flags"]) == [k for k in d.latch_steps]
 
 
-def test_nan_input_is_an_error_with_a_log(native_fmu, recorded):
-    y = recorded.y[:50].copy()
-    y[20, 3] = np.nan
+@pytest.mark.parametrize("column, value, name", [(3, np.nan, "VX = nan"), (7, np.inf, "tau2 = inf"),
+                                                 (0, -np.inf, "X = -inf")])
+def test_non_finite_input_is_an_error_with_a_log(native_fmu, recorded, column, value, name):
+    z = np.column_stack([recorded.y[:50], recorded.u_cmd[:50]])
+    z[20, column] = value
     log = []
-    with pytest.raises(FMICallException, match="status 3"):
-        replay_fmu(native_fmu, y, recorded.u_cmd[:50], 1e-3, log=log)
-    assert any(st == 3 and "input VX = nan is not finite" in msg for st, msg in log), log
+    with pytest.raises(FMICallException, match="fmi2SetReal failed with status 3"):
+        replay_fmu(native_fmu, z[:, :6], z[:, 6:], 1e-3, log=log)
+    assert any(st == 3 and f"input {name} is not finite" in msg for st, msg in log), log
+
+
+def test_error_state_until_reset(native_fmu, spec, recorded):
+    """After a refused NaN every doStep is an error; fmi2Reset restores a working, freshly started instance."""
+    from fmpy.fmi2 import FMU2Slave
+    md = fmpy.read_model_description(str(native_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ins = [vr[n] for n in ("X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3")]
+    outs = [vr[n] for n in ("r1", "r2", "r3")]
+    from fdi.codegen import logging_callbacks
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(native_fmu)), modelIdentifier=NATIVE_MODEL_NAME,
+                      instanceName="reset")
+    log = []
+    callbacks = logging_callbacks(log)
+    slave.instantiate(callbacks=callbacks)
+    try:
+        def start():
+            slave.setupExperiment(startTime=0.0)
+            slave.enterInitializationMode()
+            slave.exitInitializationMode()
+
+        def run(n):
+            for k in range(n):
+                slave.setReal(ins, list(recorded.y[k]) + list(recorded.u_cmd[k]))
+                slave.doStep(k * 1e-3, 1e-3)
+            return slave.getReal(outs)
+
+        start()
+        first = run(30)
+        with pytest.raises(FMICallException):
+            slave.setReal([vr["VY"]], [float("nan")])
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            slave.doStep(0.03, 1e-3)
+        assert "input VY = nan is not finite" in log[0][1] and "not allowed in the current state" in log[1][1]
+        slave.reset()
+        start()
+        assert run(30) == first  # bit for bit: the same start, the same inputs
+        d = spec.diagnoser()
+        for k in range(30):
+            ref = d.step(recorded.y[k], recorded.u_cmd[k])[0]
+        np.testing.assert_allclose(first, ref, rtol=RTOL)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
 
 
 def test_design_parameters_are_fixed(native_fmu, recorded):
