@@ -139,8 +139,20 @@ def fmi_boundary(cls):
     return cls
 
 
-def _setter(arr, i, on_set):
+def _frozen(slave, name, variability, value):
+    """Log and return True if ``name`` may not be set now (a fixed parameter after initialisation)."""
+    if variability == Fmi2Variability.fixed and slave.__dict__.get("_initialized"):
+        slave.log(f"{slave.modelName} '{slave.instance_name}': {name} is a fixed parameter and cannot change "
+                  f"after initialisation (value {value!r} ignored; reset or re-instantiate to change it)",
+                  Fmi2Status.error)
+        return True
+    return False
+
+
+def _setter(slave, name, variability, arr, i, on_set):
     def set_(value):
+        if _frozen(slave, name, variability, value):
+            return
         arr[i] = value
         if on_set is not None:
             on_set()
@@ -183,7 +195,7 @@ def reals(slave, names, descriptions, causality, start=None, variability=None, o
     settable = causality in (Fmi2Causality.input, Fmi2Causality.parameter)
     for i, (name, desc) in enumerate(zip(names, descriptions)):
         unit_of(desc)
-        setter = _setter(arr, i, on_set) if settable else _refuse(slave, name)
+        setter = _setter(slave, name, variability, arr, i, on_set) if settable else _refuse(slave, name)
         slave.register_variable(Real(name, causality=causality, variability=variability, description=desc,
                                      getter=functools.partial(arr.item, i), setter=setter))
     return arr
@@ -192,8 +204,11 @@ def reals(slave, names, descriptions, causality, start=None, variability=None, o
 def _attribute(slave, kind, convert, name, description, causality, start, variability):
     unit_of(description)
     setattr(slave, name, convert(start))
-    setter = (lambda v: setattr(slave, name, convert(v))) if causality != Fmi2Causality.output \
-        else _refuse(slave, name)
+
+    def set_(value):
+        if not _frozen(slave, name, variability, value):
+            setattr(slave, name, convert(value))
+    setter = set_ if causality != Fmi2Causality.output else _refuse(slave, name)
     slave.register_variable(kind(name, causality=causality, variability=variability, description=description,
                                  getter=lambda: getattr(slave, name), setter=setter))
 

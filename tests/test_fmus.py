@@ -345,6 +345,27 @@ def test_non_finite_input_is_an_error_status_with_a_log_message(fmus, name, vari
         unit.free()
 
 
+def test_fixed_parameters_cannot_change_after_initialisation(fmus):
+    unit = Unit(fmus["Diagnoser"], "d")
+    try:
+        unit.init()
+        unit.set(h=2 * H, op_equilibrium=True)
+        log = unit.log_text()
+        assert "h is a fixed parameter and cannot change after initialisation (value 0.002 ignored" in log
+        assert "op_equilibrium is a fixed parameter" in log
+        assert unit.reals(("h",))[0] == H and not unit.booleans(("op_equilibrium",))[0]
+        unit.fmu.doStep(0.0, H)  # still designed and discretised at h
+        unit.fmu.reset()
+        unit.fmu.setupExperiment(startTime=0.0)
+        unit.fmu.enterInitializationMode()
+        unit.set(h=2 * H)  # after a reset the parameter can be set again
+        unit.fmu.exitInitializationMode()
+        unit.fmu.doStep(0.0, 2 * H)
+        assert unit.reals(("h",))[0] == 2 * H
+    finally:
+        unit.free()
+
+
 def test_diagnoser_refuses_a_step_size_other_than_h(fmus):
     assert read_model_description(str(fmus["Diagnoser"])).coSimulation.canHandleVariableCommunicationStepSize is False
     unit = Unit(fmus["Diagnoser"], "d")
