@@ -971,6 +971,8 @@ def register(subparsers):
     d.add_argument("--fault-time", type=float, default=25.0, help="fault time [s] (25)")
     d.add_argument("--seed", type=int, default=0, help="noise seed (0)")
     d.add_argument("--order", type=_order_arg, default="gauss-seidel", help="step order (gauss-seidel)")
+    d.add_argument("--diagnoser", choices=("python", "native"), default="python",
+                   help="the pythonfmu Diagnoser (default) or the native C one generated for the paper's design")
     d.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core for runs of 10 s or more)")
     d.set_defaults(func=_cmd_demo)
 
@@ -984,4 +986,4 @@ def _cmd_cosim_entry(a):
 def _cmd_demo(a):
     from .demo import run_demo
     return run_demo(a.out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
-                    jobs=a.jobs)
+                    jobs=a.jobs, diagnoser=a.diagnoser)

@@ -64,7 +64,7 @@ def _run_chunk(ssp, tasks, order):
 
 
 def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, seed=0, order="gauss-seidel",
-             jobs=None):
+             jobs=None, diagnoser="python"):
     """Run the main job; returns the exit code (0: every scenario passes and agrees with ``fdi simulate``).
 
     Parameters
@@ -82,6 +82,9 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     jobs : int, optional
         Worker processes (default: one per core for runs of 10 s or more, else 1); 1 runs
         everything in this process.
+    diagnoser : {"python", "native"}
+        The pythonfmu Diagnoser FMU, or the native C one generated for the paper's design
+        (:func:`fdi.cosim.native_diagnoser`), packed as the system's ``Diagnoser``.
     """
     from .cosim import _ensure_fmus
     from .report import scenario_table, verdict, write_json
@@ -93,7 +96,22 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     t = time.perf_counter()
     _ensure_fmus(fmu_dir)
     t_build = time.perf_counter() - t
-    ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
+    if diagnoser == "native":
+        import shutil
+        import tempfile
+        from .cosim import native_diagnoser
+        from .ssp import DIAGNOSER_FMUS, robot_system
+        with tempfile.TemporaryDirectory() as stage:  # the five FMUs with the native diagnoser under its SSP name
+            for f in Path(fmu_dir).glob("*.fmu"):
+                shutil.copy(f, stage)
+            design = paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1]
+            shutil.copy(native_diagnoser(design, fmu_dir), Path(stage) / DIAGNOSER_FMUS["native"])
+            ssp = pack_ssp(out / "fdi-robot.ssp", stage, system=robot_system(diagnoser="native"))
+    elif diagnoser == "python":
+        ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
+    else:
+        from .cosim import CosimError
+        raise CosimError(f"diagnoser must be 'python' or 'native'; got {diagnoser!r}")
     print(f"FMUs ready in {fmu_dir}/ ({t_build:.1f} s); system packed as {ssp}")
     scenarios = paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)
     if jobs is None:  # worker start-up (a fresh interpreter and FMU instances) pays off for long runs only
@@ -130,8 +148,10 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     agree = all(c["same_flags"] and all(v in (None, 0) for v in c["latch_diff_steps"]) for c in comps.values()) \
         if order == "gauss-seidel" else all(c["same_flags"] for c in comps.values())
     passed = all(verdict(s)[0] for _, s in rows)
+    which = ("built with pythonfmu" if diagnoser == "python" else
+             "built with pythonfmu, the Diagnoser a native C FMU generated for the paper's design")
     intro = (f"Five FMI 2.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
-             f"built with pythonfmu) wired by the SSP system `{ssp.name}`, run by the fdi master "
+             f"{which}) wired by the SSP system `{ssp.name}`, run by the fdi master "
              f"(`fdi.cosim`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
              f"scenario, faults (complete actuator failures) at {fault_time:g} s, noise variance 1e-6, seed {seed}.")
     md = [f"# The paper's scenarios by co-simulation", "", intro, "", "## Isolation results", "", table, "",

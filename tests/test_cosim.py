@@ -438,3 +438,15 @@ def test_paper_timing_end_to_end(robot):
     assert max(co.summary["peak_pre_fault"]) < 3e-4  # SPEC section 5: about 2.5e-4 over 60 s
     assert 0.015 <= co.summary["isolation_delay"] <= 0.035
     assert co.latch_steps == simulate(sc).latch_steps
+
+
+def test_fdi_demo_with_the_native_diagnoser(fmu_dir, tmp_path):
+    """The main job with the native C diagnoser packed as the system's Diagnoser (short runs, in-process)."""
+    from fdi.demo import run_demo
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    out = tmp_path / "paper"
+    assert run_demo(out, fmu_dir=fmus, duration=1.5, fault_time=1.0, jobs=1, diagnoser="native") == 0
+    s = read_ssd(out / "fdi-robot.ssp", validate=True)
+    assert s.components["Diagnoser"].source == "resources/DiagnoserNative.fmu"
+    assert "native C FMU" in (out / "report.md").read_text()
