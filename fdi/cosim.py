@@ -191,33 +191,20 @@ class _Instance:
     """A live FMU2Slave with its log and the per-step transfer plan."""
 
     def __init__(self, unit, start_time, stop_time, logging_on=False):
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-        from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
-        from fmpy import calloc, free
+        from fmpy.fmi2 import FMU2Slave
+
+        from .codegen import logging_callbacks
         self.unit = unit
         self.name = unit.name
-        self.log = []
+        self._messages = []  # (status, text), filled by the FMU through the callbacks
         self.failed = False
         self.initialized = False
         self.step_time = 0.0
-
-        def logger(env, instance, status, category, message):
-            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-            text = message.decode("utf-8", "replace") if message else ""
-            self.log.append(f"[{label}] {text}")
-            if len(self.log) > _LOG_KEEP:
-                del self.log[: len(self.log) - _LOG_KEEP]
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(ctypes.byref(cb))
-        except (ImportError, OSError, AttributeError):  # the proxy only formats varargs; messages still arrive
-            pass
-        self._keep = (cb, logger)
+        # FMPy's logger proxy forwards every FMU's messages to one global logger: a process-lifetime one
+        # that dispatches on the callbacks' componentEnvironment (fdi.codegen.logging_callbacks), so each
+        # instance's messages reach its own log and no freed logger is ever called
+        cb = logging_callbacks(self._messages)
+        self._keep = cb
         md = unit.md
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unit.unzipdir,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=unit.name)
@@ -226,6 +213,11 @@ class _Instance:
         self.instantiated = True
         self.call("fmi2SetupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time, stopTime=stop_time),
                   start_time)
+
+    @property
+    def log(self):
+        """The FMU's messages, ``"[STATUS] text"``, the last few hundred."""
+        return [f"[{_STATUS[st] if 0 <= st < len(_STATUS) else st}] {text}" for st, text in self._messages[-_LOG_KEEP:]]
 
     def call(self, what, fn, t):
         from fmpy.fmi1 import FMICallException

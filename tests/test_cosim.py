@@ -200,7 +200,8 @@ def test_type_and_causality_mismatches(toy_fmus):
 
 
 def test_failing_fmu_call_carries_the_log_and_frees_everything(toy_fmus):
-    with CoSimulation(toy_system(toy_fmus), sequence=["G", "Int"]) as cs:
+    # Int is instantiated first: its messages must reach its own log, not the last instance's
+    with CoSimulation(toy_system(toy_fmus), sequence=["Int", "G"]) as cs:
         with pytest.raises(CosimError) as err:
             cs.run(1.0, 0.01, parameters={"Int.fail_at": 0.5})
         msg = str(err.value)
@@ -209,8 +210,9 @@ def test_failing_fmu_call_carries_the_log_and_frees_everything(toy_fmus):
         assert "integrator asked to fail at t=0.5" in msg  # from the FMU's own log
         assert err.value.component == "Int" and any("asked to fail" in m for m in err.value.log)
         # every instance was terminated and freed: the same FMUs run again, from scratch
-        res = cs.run(1.0, 0.01)
+        res = cs.run(1.0, 0.01, order=["G", "Int"])
         np.testing.assert_allclose(res["Int.y"], 0.98 ** np.arange(101), rtol=1e-13)
+        assert res.logs == {"G": [], "Int": []}
 
 
 def test_swapped_fmu_with_a_name_mapping(toy_fmus):
