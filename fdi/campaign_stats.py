@@ -433,11 +433,13 @@ def _markdown(summary, plots):
                        "point is exact for):"), "",
                       ("| threshold | false alarms / h | 95 % upper | detection delay median / p95 (ms) | "
                        "isolation rate | missed | exact |"), "|---|---|---|---|---|---|---|"]
-            for p in t[::step]:
+            own = g["settings"]["threshold"]
+            for p in [p for i, p in enumerate(t) if i % step == 0 or p["threshold"] == own]:
                 dd = p["detection_delay"]
                 iso = "-" if p["isolation_rate"] is None else f"{100 * p['isolation_rate']:.1f} %"
                 mis = "-" if p["missed_rate"] is None else f"{100 * p['missed_rate']:.1f} %"
-                lines.append(f"| {p['threshold']:.3g} | {_rate(p['false_alarm']['rate_per_hour'])} | "
+                mark = " (runs)" if p["threshold"] == own else ""
+                lines.append(f"| {p['threshold']:.3g}{mark} | {_rate(p['false_alarm']['rate_per_hour'])} | "
                              f"{_rate(p['false_alarm']['upper'])} | {_ms(dd['median'])} / {_ms(dd['p95'])} | {iso} | "
                              f"{mis} | {p['exact_fraction']:.2f} |")
             lines.append("")
