@@ -562,7 +562,8 @@ def _fmu_header(spec, guid, reals, bools):
 
 def _model_description(spec, guid, reals, bools, source_files):
     attrs = {"input": 'causality="input" variability="continuous"',
-             "output": 'causality="output" variability="continuous" initial="calculated"',
+             # sampled data: the residuals change only at communication points (FMI 2.0 convention)
+             "output": 'causality="output" variability="discrete" initial="calculated"',
              "design": 'causality="parameter" variability="fixed" initial="exact"',
              "free": 'causality="parameter" variability="fixed" initial="exact"',
              "tunable": 'causality="parameter" variability="tunable" initial="exact"'}

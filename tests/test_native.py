@@ -177,14 +177,17 @@ def test_native_fmu_has_the_pythonfmu_diagnosers_variables(native_fmu, fmu_dir):
     """Same names, types, causalities, units and start values as the pythonfmu Diagnoser (defaults of both)."""
     def table(path):
         md = fmpy.read_model_description(str(path))
-        return {v.name: (v.type, v.causality, v.unit, None if v.start is None else float(v.start == "true")
-                         if v.type == "Boolean" else float(v.start)) for v in md.modelVariables}
+        return {v.name: (v.type, v.causality, v.unit, v.variability, None if v.start is None else
+                         float(v.start == "true") if v.type == "Boolean" else float(v.start))
+                for v in md.modelVariables}
     native, python = table(native_fmu), table(fmu_dir / "Diagnoser.fmu")
     assert set(native) == set(python)
-    for name, (typ, causality, unit, start) in python.items():
+    for name, (typ, causality, unit, variability, start) in python.items():
         assert native[name][:3] == (typ, causality, unit), name
+        if name != "threshold":  # tunable in the native FMU (fixed in the pythonfmu one)
+            assert native[name][3] == variability, name
         if start is not None:
-            assert native[name][3] == pytest.approx(start, rel=1e-15, abs=0), name
+            assert native[name][4] == pytest.approx(start, rel=1e-15, abs=0), name
 
 
 def test_native_binary_has_no_python(native_fmu, tmp_path):
