@@ -291,48 +291,78 @@ def test_non_finite_input_is_an_error_with_a_log(native_fmu, recorded, column, v
     assert any(st == 3 and f"input {name} is not finite" in msg for st, msg in log), log
 
 
-def test_error_state_until_reset(native_fmu, spec, recorded):
+class Live:
+    """One live native FMU instance stepped sample by sample on the recorded inputs (FMPy, own logger)."""
+
+    def __init__(self, fmu, recorded):
+        from fmpy.fmi2 import FMU2Slave
+
+        from fdi.codegen import logging_callbacks
+        md = fmpy.read_model_description(str(fmu))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.ins = [self.vr[n] for n in ("X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3")]
+        self.outs = [self.vr[n] for n in ("r1", "r2", "r3")]
+        self.flags = [self.vr[n] for n in ("fault1", "fault2", "fault3")]
+        self.recorded, self.log, self.k = recorded, [], 0
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(fmu)),
+                               modelIdentifier=NATIVE_MODEL_NAME, instanceName="live")
+        self.callbacks = logging_callbacks(self.log)
+        self.slave.instantiate(callbacks=self.callbacks)
+
+    def start(self):
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+        self.k = 0
+
+    def run(self, n):
+        y, u = self.recorded.y, self.recorded.u_cmd
+        for k in range(self.k, self.k + n):
+            self.slave.setReal(self.ins, list(y[k]) + list(u[k]))
+            self.slave.doStep(k * 1e-3, 1e-3)
+        self.k += n
+        return self.slave.getReal(self.outs), self.slave.getBoolean(self.flags)
+
+
+@pytest.fixture
+def live(native_fmu, recorded):
+    unit = Live(native_fmu, recorded)
+    yield unit
+    unit.slave.freeInstance()
+
+
+def test_error_state_until_reset(live, spec, recorded):
     """After a refused NaN every doStep is an error; fmi2Reset restores a working, freshly started instance."""
-    from fmpy.fmi2 import FMU2Slave
-    md = fmpy.read_model_description(str(native_fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    ins = [vr[n] for n in ("X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3")]
-    outs = [vr[n] for n in ("r1", "r2", "r3")]
-    from fdi.codegen import logging_callbacks
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(str(native_fmu)), modelIdentifier=NATIVE_MODEL_NAME,
-                      instanceName="reset")
-    log = []
-    callbacks = logging_callbacks(log)
-    slave.instantiate(callbacks=callbacks)
-    try:
-        def start():
-            slave.setupExperiment(startTime=0.0)
-            slave.enterInitializationMode()
-            slave.exitInitializationMode()
+    live.start()
+    first, _ = live.run(30)
+    with pytest.raises(FMICallException):
+        live.slave.setReal([live.vr["VY"]], [float("nan")])
+    with pytest.raises(FMICallException, match="fmi2DoStep"):
+        live.slave.doStep(0.03, 1e-3)
+    assert "input VY = nan is not finite" in live.log[0][1] and "not allowed in the current state" in live.log[1][1]
+    live.slave.reset()
+    live.start()
+    assert live.run(30)[0] == first  # bit for bit: the same start, the same inputs
+    d = spec.diagnoser()
+    for k in range(30):
+        ref = d.step(recorded.y[k], recorded.u_cmd[k])[0]
+    np.testing.assert_allclose(first, ref, rtol=RTOL)
+    live.slave.terminate()
 
-        def run(n):
-            for k in range(n):
-                slave.setReal(ins, list(recorded.y[k]) + list(recorded.u_cmd[k]))
-                slave.doStep(k * 1e-3, 1e-3)
-            return slave.getReal(outs)
 
-        start()
-        first = run(30)
-        with pytest.raises(FMICallException):
-            slave.setReal([vr["VY"]], [float("nan")])
-        with pytest.raises(FMICallException, match="fmi2DoStep"):
-            slave.doStep(0.03, 1e-3)
-        assert "input VY = nan is not finite" in log[0][1] and "not allowed in the current state" in log[1][1]
-        slave.reset()
-        start()
-        assert run(30) == first  # bit for bit: the same start, the same inputs
-        d = spec.diagnoser()
-        for k in range(30):
-            ref = d.step(recorded.y[k], recorded.u_cmd[k])[0]
-        np.testing.assert_allclose(first, ref, rtol=RTOL)
-        slave.terminate()
-    finally:
-        slave.freeInstance()
+def test_threshold_is_tunable_during_the_run(live):
+    live.start()
+    r, flags = live.run(200)
+    assert flags == [False] * 3 and max(r) > 1e-5
+    live.slave.setReal([live.vr["threshold"]], [1e-5])   # below the fault-free residuals
+    assert live.slave.getReal([live.vr["threshold"]]) == [1e-5]
+    assert live.run(1)[1] == [True] * 3
+    with pytest.raises(FMICallException):
+        live.slave.setReal([live.vr["window"]], [0.1])      # fixed: not during the run
+    assert "parameter window is fixed" in live.log[-1][1]
+    with pytest.raises(FMICallException):
+        live.slave.setReal([live.vr["threshold"]], [-1.0])
+    assert "threshold = -1 must be positive" in live.log[-1][1]
 
 
 def test_design_parameters_are_fixed(native_fmu, recorded):
