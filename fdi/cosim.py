@@ -830,14 +830,17 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
 def native_diagnoser(scenario, fmu_dir=None):
     """The native (C) diagnoser FMU for ``scenario``'s design, in ``fmu_dir`` (default ``fmus/``).
 
-    The design parameters of that FMU are fixed when it is generated, so each design has its own:
+    The design parameters of that FMU are fixed when it is generated (not the threshold and the initial
+    estimate, which it takes as parameters), so each design has its own:
     ``DiagnoserNative.fmu`` (what ``fdi build`` makes, the default design) or a
     ``DiagnoserNative-<id>.fmu`` built earlier for the same design is reused, else one is built there.
     """
     from .codegen import native_fmu_for, spec_from_scenario
     folder = Path(fmu_dir if fmu_dir is not None else "fmus")
     folder.mkdir(parents=True, exist_ok=True)
-    return native_fmu_for(spec_from_scenario(scenario), folder)
+    # threshold (tunable) and initial estimate X0..Vphi0 are parameters of the FMU: they need no FMU of their own
+    design_only = scenario.with_(threshold=type(scenario)().threshold, x0=None)
+    return native_fmu_for(spec_from_scenario(design_only), folder)
 
 
 @dataclass

@@ -497,6 +497,10 @@ def test_cosim_builds_a_native_diagnoser_for_another_design(fmu_dir, tmp_path):
     co = cosim_scenario(sc, fmu_dir=fmus, diagnoser="native")
     built = list(fmus.glob(f"{NATIVE_MODEL_NAME}-*.fmu"))
     assert len(built) == 1
+    # another threshold and initial estimate are parameters of that FMU: it is reused, not rebuilt
+    again = cosim_scenario(sc.with_(threshold=7e-4, x0=(0.001, 0, 0, 0.02, 0, 0)), fmu_dir=fmus, diagnoser="native")
+    assert list(fmus.glob(f"{NATIVE_MODEL_NAME}-*.fmu")) == built
+    assert again.latch_steps == simulate(sc.with_(threshold=7e-4, x0=(0.001, 0, 0, 0.02, 0, 0))).latch_steps
     md = fmpy.read_model_description(str(built[0]))
     assert {v.name: v.start for v in md.modelVariables}["window"] == "0.050000000000000003"
     ref = simulate(sc)
