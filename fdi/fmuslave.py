@@ -230,6 +230,9 @@ def torque_descriptions(what):
 
 def finite_inputs(names, values, t, what="input"):
     """Raise :class:`StepError` naming the first non-finite value of ``values``."""
+    values = values.tolist() if isinstance(values, np.ndarray) else list(values)
+    if math.isfinite(sum(values)):  # fast path: a NaN or an Inf makes the sum non-finite
+        return
     for name, v in zip(names, values):
         if not math.isfinite(v):
             raise StepError(f"{what} {name} = {v} at t = {t:.9g} s is not finite; expected a finite number "

@@ -116,6 +116,6 @@ class Diagnoser(Fmi2Slave):
         rnorm, flags = self.diag.evaluate(self.y)
         self.diag.advance(self.y, self.u)
         self.r[:] = rnorm
-        self.fault1, self.fault2, self.fault3 = (bool(f) for f in flags)
-        self.fault_detected = bool(flags.any())
+        self.fault1, self.fault2, self.fault3 = flags.tolist()
+        self.fault_detected = self.fault1 or self.fault2 or self.fault3
         return True

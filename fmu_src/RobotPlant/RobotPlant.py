@@ -73,7 +73,7 @@ class RobotPlant(Fmi2Slave):
         except ValueError as exc:
             raise StepError(f"robot parameters changed to invalid values: {exc}") from None
         x = robot.rk4_step(self.x, self.u, step_size)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise StepError(f"the state became non-finite over the step from t = {current_time:.9g} s: "
                             f"{x.tolist()} (from {self.x.tolist()} with torques {self.u.tolist()})")
         self.x[:] = x
