@@ -150,6 +150,9 @@ def _frozen(slave, name, variability, value):
 
 
 def _setter(slave, name, variability, arr, i, on_set):
+    if variability != Fmi2Variability.fixed and on_set is None:
+        return functools.partial(arr.__setitem__, i)  # inputs: the host sets them every step
+
     def set_(value):
         if _frozen(slave, name, variability, value):
             return
