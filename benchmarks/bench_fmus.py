@@ -5,7 +5,8 @@ alone, (b) a full set-inputs / doStep / get-outputs round through FMPy's FMU2Sla
 fdi call the FMU wraps, stepped in-process (RobotPlant: ``Robot.rk4_step``; Diagnoser:
 ``OnlineDiagnoser.evaluate`` + ``advance``; SensorNoise: ``SensorNoise.sample``; Supervisor:
 ``Supervisor.command``; FaultInjection: ``FaultInjector.apply``).  Prints microseconds per step
-and the ratio (b) / (c): what the FMI layer costs on top of the math.
+and the ratio (b) / (c): what the FMI layer costs on top of the math.  The three take turns in
+seven rounds and the best round counts, so that a busy machine slows them alike.
 
     python benchmarks/bench_fmus.py [--steps 5000]
 """
@@ -54,11 +55,22 @@ def wrapped(name, h):
     return lambda k: inj.apply(k, U0)
 
 
-def per_step(fn, n):
+def per_step(fn, n, k0=0):
     t0 = time.perf_counter()
-    for k in range(n):
+    for k in range(k0, k0 + n):
         fn(k)
     return (time.perf_counter() - t0) / n * 1e6
+
+
+def interleaved(fns, n, rounds=7):
+    """Microseconds per call of each function: the best of ``rounds`` rounds that take turns
+    (so that a busy machine slows all of them alike)."""
+    best = [float("inf")] * len(fns)
+    m = max(1, n // rounds)
+    for r in range(rounds):
+        for j, fn in enumerate(fns):
+            best[j] = min(best[j], per_step(fn, m, k0=r * m))
+    return best
 
 
 def main(argv=None):
@@ -83,17 +95,21 @@ def main(argv=None):
             ivr, ival = [vr[k] for k in inputs], list(inputs.values())
             rvr, bvr = [vr[k] for k in reals], [vr[k] for k in bools]
             try:
-                step = per_step(lambda k, fmu=fmu: fmu.doStep(k * h, h), n)
+                clock = [0]
 
-                def rnd(k, fmu=fmu, ivr=ivr, ival=ival, rvr=rvr, bvr=bvr):
+                def step(k, fmu=fmu, clock=clock):
+                    fmu.doStep(clock[0] * h, h)
+                    clock[0] += 1
+
+                def rnd(k, fmu=fmu, ivr=ivr, ival=ival, rvr=rvr, bvr=bvr, clock=clock):
                     if ivr:
                         fmu.setReal(ivr, ival)
-                    fmu.doStep((n + k) * h, h)
+                    fmu.doStep(clock[0] * h, h)
+                    clock[0] += 1
                     fmu.getReal(rvr)
                     if bvr:
                         fmu.getBoolean(bvr)
-                full = per_step(rnd, n)
-                ref = per_step(wrapped(name, h), n)
+                step, full, ref = interleaved([step, rnd, wrapped(name, h)], n)
             finally:
                 fmu.terminate()
                 fmu.freeInstance()
