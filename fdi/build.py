@@ -378,8 +378,8 @@ def ensure_fmus(out_dir="fmus", names=None, src=None):
     stale = []
     for n in wanted:
         if n == NATIVE_NAME:
-            from .codegen import TEMPLATE_DIR
-            folder = TEMPLATE_DIR
+            from .codegen import template_dir
+            folder = template_dir()
         elif n not in scripts:
             raise BuildError(f"no FMU source named {n!r}; fmu_src has {', '.join(scripts) or 'none'}")
         else:

@@ -44,13 +44,32 @@ from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 __all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
            "load_design", "check_spec", "generate_library", "write_library", "fmu_sources", "native_guid",
            "build_native_fmu", "native_fmu_for", "replay_fmu", "NATIVE_MODEL_NAME", "TEMPLATE_DIR",
-           "DIAGNOSER_INPUTS", "DIAGNOSER_OUTPUTS", "DIAGNOSER_FLAGS", "logging_callbacks", "register"]
+           "template_dir", "DIAGNOSER_INPUTS", "DIAGNOSER_OUTPUTS", "DIAGNOSER_FLAGS", "logging_callbacks", "register"]
 
 #: Model name (and model identifier) of the native diagnoser FMU.
 NATIVE_MODEL_NAME = "DiagnoserNative"
 
-#: The C templates: the library (``diagnoser.h.in``, ``diagnoser.c.in``) and the FMI 2.0 wrapper.
+#: The C templates: the library (``diagnoser.h.in``, ``diagnoser.c.in``) and the FMI 2.0 wrapper
+#: (``fmi2Functions.c``), in ``fmu_src/native/`` of the source checkout (see :func:`template_dir`).
 TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "fmu_src" / "native"
+_TEMPLATES = ("diagnoser.h.in", "diagnoser.c.in", "fmi2Functions.c")
+
+
+def template_dir():
+    """The folder of the C templates: ``native/`` in the FMU sources (``$FDI_FMU_SRC`` or ``fmu_src/``).
+
+    Raises
+    ------
+    CodegenError
+        The templates are not there (fdi installed without its source checkout).
+    """
+    import os
+    for cand in (os.environ.get("FDI_FMU_SRC"), TEMPLATE_DIR.parent):
+        if cand and all((Path(cand) / "native" / t).is_file() for t in _TEMPLATES):
+            return Path(cand) / "native"
+    raise CodegenError(f"the C templates ({', '.join(_TEMPLATES)}) are not in {TEMPLATE_DIR}; run fdi from its "
+                       "source checkout (scripts/setup_venv.sh installs it editable) or set FDI_FMU_SRC to its "
+                       "fmu_src folder")
 
 #: Prefix of the library's files and symbols inside the FMU (the wrapper is written against it).
 FMU_PREFIX = "fdi_diag"
@@ -434,7 +453,7 @@ def design_comment(spec, prefix=" * "):
 
 
 def _template(name):
-    return Template((TEMPLATE_DIR / name).read_text())
+    return Template((template_dir() / name).read_text())
 
 
 def generate_library(spec, prefix="fdi_diag"):
@@ -640,7 +659,7 @@ def native_guid(spec):
     not of where the design came from, so equal designs give equal GUIDs."""
     reals, bools = _fmu_variables(spec)
     lib = generate_library(replace(spec, source="-"), FMU_PREFIX)
-    wrapper = (TEMPLATE_DIR / "fmi2Functions.c").read_text()
+    wrapper = (template_dir() / "fmi2Functions.c").read_text()
     digest = hashlib.sha256("".join(lib.values()).encode() + wrapper.encode()
                             + repr([(r[0], r[2], _c(r[3])) for r in reals + bools]).encode()).hexdigest()
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "fdi-native-diagnoser:" + digest)) + "}"
@@ -674,7 +693,7 @@ def fmu_sources(spec):
     """The files of the native FMU except its binary: ``{path inside the FMU: text}``."""
     reals, bools = _fmu_variables(spec)
     lib = generate_library(spec, FMU_PREFIX)
-    wrapper = (TEMPLATE_DIR / "fmi2Functions.c").read_text()
+    wrapper = (template_dir() / "fmi2Functions.c").read_text()
     guid = native_guid(spec)
     header = _fmu_header(spec, guid, reals, bools)
     c_files = [f"{FMU_PREFIX}.c", "fmi2Functions.c"]
