@@ -54,6 +54,7 @@ class Unit:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
+        self.initialized = False
 
     def _log(self, component, instance, status, category, message):
         self.messages.append((status, message.decode("utf-8", "replace")))
@@ -84,12 +85,21 @@ class Unit:
         self.fmu.enterInitializationMode()
         self.set(**params)
         self.fmu.exitInitializationMode()
+        self.initialized = True
 
     def free(self):
+        """Terminate (if initialised) and free the instance."""
         try:
-            self.fmu.terminate()
+            if self.initialized:
+                self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.free()
 
 
 @pytest.fixture(scope="module")
@@ -201,8 +211,7 @@ def test_impossible_design_under_the_fmpy_command_line_names_the_reason(fmus, tm
 
 
 def test_plant_reproduces_rk4_step(fmus):
-    plant = Unit(fmus["RobotPlant"], "plant")
-    try:
+    with Unit(fmus["RobotPlant"], "plant") as plant:
         x0 = np.array([0.1, -0.2, 0.3, 0.02, -0.01, 0.05])
         plant.init(**dict(zip(("X0", "Y0", "phi0", "VX0", "VY0", "Vphi0"), x0)))
         robot, x = Robot(), x0.copy()
@@ -213,13 +222,10 @@ def test_plant_reproduces_rk4_step(fmus):
             plant.fmu.doStep(k * H, H)
             x = robot.rk4_step(x, u, H)
             np.testing.assert_allclose(plant.reals(STATE_NAMES), x, rtol=1e-12, atol=1e-15)
-    finally:
-        plant.free()
 
 
 def test_plant_parameters_are_tunable(fmus):
-    plant = Unit(fmus["RobotPlant"], "plant")
-    try:
+    with Unit(fmus["RobotPlant"], "plant") as plant:
         plant.init()
         x = plant.reals(STATE_NAMES)
         plant.set_reals(INPUT_NAMES, PAPER_TORQUES)
@@ -227,8 +233,6 @@ def test_plant_parameters_are_tunable(fmus):
         plant.fmu.doStep(0.0, H)
         ref = Robot(RobotParams(M=6.0)).rk4_step(x, np.array(PAPER_TORQUES), H)
         np.testing.assert_allclose(plant.reals(STATE_NAMES), ref, rtol=1e-12, atol=1e-15)
-    finally:
-        plant.free()
 
 
 @pytest.fixture(scope="module")
@@ -259,13 +263,10 @@ def test_diagnoser_reproduces_online_diagnoser(fmus, recorded):
     Rref, Fref = np.zeros((len(res.t), 3)), np.zeros((len(res.t), 3), dtype=bool)
     for k in range(len(res.t)):
         Rref[k], Fref[k] = ref.step(res.y[k], res.u_cmd[k])
-    unit = Unit(fmus["Diagnoser"], "diag")
-    try:
+    with Unit(fmus["Diagnoser"], "diag") as unit:
         unit.init()
         np.testing.assert_array_equal(unit.reals(("r1", "r2", "r3")), 0.0)
         R, F = _run_diagnoser(unit, res)
-    finally:
-        unit.free()
     assert Fref[:, 0].any() and not Fref[:, 1:].any()  # the scenario isolates fault 1 and nothing else
     np.testing.assert_allclose(R, Rref, rtol=1e-12, atol=1e-18)
     np.testing.assert_array_equal(F[:, :3], Fref)
@@ -279,12 +280,9 @@ def test_diagnoser_equilibrium_design_point(fmus, recorded):
     res = recorded.scenario.with_(point=OperatingPoint(0.5, 0.0, 0.02), faults=(), duration=0.05)
     res = simulate(res)
     ref = _reference_diagnoser(res)
-    unit = Unit(fmus["Diagnoser"], "diag")
-    try:
+    with Unit(fmus["Diagnoser"], "diag") as unit:
         unit.init(op_phi=0.5, op_VX=0.0, op_VY=0.02, op_equilibrium=True, phi0=0.5, VX0=0.0, VY0=0.02)
         R, _ = _run_diagnoser(unit, res)
-    finally:
-        unit.free()
     Rref = np.array([ref.step(res.y[k], res.u_cmd[k])[0] for k in range(len(res.t))])
     np.testing.assert_allclose(R, Rref, rtol=1e-12, atol=1e-18)
 
@@ -313,20 +311,16 @@ def test_same_fmu_twice_in_one_process_reset_and_reinstantiate(fmus, recorded):
     finally:
         a.free()
         b.free()
-    c = Unit(fmus["Diagnoser"], "c")
-    try:
+    with Unit(fmus["Diagnoser"], "c") as c:
         c.init()
         R3, F3 = _run_diagnoser(c, res)
-    finally:
-        c.free()
     np.testing.assert_array_equal(R3, Ra)
     np.testing.assert_array_equal(F3, Fa)
 
 
 @pytest.mark.parametrize("name,variable", [("Diagnoser", "VX"), ("Diagnoser", "tau2"), ("RobotPlant", "tau3")])
 def test_non_finite_input_is_an_error_status_with_a_log_message(fmus, name, variable):
-    unit = Unit(fmus[name], "u")
-    try:
+    with Unit(fmus[name], "u") as unit:
         unit.init()
         unit.fmu.doStep(0.0, H)
         outputs = [v.name for v in unit.md.modelVariables if v.causality == "output" and v.type == "Real"]
@@ -341,13 +335,10 @@ def test_non_finite_input_is_an_error_status_with_a_log_message(fmus, name, vari
         with pytest.raises(FMICallException):
             unit.fmu.doStep(H, H)
         assert f"input {variable} = inf" in unit.log_text()
-    finally:
-        unit.free()
 
 
 def test_fixed_parameters_cannot_change_after_initialisation(fmus):
-    unit = Unit(fmus["Diagnoser"], "d")
-    try:
+    with Unit(fmus["Diagnoser"], "d") as unit:
         unit.init()
         unit.set(h=2 * H, op_equilibrium=True)
         log = unit.log_text()
@@ -362,21 +353,16 @@ def test_fixed_parameters_cannot_change_after_initialisation(fmus):
         unit.fmu.exitInitializationMode()
         unit.fmu.doStep(0.0, 2 * H)
         assert unit.reals(("h",))[0] == 2 * H
-    finally:
-        unit.free()
 
 
 def test_diagnoser_refuses_a_step_size_other_than_h(fmus):
     assert read_model_description(str(fmus["Diagnoser"])).coSimulation.canHandleVariableCommunicationStepSize is False
-    unit = Unit(fmus["Diagnoser"], "d")
-    try:
+    with Unit(fmus["Diagnoser"], "d") as unit:
         unit.init()
         with pytest.raises(FMICallException):
             unit.fmu.doStep(0.0, 2 * H)
         assert "communication step size 0.002 s at t = 0 s differs from the parameter h = 0.001 s" in unit.log_text()
         unit.fmu.doStep(0.0, H)  # the instance is still usable
-    finally:
-        unit.free()
 
 
 @pytest.mark.parametrize("params,reason", [
@@ -388,8 +374,7 @@ def test_diagnoser_refuses_a_step_size_other_than_h(fmus):
     ({"threshold": -1.0}, "threshold must be greater than 0.0"),
 ])
 def test_impossible_design_fails_initialisation_with_the_reason_in_the_log(fmus, params, reason):
-    unit = Unit(fmus["Diagnoser"], "bad")
-    try:
+    with Unit(fmus["Diagnoser"], "bad") as unit:
         unit.fmu.setupExperiment(startTime=0.0)
         unit.fmu.enterInitializationMode()
         unit.set(**params)
@@ -397,8 +382,6 @@ def test_impossible_design_fails_initialisation_with_the_reason_in_the_log(fmus,
             unit.fmu.exitInitializationMode()
         assert "exit_initialization_mode failed" in unit.log_text()
         assert reason in unit.log_text()
-    finally:
-        unit.fmu.freeInstance()
 
 
 def test_host_survives_repeated_failures(fmus, recorded):
@@ -419,13 +402,10 @@ def test_host_survives_repeated_failures(fmus, recorded):
             unit.fmu.terminate()
         unit.fmu.freeInstance()
         gc.collect()
-    unit = Unit(fmus["Diagnoser"], "good")
-    try:
+    with Unit(fmus["Diagnoser"], "good") as unit:
         unit.init()
         R, _ = _run_diagnoser(unit, recorded)
         assert np.all(np.isfinite(R))
-    finally:
-        unit.free()
     gc.collect()
     # the compensation is exact: every slave is gone once its instance is freed (no leak)
     assert not [o for o in gc.get_objects() if type(o).__name__ == "Diagnoser"]
@@ -435,16 +415,13 @@ def test_fault_injection_follows_fault_injector(fmus):
     from fdi.evaluation import Fault, FaultInjector
     faults = (Fault(1, 0.01, 1.0), Fault(3, 0.0135, 0.4))  # several at once, one between two samples
     ref = FaultInjector(faults, H)
-    unit = Unit(fmus["FaultInjection"], "fi")
-    try:
+    with Unit(fmus["FaultInjection"], "fi") as unit:
         unit.init(fault_time1=0.01, severity1=1.0, fault_time3=0.0135, severity3=0.4)
         for k in range(30):
             u = np.array(PAPER_TORQUES) * (1 + 0.1 * k)
             unit.set_reals(("tau1_cmd", "tau2_cmd", "tau3_cmd"), u)
             unit.fmu.doStep(k * H, H)
             np.testing.assert_array_equal(unit.reals(INPUT_NAMES), ref.apply(k, u))
-    finally:
-        unit.free()
 
 
 @pytest.mark.parametrize("name,params,reason", [
@@ -457,8 +434,7 @@ def test_fault_injection_follows_fault_injector(fmus):
     ("RobotPlant", {"phi0": float("inf")}, "parameter phi0 = inf"),
 ])
 def test_invalid_parameters_fail_initialisation_with_the_reason_in_the_log(fmus, name, params, reason):
-    unit = Unit(fmus[name], "bad")
-    try:
+    with Unit(fmus[name], "bad") as unit:
         unit.fmu.setupExperiment(startTime=0.0)
         unit.fmu.enterInitializationMode()
         unit.set(**params)
@@ -466,14 +442,11 @@ def test_invalid_parameters_fail_initialisation_with_the_reason_in_the_log(fmus,
             unit.fmu.exitInitializationMode()
         assert f"{name} 'bad': exit_initialization_mode failed" in unit.log_text()
         assert reason in unit.log_text()
-    finally:
-        unit.fmu.freeInstance()
 
 
 def test_sensor_noise_draws_the_engine_stream(fmus):
     from fdi.evaluation import SensorNoise
-    unit = Unit(fmus["SensorNoise"], "noise")
-    try:
+    with Unit(fmus["SensorNoise"], "noise") as unit:
         x = np.array([1.0, 2.0, 0.5, 0.02, 0.0, 0.0])
         unit.init(seed=7, variance=4e-6, **{n + "_true": v for n, v in zip(STATE_NAMES, x)})
         np.testing.assert_array_equal(unit.reals(STATE_NAMES), x)  # before the first step: no noise
@@ -488,16 +461,13 @@ def test_sensor_noise_draws_the_engine_stream(fmus):
         unit.set_reals([n + "_true" for n in STATE_NAMES], x)
         unit.fmu.doStep(0.0, H)
         np.testing.assert_array_equal(unit.reals(STATE_NAMES) - x, got[0])  # reset restarts the stream
-    finally:
-        unit.free()
 
 
 @pytest.mark.parametrize("stop", [True, False])
 def test_supervisor_follows_the_engine_supervisor(fmus, stop):
     from fdi.evaluation import Supervisor
     ref = Supervisor(PAPER_TORQUES, H, stop=stop, delay=0.005)
-    unit = Unit(fmus["Supervisor"], "sup")
-    try:
+    with Unit(fmus["Supervisor"], "sup") as unit:
         unit.init(stop=stop, stop_delay=0.005)
         np.testing.assert_array_equal(unit.reals(INPUT_NAMES), PAPER_TORQUES)
         for k in range(20):
@@ -507,8 +477,6 @@ def test_supervisor_follows_the_engine_supervisor(fmus, stop):
             expected = ref.command(k, flag)
             np.testing.assert_array_equal(unit.reals(INPUT_NAMES), expected)
             assert unit.booleans(("stopped",))[0] == (stop and k >= 12)
-    finally:
-        unit.free()
 
 
 def test_all_five_fmus_in_one_process_reproduce_fdi_simulate(fmus, recorded):
@@ -567,12 +535,9 @@ def test_all_five_fmus_in_one_process_reproduce_fdi_simulate(fmus, recorded):
 
 @pytest.mark.parametrize("name", sorted(TABLE))
 def test_do_step_before_initialisation_is_an_error_not_a_crash(fmus, name):
-    unit = Unit(fmus[name], "early")
-    try:
+    with Unit(fmus[name], "early") as unit:
         with pytest.raises(FMICallException, match="discard"):
             unit.fmu.doStep(0.0, H)
         assert "do_step before initialisation" in unit.log_text()
         unit.init()
         unit.fmu.doStep(0.0, H)
-    finally:
-        unit.free()
