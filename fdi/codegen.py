@@ -21,7 +21,6 @@ Entry points: :func:`spec_from_design`, :func:`spec_from_options`,
 """
 
 import hashlib
-import itertools
 import json
 import shutil
 import subprocess
@@ -39,6 +38,7 @@ from . import __version__
 from .design import DECOUPLING_RTOL, ResidualGenerator, discretize
 from .evaluation import window_samples
 from .exceptions import DesignError, DimensionError, FDIError, IsolabilityError
+from .fmilog import logging_callbacks, release_callbacks
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 
 __all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
@@ -799,53 +799,6 @@ DIAGNOSER_OUTPUTS = ("r1", "r2", "r3")
 DIAGNOSER_FLAGS = ("fault1", "fault2", "fault3", "fault_detected")
 
 
-#: Where the FMU messages of each :func:`replay_fmu` call go (``componentEnvironment`` -> list or None: print).
-_LOG_SINKS = {}
-_SINK_IDS = itertools.count(1)
-#: The one Python logger this module hands to FMUs.  It lives as long as the process: FMPy's logger proxy
-#: (``fmpy.logging.addLoggerProxy``, which formats the variadic message) keeps a global pointer to the last
-#: logger registered with it, so a logger freed after its run would crash the next FMU that logs.
-_LOGGER = []
-
-
-def _dispatch(env, name, status, category, message):
-    text = message.decode("utf-8", "replace") if message else ""
-    sink = _LOG_SINKS.get(env or 0)
-    if sink is None:
-        label = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"][status] if 0 <= status < 6 else status
-        print(f"[{label}] {text}")
-    else:
-        sink.append((int(status), text))
-
-
-def logging_callbacks(log=None):
-    """FMI 2.0 callbacks for ``FMU2Slave.instantiate(callbacks=...)`` that are safe with FMPy's logger proxy.
-
-    Messages go to ``log`` as ``(status, text)`` (None: printed as FMPy prints them).  Keep the returned
-    object alive as long as the instance.
-    """
-    sink = next(_SINK_IDS)
-    _LOG_SINKS[sink] = log
-    return _callbacks(sink)
-
-
-def _callbacks(sink):
-    """FMI 2.0 callbacks whose log messages reach ``_LOG_SINKS[sink]`` (through FMPy's formatting proxy)."""
-    import ctypes
-
-    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-    from fmpy.logging import addLoggerProxy
-    if not _LOGGER:
-        _LOGGER.append(fmi2CallbackLoggerTYPE(_dispatch))
-    cb = fmi2CallbackFunctions()
-    cb.logger = _LOGGER[0]
-    cb.allocateMemory = defaultCallbacks.allocateMemory
-    cb.freeMemory = defaultCallbacks.freeMemory
-    cb.componentEnvironment = sink
-    addLoggerProxy(ctypes.byref(cb))  # the proxy's global logger is now ours, which never goes away
-    return cb
-
-
 def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnoser"):
     """Step a diagnoser FMU (native or pythonfmu) through FMPy on recorded inputs.
 
@@ -889,9 +842,7 @@ def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnos
     missing = [n for n in DIAGNOSER_INPUTS + DIAGNOSER_OUTPUTS + DIAGNOSER_FLAGS if n not in vr]
     if missing:
         raise CodegenError(f"{fmu}: not a diagnoser FMU; it lacks {', '.join(missing)}")
-    sink = next(_SINK_IDS)
-    _LOG_SINKS[sink] = log
-    callbacks = _callbacks(sink)
+    callbacks = logging_callbacks(log)
     tmp = tempfile.mkdtemp(prefix="fdi-replay-")
     slave = None
     try:
@@ -939,7 +890,7 @@ def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnos
             except OSError:  # unloading the library failed: keep the original error, if any
                 pass
         shutil.rmtree(tmp, ignore_errors=True)
-        _LOG_SINKS.pop(sink, None)
+        release_callbacks(callbacks)
     return {"rnorm": R, "flags": F[:, :3], "detected": F[:, 3], "seconds": seconds}
 
 

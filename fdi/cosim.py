@@ -193,7 +193,7 @@ class _Instance:
     def __init__(self, unit, start_time, stop_time, logging_on=False):
         from fmpy.fmi2 import FMU2Slave
 
-        from .codegen import logging_callbacks
+        from .fmilog import logging_callbacks
         self.unit = unit
         self.name = unit.name
         self._messages = []  # (status, text), filled by the FMU through the callbacks
@@ -201,7 +201,7 @@ class _Instance:
         self.initialized = False
         self.step_time = 0.0
         # FMPy's logger proxy forwards every FMU's messages to one global logger: a process-lifetime one
-        # that dispatches on the callbacks' componentEnvironment (fdi.codegen.logging_callbacks), so each
+        # that dispatches on the callbacks' componentEnvironment (fdi.fmilog.logging_callbacks), so each
         # instance's messages reach its own log and no freed logger is ever called
         cb = logging_callbacks(self._messages)
         self._keep = cb
@@ -255,6 +255,8 @@ class _Instance:
             except Exception:  # noqa: BLE001
                 pass
             self.instantiated = False
+            from .fmilog import release_callbacks
+            release_callbacks(self._keep)
 
 
 class CoSimulation:

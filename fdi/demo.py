@@ -154,7 +154,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
              f"{which}) wired by the SSP system `{ssp.name}`, run by the fdi master "
              f"(`fdi.cosim`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
              f"scenario, faults (complete actuator failures) at {fault_time:g} s, noise variance 1e-6, seed {seed}.")
-    md = [f"# The paper's scenarios by co-simulation", "", intro, "", "## Isolation results", "", table, "",
+    md = ["# The paper's scenarios by co-simulation", "", intro, "", "## Isolation results", "", table, "",
           f"Every scenario {'passes' if passed else 'does NOT pass'}: faulty flags latched after the fault, no false "
           "alarm, no wrong flag within 1 s.", "",
           "## Agreement with `fdi simulate` (same scenario, same seed)", "", cmp_table, "",
@@ -169,7 +169,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     for name, _ in rows:
         md += [f"### {name}", "", f"![{name}]({scenario_file_name(name)}/residuals.png)", ""]
     (out / "report.md").write_text("\n".join(md) + "\n")
-    body = [f"<h1>The paper's scenarios by co-simulation</h1>", f"<p>{html.escape(intro)}</p>",
+    body = ["<h1>The paper's scenarios by co-simulation</h1>", f"<p>{html.escape(intro)}</p>",
             "<h2>Isolation results</h2>", _md_to_html_table(table),
             "<h2>Agreement with <code>fdi simulate</code></h2>", _md_to_html_table(cmp_table),
             "<h2>Timing</h2>", f"<p>Whole job: {total:.1f} s; {steps_s:.0f} macro steps/s on average.</p>",

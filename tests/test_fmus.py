@@ -4,20 +4,18 @@ import csv
 import subprocess
 import sys
 import zipfile
-from ctypes import byref
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                       fmi2CallbackLoggerTYPE)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from fdi.build import discover
 from fdi.design import design_bank
 from fdi.evaluation import OnlineDiagnoser
+from fdi.fmilog import logging_callbacks, release_callbacks
 from fdi.fmuslave import unit_of
 from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES, OperatingPoint, Robot, RobotParams, linearize
 from fdi.simulation import Scenario, parse_faults, simulate
@@ -46,18 +44,11 @@ class Unit:
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.type = {v.name: v.type for v in self.md.modelVariables}
         self.messages = []
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(self.callbacks))
+        self.callbacks = logging_callbacks(self.messages)   # safe with FMPy's global logger proxy
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         self.initialized = False
-
-    def _log(self, component, instance, status, category, message):
-        self.messages.append((status, message.decode("utf-8", "replace")))
 
     def log_text(self):
         return "\n".join(m for _, m in self.messages)
@@ -94,6 +85,7 @@ class Unit:
                 self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
+            release_callbacks(self.callbacks)
 
     def __enter__(self):
         return self

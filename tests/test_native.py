@@ -297,7 +297,7 @@ class Live:
     def __init__(self, fmu, recorded):
         from fmpy.fmi2 import FMU2Slave
 
-        from fdi.codegen import logging_callbacks
+        from fdi.fmilog import logging_callbacks
         md = fmpy.read_model_description(str(fmu))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.ins = [self.vr[n] for n in ("X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3")]
