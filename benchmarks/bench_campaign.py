@@ -14,7 +14,10 @@ Prints runs per minute of
 * the campaign path (:func:`fdi.campaign.run_campaign`, rows streamed to disk) on 1 and on 2 local
   worker processes, and its summary (statistics and plots) apart;
 
-with the ratio campaign / looped engine and the 2-worker speed-up (target >= 1.7x on 2 cores).
+with the ratio campaign / looped engine and the 2-worker speed-up (target >= 1.7x on 2 cores), next to the
+machine's own limit: how much faster two independent processes run the bare kernel than one (on this VM
+each of two busy vCPUs runs the kernel about 20 % slower than one alone, so about 1.65x is the most any
+2-process scheme can reach here).
 """
 
 import argparse
@@ -44,6 +47,26 @@ def _cpu():
     """CPU seconds of this process and its reaped children (the pool's workers, once shut down)."""
     s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def _kernel_loop(params, count):
+    """Wall seconds of ``count`` bare kernel runs in this process (after one to load it)."""
+    sc = scenario_from_params(params)
+    run_kernel(sc, record=False)
+    t0 = time.perf_counter()
+    for s in range(count):
+        run_kernel(sc.with_(seed=s), record=False)
+    return time.perf_counter() - t0
+
+
+def _ceiling(params, count=150):
+    """How much faster 2 independent processes run the bare kernel than 1 (the machine's own limit)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
+        one = pool.submit(_kernel_loop, params, count).result()
+        two = max(f.result() for f in [pool.submit(_kernel_loop, params, count) for _ in range(2)])
+    return 2 * one / two
 
 
 def main(argv=None):
@@ -85,6 +108,9 @@ def main(argv=None):
           f"(1 worker) / loop: {rates[1] / loop:.1f}x")
     print(f"speed-up 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (target >= 1.7x); "
           f"identical rows: {'yes' if same else 'NO'}")
+    ceiling = _ceiling(campaign.runs[0].params)
+    print(f"machine limit: 2 independent processes run the bare kernel {ceiling:.2f}x as fast as 1 "
+          f"(the campaign reaches {rates[2] / rates[1] / ceiling:.0%} of it)")
     print(f"1,000 runs of 35 s on 2 workers would take {1000 / rates[2] * 60:.1f} s (target <= 60 s)")
     load = os.getloadavg()[0]
     if load > 2.5:
