@@ -580,11 +580,14 @@ def _json_line(row):
 
 def _local_results(runs, args, workers):
     """Run ``runs`` in chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
-    chunks = _chunks(runs, workers, CHUNK[args[0]])
     import multiprocessing as mp
-    # fork after warming the kernel and the first design here: workers start with both loaded
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    if ctx is not None and args[0] == "fast":
+    import threading
+    chunks = _chunks(runs, workers, CHUNK[args[0]])
+    # On Linux, fork after warming the kernel and the first design here, so workers start with both loaded;
+    # only from a single-threaded process (forking a threaded one can deadlock), else spawn fresh workers.
+    warm = sys.platform.startswith("linux") and threading.active_count() == 1
+    ctx = mp.get_context("fork" if warm else "spawn")
+    if warm and args[0] == "fast":
         _run_chunk(chunks[0][:1], *args)
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         pending = {pool.submit(_run_chunk, c, *args) for c in chunks}

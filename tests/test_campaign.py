@@ -364,3 +364,18 @@ def test_cosim_engine_records_missing_fmus(tmp_path):
     res = run_campaign(parse_campaign(text), tmp_path / "o", workers=1, progress=False)
     assert res["failed"] == 2 and all(r["status"] == "error" for r in res["rows"])
     assert all("nowhere" in r["error"] for r in res["rows"])
+
+
+def test_spawned_workers_give_the_same_rows(small_one_worker, tmp_path):
+    """From a process with threads the pool spawns fresh workers instead of forking: same rows."""
+    import threading
+    _, one = small_one_worker
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        res = run_campaign(parse_campaign(SMALL), tmp_path, workers=2, progress=False, summarize=False)
+    finally:
+        stop.set()
+        t.join()
+    assert _strip(res["rows"]) == _strip(one["rows"])
