@@ -22,8 +22,8 @@ Engines
     loop vectorised over a batch of runs in NumPy (see ``docs/campaigns.md``).
 ``cosim``
     the FMU co-simulation of :func:`fdi.cosim.cosim_scenario`, optionally with
-    a swapped plant FMU; seconds a run, for checking the fast engine's
-    statistics on the FMUs.
+    a swapped plant FMU, the FMUs opened once per chunk; about 0.9 ms a step
+    (half a minute for 35 s), for checking the fast engine's statistics on the FMUs.
 """
 
 import hashlib
@@ -66,7 +66,7 @@ __all__ = [
 DEFAULT_THRESHOLDS = {"geomspace": [1e-4, 1e-2, 49]}
 ROWS = "rows.jsonl"
 ENGINES = ("fast", "cosim")
-#: Most runs in one task, per engine (fast: ~17 ms a run; cosim: about a second a run).
+#: Most runs in one task, per engine (fast: ~17 ms for a 35 s run; cosim: ~0.9 ms a step).
 CHUNK = {"fast": 32, "cosim": 4}
 PARAM_NAMES = tuple(f.name for f in fields(RobotParams))
 
