@@ -24,7 +24,8 @@ from .design import design_bank
 from .evaluation import (Fault, FaultInjector, OnlineDiagnoser, SensorNoise, Supervisor, fault_step,
                          summarize, window_samples)
 from .exceptions import ScenarioError
-from .model import STATE_NAMES, OperatingPoint, Robot, RobotParams, linearize
+from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
+from .plants import NominalPlant
 
 __all__ = ["Scenario", "SimulationResult", "simulate", "bank_arrays", "parse_faults", "paper_scenarios",
            "run_kernel", "run_summary"]
@@ -332,18 +333,19 @@ def run_kernel(scenario, record=True, grid=None):
     return out
 
 
-def _reference(scenario):
+def _reference(scenario, plant=None):
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
     N = scenario.steps
-    robot = Robot(scenario.plant_params)
+    plant = NominalPlant(scenario.plant_params) if plant is None else plant
     diag = OnlineDiagnoser(disc, scenario.window, scenario.threshold, x0)
     sup = Supervisor(scenario.torques(), scenario.h, scenario.stop, scenario.stop_delay)
     inj = FaultInjector(scenario.faults, scenario.h)
     X, U, UA, RN = (np.zeros((N, k)) for k in (6, 3, 3, 3))
-    x = x0.copy()
+    s = plant.initial(x0, inj.apply(0, scenario.torques()))
     kf_min = int(fk.min())
     peaks = np.zeros((2, 3))
     for k in range(N):
+        x = plant.output(s)
         y = C @ x + noise[k]
         rn, flags = diag.evaluate(y)
         u = sup.command(k, bool(flags.any()))
@@ -352,7 +354,7 @@ def _reference(scenario):
         X[k], U[k], UA[k], RN[k] = x, u, ua, rn
         row = 0 if k < kf_min else 1
         peaks[row] = np.maximum(peaks[row], rn)
-        x = robot.rk4_step(x, ua, scenario.h)
+        s = plant.step(s, ua, scenario.h)
     return {"latch": list(diag.latch_steps), "stop_step": sup.stopped_at, "peak_pre": peaks[0],
             "peak_post": peaks[1], "x": X, "u_cmd": U, "u_applied": UA, "rnorm": RN, "noise": noise, "C": C,
             "design": d}
@@ -373,13 +375,17 @@ def run_summary(scenario, out):
     return summary
 
 
-def simulate(scenario, engine="fast"):
+def simulate(scenario, engine="fast", plant=None):
     """Run one scenario and return a :class:`SimulationResult`.
 
     Parameters
     ----------
     scenario : Scenario
     engine : {"fast", "reference"}
+    plant : object, optional
+        A plant of :mod:`fdi.plants` (``initial``, ``step``, ``output``) to run
+        instead of the nominal robot with ``scenario.plant_params``; needs the
+        reference engine.
 
     Examples
     --------
@@ -387,10 +393,12 @@ def simulate(scenario, engine="fast"):
     >>> res.summary["faulty"], res.summary["isolated"]
     ([1], True)
     """
+    if plant is not None and engine != "reference":
+        raise ScenarioError(f"a plant object runs only on the reference engine; got engine {engine!r}")
     if engine == "fast":
         out = run_kernel(scenario, record=True)
     elif engine == "reference":
-        out = _reference(scenario)
+        out = _reference(scenario, plant)
     else:
         raise ScenarioError(f"engine must be 'fast' or 'reference'; got {engine!r}")
     h = scenario.h

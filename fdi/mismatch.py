@@ -1,0 +1,239 @@
+"""How much plant mismatch the diagnoser designed on the nominal model tolerates.
+
+For each kind of mismatch (one at a time, the rest nominal) and each of its
+sizes, the standard campaign of :func:`fdi.plantswap.standard_campaign` runs on
+the mismatched plant three times:
+
+``nominal``
+    the diagnoser designed on Table I at the threshold given (8e-4): its
+    fault-free *margin* ``max_i peak ||rbar_i|| / threshold`` (above 1: false
+    alarm) and how many scenarios pass (:func:`fdi.report.verdict`);
+``redesigned``
+    the diagnoser designed on the swapped plant's parameters (only for the
+    parameter factors; actuator lag and Coulomb friction are not in the
+    design model);
+``recalibrated``
+    the nominal design with the threshold raised to ``1.5 x`` the fault-free
+    peak on the swapped plant when that exceeds the given threshold (the
+    calibration rule of :func:`fdi.evaluation.calibrate_threshold`).
+
+Parameter factors run on the fast engine (``Scenario(plant_params=...,
+design_params=...)``), actuator lag and Coulomb friction on the reference
+engine with :class:`fdi.plants.HiFiPlant`.  No FMI here.
+"""
+
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+import re
+from math import ceil
+
+import numpy as np
+
+from .evaluation import calibrate_threshold
+from .exceptions import ScenarioError
+from .model import RobotParams
+from .plants import HiFi, HiFiPlant
+from .report import verdict
+from .simulation import simulate
+
+__all__ = ["AXES", "DEFAULT_VALUES", "MismatchRow", "hifi_for", "run_on_plant", "mismatch_point", "mismatch_study",
+           "mismatch_table", "plot_mismatch"]
+
+#: The mismatch kinds with their unit and whether re-designing on the plant's parameters applies.
+AXES = {"M_factor": ("mass factor", "-", True), "IQ_factor": ("body inertia factor", "-", True),
+        "Io_factor": ("wheel inertia factor", "-", True), "beta_factor": ("viscous friction factor", "-", True),
+        "actuator_lag": ("actuator time constant", "s", False), "coulomb": ("Coulomb torque", "N.m", False)}
+
+#: The sizes swept by default.
+DEFAULT_VALUES = {"M_factor": (0.5, 0.8, 1.2, 1.5, 2.0), "IQ_factor": (0.5, 0.8, 1.2, 1.5, 2.0),
+                  "Io_factor": (0.5, 2.0), "beta_factor": (0.8, 0.9, 0.95, 1.05, 1.1, 1.2, 1.5),
+                  "actuator_lag": (0.001, 0.002, 0.005, 0.01, 0.02), "coulomb": (0.0005, 0.001, 0.002, 0.004)}
+
+
+def hifi_for(axis, value, h=1e-3):
+    """The :class:`fdi.plants.HiFi` with one mismatch ``axis = value`` (RK4 sub-steps so that ``h / T <= 0.5``)."""
+    if axis not in AXES:
+        raise ScenarioError(f"mismatch axis must be one of {', '.join(AXES)}; got {axis!r}")
+    kw = {axis: value}
+    if axis == "actuator_lag" and value > 0:
+        kw["substeps"] = max(1, ceil(2.0 * h / value - 1e-9))
+    return HiFi(**kw)
+
+
+def run_on_plant(scenario, hifi, design_params=None):
+    """Run one scenario on the hi-fi plant ``hifi``; the diagnoser designed on ``design_params`` (Table I).
+
+    Only parameter factors: the fast engine.  Lag or Coulomb friction: the
+    reference engine with :class:`fdi.plants.HiFiPlant`.  Returns the
+    :class:`fdi.simulation.SimulationResult`.
+    """
+    design_params = design_params or RobotParams()
+    plant_params = hifi.robot_params()
+    sc = scenario.with_(plant_params=plant_params, design_params=design_params)
+    if hifi.actuator_lag == 0 and hifi.coulomb == 0:
+        return simulate(sc)
+    return simulate(sc, engine="reference", plant=HiFiPlant(hifi=hifi))
+
+
+def _campaign_results(scenarios, hifi, design_params, threshold=None):
+    out = []
+    for name, sc in scenarios:
+        if threshold is not None:
+            sc = sc.with_(threshold=threshold)
+        out.append((name, run_on_plant(sc, hifi, design_params)))
+    return out
+
+
+@dataclass
+class MismatchRow:
+    """The outcome at one mismatch size (see the module docstring for the three variants)."""
+
+    axis: str
+    value: float
+    threshold: float
+    margin: float
+    passed: int
+    total: int
+    failures: list = field(default_factory=list)
+    max_isolation_delay: float = None
+    redesigned_margin: float = None
+    redesigned_passed: int = None
+    redesigned_failures: list = field(default_factory=list)
+    recalibrated_threshold: float = None
+    recalibrated_passed: int = None
+    recalibrated_failures: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(self.__dict__)
+
+
+def _score(results, threshold):
+    ff = [r for name, r in results if not r.scenario.faults]
+    peak = max(float(np.max(r.rnorm)) for r in ff)
+    verdicts = [(name, verdict(r.summary)) for name, r in results]
+    fails = [[name, why] for name, (ok, why) in verdicts if not ok]
+    delays = [r.summary["isolation_delay"] for _, r in results if r.summary["isolation_delay"] is not None]
+    return peak / threshold, len(results) - len(fails), fails, (max(delays) if delays else None), peak
+
+
+def mismatch_point(axis, value, scenarios):
+    """Run the three variants at one mismatch size; returns a :class:`MismatchRow`.
+
+    Parameters
+    ----------
+    axis : str
+        One of :data:`AXES`.
+    value : float
+        Its size (a factor, a time constant [s] or a Coulomb torque [N.m]).
+    scenarios : list of (name, Scenario)
+        The campaign (at least one fault-free scenario), all at one threshold.
+    """
+    if not any(not sc.faults for _, sc in scenarios):
+        raise ScenarioError("the mismatch campaign needs a fault-free scenario to measure the margin")
+    threshold = scenarios[0][1].threshold
+    hifi = hifi_for(axis, value, scenarios[0][1].h)
+    res = _campaign_results(scenarios, hifi, RobotParams())
+    margin, passed, fails, delay, peak = _score(res, threshold)
+    row = MismatchRow(axis, float(value), threshold, margin, passed, len(res), fails, delay)
+    if AXES[axis][2]:
+        red = _campaign_results(scenarios, hifi, hifi.robot_params())
+        row.redesigned_margin, row.redesigned_passed, row.redesigned_failures = _score(red, threshold)[:3]
+    calib = calibrate_threshold(np.vstack([r.rnorm for _, r in res if not r.scenario.faults]), margin=1.5)
+    recal = max(threshold, calib["threshold_peak"])
+    row.recalibrated_threshold = recal
+    if recal == threshold:
+        row.recalibrated_passed, row.recalibrated_failures = passed, fails
+    else:
+        rc = _campaign_results(scenarios, hifi, RobotParams(), threshold=recal)
+        row.recalibrated_passed, row.recalibrated_failures = _score(rc, recal)[1:3]
+    return row
+
+
+def _point_job(args):
+    return mismatch_point(*args)
+
+
+def mismatch_study(scenarios, values=None, workers=1):
+    """:func:`mismatch_point` over every axis and size in ``values`` (default :data:`DEFAULT_VALUES`).
+
+    Parameters
+    ----------
+    scenarios : list of (name, Scenario)
+    values : dict, optional
+        ``{axis: sizes}``.
+    workers : int
+        Processes to run the points on (1: in this process).
+
+    Returns
+    -------
+    list of MismatchRow
+        In the order of ``values``; a nominal row (every axis at its nominal
+        value) first.
+    """
+    values = DEFAULT_VALUES if values is None else values
+    for axis in values:
+        if axis not in AXES:
+            raise ScenarioError(f"mismatch axis must be one of {', '.join(AXES)}; got {axis!r}")
+    jobs = [("M_factor", 1.0, scenarios)] + [(a, v, scenarios) for a, vs in values.items() for v in vs]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            return list(ex.map(_point_job, jobs))
+    return [_point_job(j) for j in jobs]
+
+
+def _fmt_pass(passed, total, fails):
+    if passed is None:
+        return "n/a"
+    s = f"{passed}/{total}"
+    if fails:
+        s += " (" + "; ".join(f"{n}: {w}" for n, w in fails[:2]) + ("; ..." if len(fails) > 2 else "") + ")"
+    return re.sub(r"(\d+\.\d{3})\d+", r"\1", s)
+
+
+def mismatch_table(rows):
+    """A markdown table of :func:`mismatch_study` rows."""
+    head = ["mismatch", "size", "margin (nominal design)", "pass (nominal design)", "max isolation delay (ms)",
+            "margin (re-designed)", "pass (re-designed)", "recalibrated threshold", "pass (recalibrated)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for i, r in enumerate(rows):
+        name = "none (nominal plant)" if i == 0 and r.axis == "M_factor" and r.value == 1.0 else AXES[r.axis][0]
+        unit = AXES[r.axis][1]
+        size = "-" if name.startswith("none") else f"{r.value:g}" + ("" if unit == "-" else f" {unit}")
+        lines.append("| " + " | ".join([
+            name, size, f"{r.margin:.2f}", _fmt_pass(r.passed, r.total, r.failures),
+            "-" if r.max_isolation_delay is None else f"{1e3 * r.max_isolation_delay:.0f}",
+            "n/a" if r.redesigned_margin is None else f"{r.redesigned_margin:.2f}",
+            _fmt_pass(r.redesigned_passed, r.total, r.redesigned_failures),
+            f"{r.recalibrated_threshold:.2e}", _fmt_pass(r.recalibrated_passed, r.total, r.recalibrated_failures)])
+            + " |")
+    return "\n".join(lines)
+
+
+def plot_mismatch(rows, path=None):
+    """Margin (nominal and re-designed) and pass rate against the mismatch size, one panel per axis."""
+    from .plotting import _plt
+    plt = _plt()
+    axes_names = list(dict.fromkeys(r.axis for r in rows[1:])) or ["M_factor"]
+    fig, axs = plt.subplots(1, len(axes_names), figsize=(3.2 * len(axes_names) + 0.8, 3.4), squeeze=False)
+    for ax, name in zip(axs[0], axes_names):
+        factor = AXES[name][2]
+        rs = sorted([r for r in rows[1:] if r.axis == name] + ([rows[0]] if factor else []), key=lambda r: r.value)
+        x = [r.value for r in rs]
+        ax.plot(x, [r.margin for r in rs], "o-", label="margin, nominal design")
+        if factor:
+            ax.plot(x, [r.redesigned_margin for r in rs], "s--", label="margin, re-designed")
+        ax.axhline(1.0, color="C3", ls=":", lw=1, label="threshold")
+        ax2 = ax.twinx()
+        ax2.plot(x, [r.passed / r.total for r in rs], "^-", color="0.5", ms=4, lw=0.8, label="pass rate")
+        ax2.set_ylim(0, 1.05)
+        ax.set_xlabel(f"{AXES[name][0]}" + ("" if AXES[name][1] == "-" else f" [{AXES[name][1]}]"))
+        ax.set_ylabel("peak fault-free ||r|| / threshold")
+        ax.grid(alpha=0.3)
+        if name in ("actuator_lag", "coulomb"):
+            ax.set_xscale("log")
+    axs[0][0].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
