@@ -46,7 +46,7 @@ nominal model driven by ``tau_i - (Fc / K) tanh(w_i / w_s)``.
 """
 
 from dataclasses import dataclass, fields, replace
-from math import radians
+from math import cos, radians, sin, tanh
 
 import numpy as np
 import scipy.linalg as la
@@ -60,6 +60,7 @@ __all__ = ["WHEEL_ANGLES", "wheel_jacobian", "wheel_speeds", "NominalPlant", "Li
 
 #: Wheel angles in the body frame [rad] (30, 150, 270 degrees).
 WHEEL_ANGLES = tuple(radians(a) for a in (30.0, 150.0, 270.0))
+_WHEEL_SC = tuple((sin(a), cos(a)) for a in WHEEL_ANGLES)
 
 
 def wheel_jacobian(phi, params=None):
@@ -281,16 +282,24 @@ class HiFiPlant:
         hf = self.hifi
         if hf.coulomb == 0.0:
             return np.zeros(3)
-        return hf.coulomb * np.tanh(wheel_speeds(x, self.params) / hf.coulomb_speed)
+        # wheel_speeds(x) written out with sin(theta_i + phi) = s_i cos(phi) + c_i sin(phi) (a hot path)
+        c, sn = cos(x[2]), sin(x[2])
+        p = self.params
+        vx, vy, wz = x[3] / p.Rw, x[4] / p.Rw, p.R * x[5] / p.Rw
+        w = [-(si * c + ci * sn) * vx + (ci * c - si * sn) * vy + wz for si, ci in _WHEEL_SC]
+        return np.array([hf.coulomb * tanh(wi / hf.coulomb_speed) for wi in w])
 
     def f(self, s, u):
         """Time derivative of the internal state for applied torques ``u``."""
         hf = self.hifi
         x = s[:6]
-        tau_a = s[6:] if hf.actuator_lag > 0.0 else u
+        lag = hf.actuator_lag > 0.0
+        tau_a = s[6:] if lag else u
         tau_eff = tau_a - self.friction_torques(x) / self.params.K if hf.coulomb > 0.0 else tau_a
-        dtau = (u - s[6:]) / hf.actuator_lag if hf.actuator_lag > 0.0 else np.zeros(3)
-        return np.concatenate([self.robot.f(x, tau_eff), dtau])
+        out = np.empty(9)
+        out[:6] = self.robot.f(x, tau_eff)
+        out[6:] = (u - s[6:]) / hf.actuator_lag if lag else 0.0
+        return out
 
     def initial(self, x0, u0=None):
         u0 = np.zeros(3) if u0 is None else as_vector("u0", u0, 3)

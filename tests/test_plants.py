@@ -165,3 +165,13 @@ def test_linear_plant_tracks_the_robot_near_the_point():
 def test_make_plant_rejects_unknown_kind():
     with pytest.raises(ScenarioError, match="plant kind must be"):
         make_plant("spring")
+
+
+def test_friction_uses_the_documented_wheel_map():
+    """The hot-path friction (scalar formula) is Fc tanh(wheel_speeds(x) / ws) with the documented map."""
+    plant = HiFiPlant(hifi=HiFi(coulomb=0.003, coulomb_speed=0.2, M_factor=1.3))
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        x = np.concatenate([rng.normal(0, 1, 2), rng.uniform(-4, 4, 1), rng.normal(0, 0.1, 3)])
+        want = 0.003 * np.tanh(wheel_speeds(x, plant.params) / 0.2)
+        assert np.allclose(plant.friction_torques(x), want, rtol=1e-13, atol=1e-18)

@@ -1,0 +1,121 @@
+"""The plant side of the FMUs: ports of the plant contract over a plant of :mod:`fdi.plants` (FMI only).
+
+Every plant FMU in ``fmu_src/`` (``RobotPlantLinear``, ``RobotPlantHiFi``) is
+the same adapter: inputs ``tau1..3`` [N.m], outputs the true state ``X .. Vphi``,
+parameters ``X0 .. Vphi0`` and the Table I parameters ``Rw .. K`` (SPEC
+section 6), plus its own parameters; ``do_step(t, dt)`` takes one step of a
+plant object (``initial``, ``step``, ``output``, see :mod:`fdi.plants`) with
+the torques at ``t`` and outputs the state at ``t + dt``; before the first step
+the outputs are the initial state.  :class:`PlantPorts` does that; a slave
+registers its own parameters, says how to build its plant, and forwards
+``exit_initialization_mode`` and ``do_step`` to it.
+
+Errors follow :mod:`fdi.fmuslave`: a non-finite input, a bad step or a state
+that becomes non-finite is a :class:`fdi.fmuslave.StepError` (``fmi2Discard``,
+message in the FMU log, outputs unchanged); invalid parameters fail the
+initialisation.
+"""
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Variability
+
+from .fmuslave import (ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, STATE_DESCRIPTIONS, StepError, boolean, check_step,
+                       finite_inputs, reals)
+from .model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams
+
+__all__ = ["PlantPorts", "point_parameters", "X0_NAMES", "OP_NAMES", "OP_TAU_NAMES"]
+
+X0_NAMES = tuple(n + "0" for n in STATE_NAMES)
+OP_NAMES = ("op_phi", "op_VX", "op_VY")
+OP_TAU_NAMES = ("op_tau1", "op_tau2", "op_tau3")
+
+
+class PlantPorts:
+    """The plant contract's variables on a pythonfmu slave, stepping a plant of :mod:`fdi.plants`.
+
+    Parameters
+    ----------
+    slave : pythonfmu.Fmi2Slave
+    make_plant : callable
+        ``make_plant(params) -> plant`` with ``params`` the :class:`fdi.model.RobotParams`
+        of the slave's ``Rw .. K``; called at initialisation and again after a
+        tunable parameter changes (the plant's internal state carries over).
+    params_description : str
+        What the Table I parameters mean for this plant (prefix of their descriptions).
+    """
+
+    def __init__(self, slave, make_plant, params_description="plant"):
+        self.slave = slave
+        self.make_plant = make_plant
+        x0 = OperatingPoint.paper().state()
+        self.u = reals(slave, INPUT_NAMES, [f"torque applied to wheel {i} [N.m]" for i in (1, 2, 3)],
+                       Fmi2Causality.input)
+        self.x = reals(slave, STATE_NAMES, [f"true {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
+                       Fmi2Causality.output, start=x0)
+        self.x0 = reals(slave, X0_NAMES, [f"initial {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
+                        Fmi2Causality.parameter, start=x0, variability=Fmi2Variability.fixed)
+        defaults = RobotParams().as_dict()
+        self.p = reals(slave, ROBOT_PARAM_NAMES, {n: f"{params_description}: {d}" for n, d in ROBOT_PARAMETERS.items()},
+                       Fmi2Causality.parameter, start=[defaults[n] for n in ROBOT_PARAM_NAMES],
+                       variability=Fmi2Variability.tunable, on_set=self.invalidate)
+        #: ModelStructure/InitialUnknowns: each output starts at its initial-state parameter.
+        slave.initial_dependencies = {n: [n0] for n, n0 in zip(STATE_NAMES, X0_NAMES)}
+        self.plant = None
+        self.s = None
+
+    def invalidate(self):
+        """Rebuild the plant at the next step (a parameter changed)."""
+        self.plant = None
+
+    def robot_params(self):
+        return RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist())))
+
+    def _plant(self):
+        if self.plant is None:
+            self.plant = self.make_plant(self.robot_params())
+        return self.plant
+
+    def start(self):
+        """``exit_initialization_mode``: check the parameters, build the plant, outputs = initial state."""
+        finite_inputs(X0_NAMES, self.x0, 0.0, what="parameter")
+        self._plant()
+        self.x[:] = self.x0
+        self.s = None
+
+    def step(self, t, dt):
+        """``do_step``: one plant step with the torques at ``t``; the outputs become the state at ``t + dt``."""
+        check_step(t, dt)
+        finite_inputs(INPUT_NAMES, self.u, t)
+        try:
+            plant = self._plant()
+        except ValueError as exc:
+            raise StepError(f"plant parameters changed to invalid values: {exc}") from None
+        if self.s is None:  # the plant's internal state starts at x0 with the first torques (fdi.plants)
+            self.s = plant.initial(self.x0, self.u)
+        s = plant.step(self.s, self.u.copy(), dt)
+        x = plant.output(s)
+        if not np.all(np.isfinite(x)):
+            raise StepError(f"the state became non-finite over the step from t = {t:.9g} s: {x.tolist()} "
+                            f"(from {self.x.tolist()} with torques {self.u.tolist()})")
+        self.s = s
+        self.x[:] = x
+        return True
+
+
+def point_parameters(slave, what="design point"):
+    """Register ``op_phi op_VX op_VY``, ``op_tau1..3`` and Boolean ``op_equilibrium`` (the Diagnoser's
+    design-point parameters); returns a function giving the :class:`fdi.model.OperatingPoint`."""
+    point = OperatingPoint.paper()
+    op = reals(slave, OP_NAMES, [f"{what}: heading [rad]", f"{what}: velocity along X [m/s]",
+                                 f"{what}: velocity along Y [m/s]"], Fmi2Causality.parameter,
+               start=(point.phi, point.vx, point.vy), variability=Fmi2Variability.fixed)
+    op_tau = reals(slave, OP_TAU_NAMES, [f"{what}: torque of wheel {i} (unused if op_equilibrium) [N.m]"
+                                         for i in (1, 2, 3)], Fmi2Causality.parameter, start=point.tau,
+                   variability=Fmi2Variability.fixed)
+    boolean(slave, "op_equilibrium", f"true: {what} torques from the equilibrium at op_phi, op_VX, op_VY "
+            "instead of op_tau1..3 [-]", Fmi2Causality.parameter, start=False, variability=Fmi2Variability.fixed)
+
+    def current():
+        tau = None if slave.op_equilibrium else tuple(op_tau.tolist())
+        return OperatingPoint(*op.tolist(), tau=tau)
+    return current

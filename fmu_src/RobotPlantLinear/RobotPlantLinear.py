@@ -1,0 +1,50 @@
+"""RobotPlantLinear: the robot linearised at a design point, xdot = A x + B u + c (SPEC section 2).
+
+At initialisation the robot (Rw..K) is linearised with fdi.model.linearize at the design point
+(op_phi, op_VX, op_VY with the torques op_tau1..3, or the equilibrium torques there when
+op_equilibrium is true): the same parameters, with the same defaults, as the Diagnoser's, so that
+on this plant the residual generators are exact.  Each do_step(t, dt) advances the affine model over
+one communication step with the applied torques held at their values at t (fdi.plants.LinearPlant):
+exactly (zero-order hold, matrix exponential) when zoh is true, else with one classical RK4 step like
+RobotPlant.  The outputs are the state at t + dt; before the first step they are X0..Vphi0.
+Pure physics: no faults, no noise inside.
+"""
+
+import sys
+from pathlib import Path
+
+_RESOURCES = str(Path(__file__).resolve().parent)
+if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
+    sys.path.insert(0, _RESOURCES)
+
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+
+from fdi.fmuslave import boolean, fmi_boundary  # noqa: E402
+from fdi.plants import LinearPlant  # noqa: E402
+from fdi.plantslave import PlantPorts, point_parameters  # noqa: E402
+
+
+@fmi_boundary
+class RobotPlantLinear(Fmi2Slave):
+    """Linearised robot plant: inputs tau1..3, outputs the state X, Y, phi, VX, VY, Vphi of xdot = A x + B u + c."""
+
+    author = "fdi"
+    description = ("Three-wheel omnidirectional robot linearised at a design point (fdi.model.linearize, "
+                   "xdot = A x + B u + c); the plant on which the residual generators are exact")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.ports = PlantPorts(self, self._make_plant, "linearised model")
+        self.point = point_parameters(self, "linearisation point")
+        boolean(self, "zoh", "true: exact zero-order-hold step (matrix exponential); false: one RK4 step [-]",
+                Fmi2Causality.parameter, start=True, variability=Fmi2Variability.fixed)
+
+    def _make_plant(self, params):
+        return LinearPlant(self.point(), params, "zoh" if self.zoh else "rk4")
+
+    def exit_initialization_mode(self):
+        self.ports.start()
+
+    def do_step(self, current_time, step_size):
+        return self.ports.step(current_time, step_size)
