@@ -20,7 +20,7 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Variability
 
 from .fmuslave import (ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, STATE_DESCRIPTIONS, StepError, boolean, check_step,
-                       finite_inputs, reals)
+                       finite_inputs, reals, torque_descriptions)
 from .model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams
 
 __all__ = ["PlantPorts", "point_parameters", "X0_NAMES", "OP_NAMES", "OP_TAU_NAMES"]
@@ -40,22 +40,22 @@ class PlantPorts:
         ``make_plant(params) -> plant`` with ``params`` the :class:`fdi.model.RobotParams`
         of the slave's ``Rw .. K``; called at initialisation and again after a
         tunable parameter changes (the plant's internal state carries over).
-    params_description : str
+    params_description : str, optional
         What the Table I parameters mean for this plant (prefix of their descriptions).
     """
 
-    def __init__(self, slave, make_plant, params_description="plant"):
+    def __init__(self, slave, make_plant, params_description=None):
         self.slave = slave
         self.make_plant = make_plant
         x0 = OperatingPoint.paper().state()
-        self.u = reals(slave, INPUT_NAMES, [f"torque applied to wheel {i} [N.m]" for i in (1, 2, 3)],
-                       Fmi2Causality.input)
+        self.u = reals(slave, INPUT_NAMES, torque_descriptions("applied to"), Fmi2Causality.input)
         self.x = reals(slave, STATE_NAMES, [f"true {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
                        Fmi2Causality.output, start=x0)
         self.x0 = reals(slave, X0_NAMES, [f"initial {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
                         Fmi2Causality.parameter, start=x0, variability=Fmi2Variability.fixed)
         defaults = RobotParams().as_dict()
-        self.p = reals(slave, ROBOT_PARAM_NAMES, {n: f"{params_description}: {d}" for n, d in ROBOT_PARAMETERS.items()},
+        pre = "" if params_description is None else f"{params_description}: "
+        self.p = reals(slave, ROBOT_PARAM_NAMES, {n: pre + d for n, d in ROBOT_PARAMETERS.items()},
                        Fmi2Causality.parameter, start=[defaults[n] for n in ROBOT_PARAM_NAMES],
                        variability=Fmi2Variability.tunable, on_set=self.invalidate)
         #: ModelStructure/InitialUnknowns: each output starts at its initial-state parameter.
@@ -89,7 +89,7 @@ class PlantPorts:
         try:
             plant = self._plant()
         except ValueError as exc:
-            raise StepError(f"plant parameters changed to invalid values: {exc}") from None
+            raise StepError(f"robot parameters changed to invalid values: {exc}") from None
         if self.s is None:  # the plant's internal state starts at x0 with the first torques (fdi.plants)
             self.s = plant.initial(self.x0, self.u)
         s = plant.step(self.s, self.u.copy(), dt)

@@ -16,14 +16,11 @@ _RESOURCES = str(Path(__file__).resolve().parent)
 if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
     sys.path.insert(0, _RESOURCES)
 
-import numpy as np  # noqa: E402
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+from pythonfmu import Fmi2Slave  # noqa: E402
 
-from fdi.fmuslave import (DEFAULT_EXPERIMENT, ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, STATE_DESCRIPTIONS,  # noqa: E402
-                          StepError, check_step, finite_inputs, fmi_boundary, reals, torque_descriptions)
-from fdi.model import INPUT_NAMES, STATE_NAMES, OperatingPoint, Robot, RobotParams  # noqa: E402
-
-X0_NAMES = tuple(n + "0" for n in STATE_NAMES)
+from fdi.fmuslave import DEFAULT_EXPERIMENT, fmi_boundary  # noqa: E402
+from fdi.plants import NominalPlant  # noqa: E402
+from fdi.plantslave import PlantPorts  # noqa: E402
 
 
 @fmi_boundary
@@ -37,44 +34,11 @@ class RobotPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.u = reals(self, INPUT_NAMES, torque_descriptions("applied to"),
-                       Fmi2Causality.input)
-        x0 = OperatingPoint.paper().state()
-        self.x = reals(self, STATE_NAMES, [f"true {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
-                       Fmi2Causality.output, start=x0)
-        self.x0 = reals(self, X0_NAMES, [f"initial {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
-                        Fmi2Causality.parameter, start=x0, variability=Fmi2Variability.fixed)
-        defaults = RobotParams().as_dict()
-        self.p = reals(self, ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, Fmi2Causality.parameter,
-                       start=[defaults[n] for n in ROBOT_PARAM_NAMES], variability=Fmi2Variability.tunable,
-                       on_set=self._parameters_changed)
-        #: ModelStructure/InitialUnknowns: each output starts at its initial-state parameter.
-        self.initial_dependencies = {n: [n0] for n, n0 in zip(STATE_NAMES, X0_NAMES)}
-        self.robot = None
-
-    def _parameters_changed(self):
-        self.robot = None
-
-    def _robot(self):
-        if self.robot is None:
-            self.robot = Robot(RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist()))))
-        return self.robot
+        # the plant contract's ports (fdi.plantslave), shared with RobotPlantLinear and RobotPlantHiFi
+        self.ports = PlantPorts(self, NominalPlant)
 
     def exit_initialization_mode(self):
-        finite_inputs(X0_NAMES, self.x0, 0.0, what="parameter")
-        self._robot()
-        self.x[:] = self.x0
+        self.ports.start()
 
     def do_step(self, current_time, step_size):
-        check_step(current_time, step_size)
-        finite_inputs(INPUT_NAMES, self.u, current_time)
-        try:
-            robot = self._robot()
-        except ValueError as exc:
-            raise StepError(f"robot parameters changed to invalid values: {exc}") from None
-        x = robot.rk4_step(self.x, self.u, step_size)
-        if not np.isfinite(x).all():
-            raise StepError(f"the state became non-finite over the step from t = {current_time:.9g} s: "
-                            f"{x.tolist()} (from {self.x.tolist()} with torques {self.u.tolist()})")
-        self.x[:] = x
-        return True
+        return self.ports.step(current_time, step_size)

@@ -20,9 +20,9 @@ _RESOURCES = str(Path(__file__).resolve().parent)
 if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
     sys.path.insert(0, _RESOURCES)
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
-from fdi.fmuslave import fmi_boundary, integer, reals  # noqa: E402
+from fdi.fmuslave import DEFAULT_EXPERIMENT, fmi_boundary, integer, reals  # noqa: E402
 from fdi.plants import HiFi, HiFiPlant  # noqa: E402
 from fdi.plantslave import PlantPorts  # noqa: E402
 
@@ -46,7 +46,7 @@ class RobotPlantHiFi(Fmi2Slave):
     author = "fdi"
     description = ("Three-wheel omnidirectional robot with first-order actuator dynamics, Coulomb wheel friction "
                    "and off-nominal mass, inertia and friction (fdi.plants.HiFiPlant); pure physics")
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+    default_experiment = DEFAULT_EXPERIMENT
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -17,9 +17,9 @@ _RESOURCES = str(Path(__file__).resolve().parent)
 if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
     sys.path.insert(0, _RESOURCES)
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
-from fdi.fmuslave import boolean, fmi_boundary  # noqa: E402
+from fdi.fmuslave import DEFAULT_EXPERIMENT, boolean, fmi_boundary  # noqa: E402
 from fdi.plants import LinearPlant  # noqa: E402
 from fdi.plantslave import PlantPorts, point_parameters  # noqa: E402
 
@@ -31,7 +31,7 @@ class RobotPlantLinear(Fmi2Slave):
     author = "fdi"
     description = ("Three-wheel omnidirectional robot linearised at a design point (fdi.model.linearize, "
                    "xdot = A x + B u + c); the plant on which the residual generators are exact")
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+    default_experiment = DEFAULT_EXPERIMENT
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
