@@ -45,9 +45,10 @@ AXES = {"M_factor": ("mass factor", "-", True), "IQ_factor": ("body inertia fact
         "actuator_lag": ("actuator time constant", "s", False), "coulomb": ("Coulomb torque", "N.m", False)}
 
 #: The sizes swept by default.
-DEFAULT_VALUES = {"M_factor": (0.5, 0.8, 1.2, 1.5, 2.0), "IQ_factor": (0.5, 0.8, 1.2, 1.5, 2.0),
+DEFAULT_VALUES = {"M_factor": (0.5, 0.67, 0.8, 1.2, 1.5, 2.0), "IQ_factor": (0.5, 0.8, 1.2, 1.5, 2.0),
                   "Io_factor": (0.5, 2.0), "beta_factor": (0.8, 0.9, 0.95, 1.05, 1.1, 1.2, 1.5),
-                  "actuator_lag": (0.001, 0.002, 0.005, 0.01, 0.02), "coulomb": (0.0005, 0.001, 0.002, 0.004)}
+                  "actuator_lag": (0.002, 0.005, 0.01, 0.015, 0.02),
+                  "coulomb": (0.001, 0.002, 0.004, 0.008, 0.016)}
 
 
 def hifi_for(axis, value, h=1e-3):

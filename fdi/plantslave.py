@@ -92,7 +92,8 @@ class PlantPorts:
             raise StepError(f"robot parameters changed to invalid values: {exc}") from None
         if self.s is None:  # the plant's internal state starts at x0 with the first torques (fdi.plants)
             self.s = plant.initial(self.x0, self.u)
-        s = plant.step(self.s, self.u.copy(), dt)
+        with np.errstate(over="ignore", invalid="ignore"):  # a state that blows up is refused just below
+            s = plant.step(self.s, self.u.copy(), dt)
         x = plant.output(s)
         if not np.all(np.isfinite(x)):
             raise StepError(f"the state became non-finite over the step from t = {t:.9g} s: {x.tolist()} "

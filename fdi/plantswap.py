@@ -1,17 +1,62 @@
 """Plant-swap validation: does the diagnoser still isolate every fault on another plant?
 
-(work in progress)
+:func:`validate_plant` (``fdi validate``) takes a plant FMU (the reference
+``RobotPlant`` by default), checks it against the plant contract of SPEC
+section 6 (:mod:`fdi.contract`) before anything runs, swaps it into the SSP
+system in place of ``RobotPlant``, and runs the standard campaign
+(:func:`standard_campaign`) through the co-simulation master
+(:func:`fdi.cosim.cosim_scenario`): fault-free, each single and each concurrent
+complete failure, and each single partial failure at a few severities, for
+every noise seed.
+
+It writes, into the output folder,
+
+``report.json``
+    the plant, the contract check, the settings and, per scenario, the
+    expected faults, the latched flags with their times, the isolation delay,
+    false alarms, wrong flags, residual peaks, pass/fail with the reason (or
+    the error and the FMU log of a run that failed);
+``report.md``
+    the table, the residual plots and the overall verdict;
+``scenarios/<name>/``
+    each run's ``summary.json``, ``run.csv`` and ``residuals.png`` (the files
+    of ``fdi cosim``).
+
+Both reports are rewritten after every scenario, so a validation that is
+interrupted, or whose plant fails mid-run, keeps what it did.  A scenario
+passes when :func:`fdi.report.verdict` says so: every faulty flag latched, no
+false alarm, no wrong flag within 1 s of the fault.  The verdict is PASS only
+if every planned scenario ran and passed.
+
+By default the runs are short (fault at 2 s, 4 s runs, one seed: 13
+scenarios); the paper's experiment is ``--fault-time 25 --duration 35``.
 """
 
-from .exceptions import ScenarioError
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .contract import PlantContractError, check_plant, load_mapping
+from .exceptions import FDIError, ScenarioError
+from .report import scenario_table, verdict, write_json
 from .simulation import Scenario, parse_faults
 
-__all__ = ["standard_campaign", "PAIRS", "DEFAULT_SEVERITIES"]
+__all__ = ["standard_campaign", "validate_plant", "ValidationReport", "PlantSwapError", "parse_plant_parameters",
+           "register", "PAIRS", "DEFAULT_SEVERITIES", "REFERENCE_PLANT"]
 
 #: The concurrent complete failures of the campaign.
 PAIRS = ((1, 2), (1, 3), (2, 3))
 #: Severities of the partial failures (loss of effectiveness rho).
 DEFAULT_SEVERITIES = (0.5, 0.25)
+#: The component of the SSP system that a swapped plant replaces.
+REFERENCE_PLANT = "RobotPlant"
+
+
+class PlantSwapError(FDIError, ValueError):
+    """A validation request that cannot be run (bad plant parameter, unknown plant)."""
 
 
 def standard_campaign(base=None, fault_time=2.0, seeds=(0,), severities=DEFAULT_SEVERITIES):
@@ -35,10 +80,20 @@ def standard_campaign(base=None, fault_time=2.0, seeds=(0,), severities=DEFAULT_
     Returns
     -------
     list of (name, Scenario)
+
+    Examples
+    --------
+    >>> [name for name, _ in standard_campaign(severities=(0.5,))][:5]
+    ['fault-free', 'fault 1', 'fault 2', 'fault 3', 'fault 1+2']
     """
     base = base or Scenario(duration=4.0)
     if not base.duration > fault_time:
         raise ScenarioError(f"fault time {fault_time} s must be before the end of the run ({base.duration} s)")
+    if not seeds:
+        raise ScenarioError("the campaign needs at least one noise seed")
+    for rho in severities:
+        if not 0 < rho < 1:
+            raise ScenarioError(f"partial-failure severity must be in (0, 1); got {rho}")
     sets = [("fault-free", (), 1.0)]
     sets += [(f"fault {i}", (i,), 1.0) for i in (1, 2, 3)]
     sets += [(f"fault {i}+{j}", (i, j), 1.0) for i, j in PAIRS]
@@ -49,3 +104,478 @@ def standard_campaign(base=None, fault_time=2.0, seeds=(0,), severities=DEFAULT_
             label = name if len(seeds) == 1 else f"{name} seed={seed}"
             out.append((label, base.with_(faults=parse_faults(list(acts), fault_time, rho), seed=int(seed))))
     return out
+
+
+def _slug(name):
+    return re.sub(r"[^A-Za-z0-9=.]+", "_", name).strip("_")
+
+
+def parse_plant_parameters(spec):
+    """``"coulomb=0.002,M_factor=1.5"`` -> ``{"coulomb": 0.002, "M_factor": 1.5}`` (``true``/``false`` too)."""
+    out = {}
+    for part in (spec or "").split(","):
+        part = part.strip()
+        if not part:
+            continue
+        name, eq, value = part.partition("=")
+        name, value = name.strip(), value.strip()
+        if not eq or not name or not value:
+            raise PlantSwapError(f"--plant-param entry {part!r} is not of the form NAME=VALUE")
+        low = value.lower()
+        if low in ("true", "false"):
+            out[name] = low == "true"
+            continue
+        try:
+            v = float(value)
+        except ValueError:
+            raise PlantSwapError(f"--plant-param {name}: {value!r} is not a number or true/false") from None
+        out[name] = int(v) if v.is_integer() and "." not in value and "e" not in low else v
+    return out
+
+
+def _check_plant_parameters(params, contract):
+    """Every plant parameter must exist in the FMU as a parameter (through the mapping)."""
+    md = contract.model_description
+    by = {v.name: v for v in md.modelVariables}
+    problems = []
+    for name in params:
+        fmu_name = contract.mapping.get(name, name)
+        v = by.get(fmu_name)
+        if v is None:
+            have = sorted(x.name for x in md.modelVariables if x.causality == "parameter")
+            problems.append(f"plant parameter {name!r} does not exist in {contract.path.name}; its parameters are "
+                            + ", ".join(have))
+        elif v.causality != "parameter":
+            problems.append(f"plant parameter {name!r} has causality {v.causality!r} in {contract.path.name}; "
+                            "expected 'parameter'")
+    if problems:
+        raise PlantSwapError("; ".join(problems))
+
+
+def _explain(exc):
+    """The reason of a co-simulation failure, traced back to the plant where the FMU logs allow.
+
+    A plant that outputs NaN usually steps fine itself; the FMU it feeds (SensorNoise) refuses the
+    value.  pythonfmu FMUs in one process may deliver a message to another instance's logger, so
+    every log of the run is searched.
+    """
+    first = str(exc).split("; FMU log:")[0].split("\n")[0]
+    logs = list(getattr(exc, "log", [])) + [ln for v in (getattr(exc, "logs", None) or {}).values() for ln in v]
+    for line in logs:
+        m = re.search(r"input (\w+)_true = (\S+) at t = (\S+) s is not finite", line)
+        if m:
+            return (f"the plant output {m.group(1)} = {m.group(2)} at t = {m.group(3)} s is not finite "
+                    f"(SensorNoise, which the plant feeds, refused it: {first})")
+    return first
+
+
+@dataclass
+class ValidationReport:
+    """What :func:`validate_plant` did (the content of ``report.json``)."""
+
+    out_dir: Path
+    plant: dict
+    contract: dict
+    settings: dict
+    planned: list
+    scenarios: list = field(default_factory=list)
+    started: float = field(default_factory=time.time)
+
+    @property
+    def complete(self):
+        return len(self.scenarios) == len(self.planned)
+
+    @property
+    def passed(self):
+        return sum(1 for s in self.scenarios if s["pass"])
+
+    @property
+    def ok(self):
+        """Every planned scenario ran and passed."""
+        return self.contract.get("ok", False) and self.complete and self.passed == len(self.planned)
+
+    @property
+    def verdict(self):
+        if not self.contract.get("ok", False):
+            return "REJECTED"
+        if self.ok:
+            return "PASS"
+        return "FAIL" if self.complete else "INCOMPLETE"
+
+    def as_dict(self):
+        errors = [s["name"] for s in self.scenarios if s["status"] == "error"]
+        return {"verdict": self.verdict, "passed": self.passed, "failed": len(self.scenarios) - self.passed,
+                "errors": errors, "planned": len(self.planned), "run": len(self.scenarios),
+                "complete": self.complete, "plant": self.plant, "contract": self.contract,
+                "settings": self.settings, "scenarios": self.scenarios, "planned_scenarios": self.planned,
+                "elapsed": time.time() - self.started}
+
+    def write(self):
+        """Write ``report.json`` and ``report.md`` (called after every scenario)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        write_json(self.out_dir / "report.json", self.as_dict())
+        (self.out_dir / "report.md").write_text(_markdown(self))
+
+
+def _entry(name, sc, res, wall, rel_dir):
+    s = res.summary
+    ok, why = verdict(s)
+    plant_log = res.cosim.logs.get(REFERENCE_PLANT, []) if res.cosim is not None else []
+    return {"name": name, "status": "pass" if ok else "fail", "pass": ok, "reason": why,
+            "faulty": s["faulty"], "severity": sc.faults[0].severity if sc.faults else None, "seed": sc.seed,
+            "fault_time": s["fault_time"], "latch_times": s["latch_times"], "detection_delay": s["detection_delay"],
+            "isolation_delay": s["isolation_delay"], "isolated": s["isolated"], "missed": s["missed"],
+            "false_alarms": s["false_alarms"], "wrong_flags": s["wrong_flags"], "stopped": s["stopped"],
+            "stop_time": s.get("stop_time"), "peak_pre_fault": s["peak_pre_fault"],
+            "peak_post_fault": s["peak_post_fault"],
+            "fault_free_margin": max(s["peak_pre_fault"]) / sc.threshold,
+            "wall_time": wall, "dir": rel_dir, "plant_log": plant_log[-20:]}
+
+
+def _error_entry(name, sc, exc, wall):
+    return {"name": name, "status": "error", "pass": False, "reason": "co-simulation failed: " + _explain(exc),
+            "faulty": sorted(f.actuator for f in sc.faults), "seed": sc.seed,
+            "severity": sc.faults[0].severity if sc.faults else None,
+            "fault_time": min((f.time for f in sc.faults), default=None), "error": str(exc),
+            "component": getattr(exc, "component", None), "fmu_log": list(getattr(exc, "log", [])),
+            "fmu_logs": {k: v[-20:] for k, v in (getattr(exc, "logs", None) or {}).items() if v},
+            "wall_time": wall}
+
+
+def _markdown(rep):
+    d = rep.as_dict()
+    st = rep.settings
+    lines = [f"# Plant-swap validation: {rep.plant['name']}", "",
+             f"**Verdict: {rep.verdict}** ({rep.passed} of {len(rep.planned)} scenarios pass"
+             + ("" if rep.complete else f"; {len(rep.scenarios)} of {len(rep.planned)} run") + ")", "",
+             f"- plant FMU: `{rep.plant['fmu']}`" + (" (the reference plant)" if rep.plant["reference"] else
+                                                     f" in place of {REFERENCE_PLANT}"),
+             f"- name mapping: {rep.plant['mapping'] or 'none'}",
+             f"- plant parameters set: {rep.plant['parameters'] or 'none (the FMU defaults)'}",
+             f"- operating point: phi = {st['point']['phi']} rad, VX = {st['point']['vx']} m/s, "
+             f"VY = {st['point']['vy']} m/s, torques {st['torques']} N.m",
+             f"- faults at {st['fault_time']} s, runs of {st['duration']} s at h = {st['h']} s, seeds {st['seeds']}, "
+             f"partial severities {st['severities']}",
+             f"- diagnoser: window {st['window']} s, threshold {st['threshold']:g}, poles {st['poles']}, "
+             f"noise variance {st['noise_variance']:g}", ""]
+    c = rep.contract
+    lines += ["## Plant contract (SPEC section 6)", "",
+              "The FMU fits the contract." if c["ok"] else "The FMU does **not** fit the contract:"]
+    lines += [f"- problem: {p}" for p in c["problems"]] + [f"- warning: {w}" for w in c["warnings"]] + [""]
+    done = [s for s in rep.scenarios if s["status"] != "error"]
+    if done:
+        lines += ["## Scenarios", "", scenario_table([(s["name"], s) for s in done]), ""]
+        lines += ["Fault-free margin (peak ||r̄_i|| before the fault / threshold, largest over i): "
+                  + ", ".join(f"{s['name']}: {s['fault_free_margin']:.2f}" for s in done if not s["faulty"]), ""]
+    errs = [s for s in rep.scenarios if s["status"] == "error"]
+    if errs:
+        lines += ["## Scenarios that failed to run", ""]
+        for s in errs:
+            lines += [f"### {s['name']}", "", s["reason"], "", f"FMU log of {s['component']}:", "", "```"]
+            lines += (s["fmu_log"] or ["(empty)"]) + ["```", ""]
+            for comp, log in s.get("fmu_logs", {}).items():
+                if comp != s["component"]:
+                    lines += [f"FMU log of {comp}:", "", "```"] + log + ["```", ""]
+    todo = [n for n in rep.planned if n not in {s["name"] for s in rep.scenarios}]
+    if todo:
+        lines += ["## Not run (yet)", "", ", ".join(todo), ""]
+    if done:
+        lines += ["## Residuals", ""]
+        if (rep.out_dir / "residuals_overview.png").is_file():
+            lines += ["![every scenario's residuals](residuals_overview.png)", ""]
+        lines += [f"- [{s['name']}]({s['dir']}/residuals.png)" for s in done if s.get("plot")] + [""]
+        lines += [f"![{s['name']}]({s['dir']}/residuals.png)" for s in done if s.get("plot") and not s["pass"]]
+        lines += [""]
+    lines += [f"_{d['run']} scenario(s) run in {d['elapsed']:.1f} s._", ""]
+    return "\n".join(lines)
+
+
+def _overview_plot(rep, results, path):
+    """One small panel per scenario: ``||rbar_i|| / threshold`` for i = 1..3, the threshold at 1."""
+    from .plotting import _plt
+    plt = _plt()
+    n = len(results)
+    cols = 4
+    rows = (n + cols - 1) // cols
+    fig, axs = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.0 * rows + 0.4), squeeze=False, sharex=True)
+    for ax, (name, res) in zip(axs.ravel(), results):
+        thr = res.scenario.threshold
+        for i in range(3):
+            ax.plot(res.t, res.rnorm[:, i] / thr, lw=0.7, label=f"r{i + 1}")
+        ax.axhline(1.0, color="C3", ls="--", lw=0.8)
+        ft = res.summary.get("fault_time")
+        if ft is not None:
+            ax.axvline(ft, color="0.4", ls=":", lw=0.8)
+        ax.set_title(name, fontsize=8)
+        ax.set_ylim(0, 3)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axs.ravel()[n:]:
+        ax.axis("off")
+    axs[0][0].legend(fontsize=6, loc="upper left")
+    fig.suptitle(f"{rep.plant['name']}: ||r̄_i|| / threshold (clipped at 3)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _settings(base, fault_time, seeds, severities):
+    from .design import default_poles
+    from .model import linearize
+    poles = base.poles if base.poles is not None else default_poles(linearize(base.point, base.diagnoser_params), 4)
+    return {"point": base.point.as_dict(), "torques": [float(v) for v in base.torques()], "fault_time": fault_time,
+            "duration": base.duration, "h": base.h, "seeds": list(seeds), "severities": list(severities),
+            "window": base.window, "threshold": base.threshold, "poles": [float(np.real(p)) for p in poles],
+            "noise_variance": base.noise_variance, "stop": base.stop, "stop_delay": base.stop_delay,
+            "design_params": base.diagnoser_params.as_dict()}
+
+
+def _resolve_plant(plant_fmu, fmu_dir):
+    """``(path, name, reference)``: None is the reference plant; a name of fmu_src/ is built into ``fmu_dir``."""
+    from .build import discover, ensure_fmus
+    from .ssp import COMPONENTS
+    ensure_fmus(fmu_dir, names=list(COMPONENTS))
+    if plant_fmu is None:
+        return Path(fmu_dir) / f"{REFERENCE_PLANT}.fmu", REFERENCE_PLANT, True
+    p = Path(plant_fmu)
+    if not p.exists() and p.suffix == "" and str(plant_fmu) in discover():
+        return ensure_fmus(fmu_dir, names=[str(plant_fmu)])[str(plant_fmu)], str(plant_fmu), False
+    return p, p.stem, False
+
+
+def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_time=2.0, seeds=(0,),
+                   severities=DEFAULT_SEVERITIES, base=None, mapping=None, plant_parameters=None, fmu_dir="fmus",
+                   order="gauss-seidel", plots="failed", only=None, progress=None):
+    """Validate the diagnoser on a plant FMU: contract check, then the standard campaign by co-simulation.
+
+    Parameters
+    ----------
+    plant_fmu : str or Path, optional
+        The plant FMU; None: the reference ``RobotPlant``; the name of a plant
+        in ``fmu_src/`` (``RobotPlantLinear``, ``RobotPlantHiFi``): built into
+        ``fmu_dir`` if needed.
+    out_dir : str or Path
+        Where ``report.json``, ``report.md`` and ``scenarios/`` go.
+    point : fdi.model.OperatingPoint, optional
+        Operating point (design point, initial state, commanded torques);
+        default: ``base.point`` (the paper's).
+    fault_time : float
+        [s] (2).
+    seeds : sequence of int
+    severities : sequence of float
+        Partial-failure severities in (0, 1).
+    base : fdi.simulation.Scenario, optional
+        The diagnoser's settings and the run length (``window``, ``threshold``,
+        ``poles``, ``duration``, ``h``, ``noise_variance``, ``stop``,
+        ``design_params``); default: ``Scenario(duration=4.0)``.
+    mapping : dict, optional
+        ``{contract name: FMU name}`` (see :mod:`fdi.contract`).
+    plant_parameters : dict, optional
+        Parameters to set on the plant FMU, e.g. ``{"coulomb": 0.002}`` (contract
+        names are mapped).
+    fmu_dir : str or Path
+        Folder with the five FMUs of the system (built if needed).
+    order : str
+        Step order of the master (see :mod:`fdi.cosim`).
+    plots : {"failed", "all"}
+        Which scenarios get their own ``residuals.png`` (a figure costs about a
+        second); ``residuals_overview.png`` always shows every scenario.
+    only : sequence of str, optional
+        Run only the campaign's scenarios of these names (e.g. ``["fault-free",
+        "fault 1"]``).
+    progress : callable, optional
+        ``progress(i, n, entry)`` after every scenario.
+
+    Returns
+    -------
+    ValidationReport
+        ``.ok`` is True only if every scenario ran and passed.
+
+    Raises
+    ------
+    fdi.contract.PlantContractError
+        The FMU does not fit the contract (``report.json`` and ``report.md``
+        are written first, with every problem).
+    PlantSwapError
+        A plant parameter the FMU does not have.
+    """
+    from .cosim import CoSimulation, CosimError, _default_system, cosim_scenario, write_cosim_run
+    if plots not in ("failed", "all"):
+        raise PlantSwapError(f"plots must be 'failed' or 'all'; got {plots!r}")
+    out_dir = Path(out_dir)
+    base = base or Scenario(duration=4.0)
+    if point is not None:
+        base = base.with_(point=point)
+    campaign = standard_campaign(base, fault_time, seeds, severities)
+    if only is not None:
+        names = [n for n, _ in campaign]
+        unknown = [n for n in only if n not in names]
+        if unknown:
+            raise PlantSwapError(f"scenario {unknown[0]!r} is not in the campaign; expected some of "
+                                 + ", ".join(names))
+        campaign = [(n, sc) for n, sc in campaign if n in set(only)]
+    path, name, reference = _resolve_plant(plant_fmu, fmu_dir)
+    mapping = dict(mapping or {})
+    plant_parameters = dict(plant_parameters or {})
+    contract = check_plant(path, mapping)
+    rep = ValidationReport(out_dir, {"fmu": str(path), "name": name, "reference": reference, "mapping": mapping,
+                                     "parameters": plant_parameters}, contract.as_dict(),
+                           _settings(base, fault_time, seeds, severities), [n for n, _ in campaign])
+    rep.write()
+    contract.raise_for_problems()
+    _check_plant_parameters(plant_parameters, contract)
+    extra = {f"{REFERENCE_PLANT}.{k}": v for k, v in plant_parameters.items()}
+    results = []
+    cs = CoSimulation(_default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
+                      mapping={REFERENCE_PLANT: mapping} if mapping else None)
+    try:
+        for i, (sname, sc) in enumerate(campaign):
+            t = time.perf_counter()
+            try:
+                res = cosim_scenario(sc, cosim=cs, parameters=extra)
+            except CosimError as exc:
+                entry = _error_entry(sname, sc, exc, time.perf_counter() - t)
+            else:
+                rel = f"scenarios/{_slug(sname)}"
+                entry = _entry(sname, sc, res, time.perf_counter() - t, rel)
+                entry["plot"] = plots == "all" or not entry["pass"]
+                write_cosim_run(res, out_dir / rel, title=f"{name}: {sname}", extra={"plant": rep.plant},
+                                plot=entry["plot"])
+                results.append((sname, res))
+            rep.scenarios.append(entry)
+            rep.write()
+            if progress is not None:
+                progress(i + 1, len(campaign), entry)
+    finally:
+        cs.close()
+        if results:
+            _overview_plot(rep, results, out_dir / "residuals_overview.png")
+        rep.write()
+    return rep
+
+
+# --- command line ---------------------------------------------------------------------------------------------
+
+def _floats(name):
+    def conv(s):
+        from .cli import parse_float_list
+        if s.strip().lower() in ("none", ""):
+            return ()
+        return tuple(float(v) for v in parse_float_list(name, s))
+    return conv
+
+
+def _ints(s):
+    try:
+        return tuple(int(v) for v in s.split(",") if v.strip())
+    except ValueError:
+        import argparse
+        raise argparse.ArgumentTypeError(f"--seeds must be comma-separated integers; got {s!r}") from None
+
+
+def register(subparsers):
+    """Add ``fdi validate``."""
+    from .cli import _finite, add_point_options
+    p = subparsers.add_parser(
+        "validate", help="plant-swap validation: check a plant FMU against the contract and run the standard "
+                         "campaign with it in place of RobotPlant (exit 0 only if every scenario passes)",
+        description="Check PLANT.fmu against the plant contract (SPEC section 6), swap it into the SSP system in "
+                    "place of RobotPlant and co-simulate the standard campaign: fault-free, each single and each "
+                    "concurrent complete failure, each single partial failure at the --severities. Writes "
+                    "report.json and report.md into --out. With --sweep: the mismatch study on the engines instead.")
+    p.add_argument("--plant", help="plant FMU (default: the reference RobotPlant); RobotPlantLinear or "
+                                   "RobotPlantHiFi: the shipped plants, built if needed")
+    p.add_argument("--map", dest="map_spec", help="name mapping contract=theirs,..., e.g. tau1=torque_1,X=x")
+    p.add_argument("--ssm", help="name mapping as an SSP 1.0 parameter mapping file (.ssm): source = contract "
+                                 "name, target = the FMU's")
+    p.add_argument("--plant-param", action="append", default=[],
+                   help="set plant FMU parameters NAME=VALUE[,NAME=VALUE] (repeatable), e.g. coulomb=0.002")
+    p.add_argument("--out", default="out/validate", help="report folder (out/validate)")
+    p.add_argument("--fmus", default="fmus", help="folder with the system's FMUs (fmus/, built if needed)")
+    add_point_options(p)
+    p.add_argument("--fault-time", type=_finite("--fault-time"), default=2.0, help="fault time [s] (2)")
+    p.add_argument("--duration", type=_finite("--duration"), default=4.0, help="run length [s] (4)")
+    p.add_argument("--seeds", type=_ints, default=(0,), help="noise seeds, comma-separated (0)")
+    p.add_argument("--severities", type=_floats("--severities"), default=DEFAULT_SEVERITIES,
+                   help="partial-failure severities in (0, 1), comma-separated (0.5,0.25); 'none': no partial "
+                        "failures")
+    p.add_argument("--window", type=_finite("--window"), default=0.1, help="moving-average window [s] (0.1)")
+    p.add_argument("--threshold", type=_finite("--threshold"), default=8e-4, help="threshold on ||r_i|| (8e-4)")
+    p.add_argument("--noise-variance", type=_finite("--noise-variance"), default=1e-6,
+                   help="variance of the noise on each output (1e-6)")
+    p.add_argument("--step", type=_finite("--step"), default=1e-3, help="communication step [s] (0.001)")
+    p.add_argument("--no-stop", action="store_true", help="do not stop the robot after isolation")
+    p.add_argument("--order", default="gauss-seidel", help="step order of the master (gauss-seidel)")
+    p.add_argument("--plots", choices=("failed", "all"), default="failed",
+                   help="scenarios that get their own residuals.png (failed); the overview shows all")
+    p.add_argument("--only", help="run only these scenarios of the campaign, comma-separated "
+                                  "(e.g. 'fault-free,fault 1+2')")
+    p.add_argument("--sweep", action="store_true",
+                   help="run the mismatch study (fdi.mismatch) instead: margin and pass rate against mass, "
+                        "inertia, friction, actuator lag and Coulomb friction mismatch")
+    p.add_argument("--axes", help="with --sweep: the mismatch kinds, comma-separated (default: all)")
+    p.add_argument("--workers", type=int, default=2, help="with --sweep: processes (2)")
+    p.set_defaults(func=_cmd_validate)
+
+
+def _base_from_args(a):
+    from .cli import CLIError, parse_float_list
+    if a.phi is None and a.vx is None and a.vy is None:
+        base = Scenario(duration=a.duration)
+    else:
+        from .model import OperatingPoint
+        base = Scenario(point=OperatingPoint(a.phi or 0.0, 0.02 if a.vx is None else a.vx, a.vy or 0.0),
+                        duration=a.duration)
+    poles = None if a.poles is None else tuple(parse_float_list("--poles", a.poles))
+    if a.fault_time >= a.duration:
+        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    return base.with_(window=a.window, threshold=a.threshold, noise_variance=a.noise_variance, h=a.step,
+                      stop=not a.no_stop, poles=poles)
+
+
+def _cmd_validate(a):
+    base = _base_from_args(a)
+    out = Path(a.out)
+    if a.sweep:
+        return _cmd_sweep(a, base, out)
+    mapping = load_mapping(a.map_spec, a.ssm)
+    params = {}
+    for spec in a.plant_param:
+        params.update(parse_plant_parameters(spec))
+
+    def progress(i, n, e):
+        extra = "" if e["pass"] else f"  ({e['reason']})"
+        print(f"[{i:2d}/{n}] {e['name']:<22s} {e['status'].upper()}{extra}", flush=True)
+
+    try:
+        rep = validate_plant(a.plant, out, base=base, fault_time=a.fault_time, seeds=a.seeds,
+                             severities=a.severities, mapping=mapping, plant_parameters=params, fmu_dir=a.fmus,
+                             order=a.order, plots=a.plots, progress=progress,
+                             only=None if not a.only else [n.strip() for n in a.only.split(",") if n.strip()])
+    except PlantContractError:
+        print(f"report written to {out}/ (report.json, report.md)")
+        raise
+    print(f"\n{rep.verdict}: {rep.passed} of {len(rep.planned)} scenarios pass; report written to {out}/ "
+          "(report.json, report.md)")
+    return 0 if rep.ok else 1
+
+
+def _cmd_sweep(a, base, out):
+    from .mismatch import AXES, DEFAULT_VALUES, mismatch_study, mismatch_table, plot_mismatch
+    axes = list(DEFAULT_VALUES) if not a.axes else [s.strip() for s in a.axes.split(",") if s.strip()]
+    bad = [x for x in axes if x not in AXES]
+    if bad:
+        raise PlantSwapError(f"--axes: unknown mismatch {bad[0]!r}; expected some of {', '.join(AXES)}")
+    scenarios = standard_campaign(base, a.fault_time, a.seeds, a.severities)
+    t = time.perf_counter()
+    rows = mismatch_study(scenarios, {x: DEFAULT_VALUES[x] for x in axes}, workers=a.workers)
+    out.mkdir(parents=True, exist_ok=True)
+    table = mismatch_table(rows)
+    write_json(out / "mismatch.json", {"settings": _settings(base, a.fault_time, a.seeds, a.severities),
+                                       "rows": [r.as_dict() for r in rows]})
+    plot_mismatch(rows, out / "mismatch.png")
+    (out / "mismatch.md").write_text("# Mismatch study\n\n" + table + "\n\n![margin against mismatch](mismatch.png)\n")
+    print(table)
+    print(f"\n{len(rows)} mismatch points x {len(scenarios)} scenarios in {time.perf_counter() - t:.0f} s; "
+          f"written to {out}/ (mismatch.json, mismatch.md, mismatch.png)")
+    return 0

@@ -48,13 +48,15 @@ def write_csv(path, names, data, precision=12):
     return Path(path)
 
 
-def write_run(outdir, summary, names, data, t, rnorm, threshold, title=None, stop_time=None):
-    """Write ``summary.json``, ``run.csv`` and ``residuals.png`` for one run into ``outdir``."""
+def write_run(outdir, summary, names, data, t, rnorm, threshold, title=None, stop_time=None, plot=True):
+    """Write ``summary.json``, ``run.csv`` and (if ``plot``) ``residuals.png`` for one run into ``outdir``."""
     from .plotting import plot_residuals
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     write_summary(outdir, summary)
     write_csv(outdir / "run.csv", names, data)
+    if not plot:
+        return outdir
     lt = [summary["latch_times"][str(i + 1)] for i in range(np.shape(rnorm)[1])]
     plot_residuals(t, rnorm, threshold, outdir / "residuals.png", fault_time=summary.get("fault_time"),
                    latch_times=lt, title=title, stop_time=stop_time)

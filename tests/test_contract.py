@@ -1,54 +1,14 @@
 """The plant contract check (fdi.contract) on FMUs really built by pythonfmu in tmp_path."""
 
-import subprocess
-import sys
-import textwrap
 import xml.etree.ElementTree as ET
 import zipfile
 
 import pytest
 
+from _plantfmu import build_plant_fmu, contract_variables
+
 from fdi.contract import (MappingError, PlantContractError, check_plant, load_mapping, parse_mapping,
                           read_ssm_mapping, require_plant, same_unit)
-
-STATES = [("X", "m"), ("Y", "m"), ("phi", "rad"), ("VX", "m/s"), ("VY", "m/s"), ("Vphi", "rad/s")]
-
-
-def contract_variables(rename=None, drop=(), change=None):
-    """(name, causality, variability, description, type) of a plant that fits the contract."""
-    rename, change = rename or {}, change or {}
-    out = [(f"tau{i}", "input", None, f"torque on wheel {i} [N.m]", "Real") for i in (1, 2, 3)]
-    out += [(n, "output", None, f"true {n} [{u}]", "Real") for n, u in STATES]
-    out += [(n + "0", "parameter", "fixed", f"initial {n} [{u}]", "Real") for n, u in STATES]
-    out += [("M", "parameter", "tunable", "mass [kg]", "Real")]
-    out = [change.get(v[0], v) for v in out if v[0] not in drop]
-    return [(rename.get(v[0], v[0]),) + tuple(v[1:]) for v in out]
-
-
-def build_plant_fmu(tmp_path, name, variables, step="pass"):
-    """Build a pythonfmu FMU ``name`` with the given variables; ``step`` is the body of do_step."""
-    lines = []
-    for vname, caus, var, desc, typ in variables:
-        start = "0.5" if typ == "Real" else "0"
-        lines.append(f"self.{vname} = {start}")
-        v = "" if var is None else f", variability=Fmi2Variability.{var}"
-        lines.append(f"self.register_variable({typ}({vname!r}, causality=Fmi2Causality.{caus}{v}, "
-                     f"description={desc!r}))")
-    src = ("from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real\n\n\n"
-           f"class {name}(Fmi2Slave):\n"
-           "    description = 'plant for the contract tests'\n\n"
-           "    def __init__(self, **kwargs):\n"
-           "        super().__init__(**kwargs)\n"
-           + "".join(f"        {ln}\n" for ln in lines)
-           + "\n    def do_step(self, t, dt):\n"
-           + textwrap.indent(textwrap.dedent(step), " " * 8) + "\n"
-           "        return True\n")
-    work = tmp_path / f"src_{name}"
-    work.mkdir()
-    (work / f"{name}.py").write_text(src)
-    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(work / f"{name}.py"), "-d", str(tmp_path)],
-                   check=True, capture_output=True, cwd=work)
-    return tmp_path / f"{name}.fmu"
 
 
 def edit_model_description(fmu, out, edit):
