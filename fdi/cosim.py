@@ -81,12 +81,15 @@ class CosimError(FDIError, RuntimeError):
         The component concerned.
     log : list of str
         The FMU's log messages (for a failing call).
+    logs : dict
+        Every component's log messages, for a run that failed (``{}`` otherwise).
     """
 
     def __init__(self, message, component=None, log=()):
         super().__init__(message)
         self.component = component
         self.log = list(log)
+        self.logs = {}
 
 
 @dataclass
@@ -499,6 +502,9 @@ class CoSimulation:
                 inst.initialized = True
             data, wall = self._loop(insts, plan, seq, t0, h, N, jacobi)
             init_time = _time.perf_counter() - t_start - wall
+        except CosimError as exc:  # every component's log, not only the failing one's
+            exc.logs = {n: list(i.log) for n, i in insts.items()}
+            raise
         finally:
             for inst in insts.values():
                 inst.free()
@@ -764,7 +770,7 @@ def _default_system():
 
 
 def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
-                   diagnoser="python"):
+                   diagnoser="python", parameters=None):
     """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
 
     Parameters
@@ -784,6 +790,9 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         Reuse an open co-simulation (FMUs extracted once) instead of building one.
     diagnoser : {"python", "native"}
         Run the pythonfmu Diagnoser or the native one (:func:`native_diagnoser`) as ``Diagnoser``.
+    parameters : dict, optional
+        Further ``{"Component.name": value}`` set after the scenario's (e.g. a swapped
+        plant's own parameters).
 
     Returns
     -------
@@ -822,6 +831,7 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
                     raise CosimError(f"the RobotPlant FMU has no parameter {n!r}, so the scenario's plant "
                                      f"parameter {n} = {getattr(scenario.plant_params, n)} cannot be set", "RobotPlant")
                 params.pop(f"RobotPlant.{n}")
+        params.update(parameters or {})
         res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order)
     finally:
         if own:
@@ -897,8 +907,8 @@ def _ensure_fmus(fmu_dir):
     ensure_fmus(fmu_dir, names=list(COMPONENTS))
 
 
-def write_cosim_run(res, outdir, title=None, extra=None):
-    """Write summary.json, run.csv and residuals.png of a :class:`CosimScenarioResult`
+def write_cosim_run(res, outdir, title=None, extra=None, plot=True):
+    """Write summary.json, run.csv and (if ``plot``) residuals.png of a :class:`CosimScenarioResult`
     (the files and columns of ``fdi simulate``)."""
     from .report import write_run
     names, data = res.columns()
@@ -909,7 +919,7 @@ def write_cosim_run(res, outdir, title=None, extra=None):
                           "init_time": c.init_time, "do_step_time": c.step_times, "overhead": c.overhead})
     summary.update(extra or {})
     return write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
-                     stop_time=res.summary.get("stop_time"))
+                     stop_time=res.summary.get("stop_time"), plot=plot)
 
 
 def _order_arg(s):

@@ -215,8 +215,10 @@ def plot_mismatch(rows, path=None):
     from .plotting import _plt
     plt = _plt()
     axes_names = list(dict.fromkeys(r.axis for r in rows[1:])) or ["M_factor"]
-    fig, axs = plt.subplots(1, len(axes_names), figsize=(3.2 * len(axes_names) + 0.8, 3.4), squeeze=False)
-    for ax, name in zip(axs[0], axes_names):
+    ncol = min(3, len(axes_names))
+    nrow = (len(axes_names) + ncol - 1) // ncol
+    fig, axs = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+    for k, (ax, name) in enumerate(zip(axs.ravel(), axes_names)):
         factor = AXES[name][2]
         rs = sorted([r for r in rows[1:] if r.axis == name] + ([rows[0]] if factor else []), key=lambda r: r.value)
         x = [r.value for r in rs]
@@ -227,11 +229,15 @@ def plot_mismatch(rows, path=None):
         ax2 = ax.twinx()
         ax2.plot(x, [r.passed / r.total for r in rs], "^-", color="0.5", ms=4, lw=0.8, label="pass rate")
         ax2.set_ylim(0, 1.05)
+        if k % ncol == ncol - 1:
+            ax2.set_ylabel("pass rate (nominal design)", color="0.4")
         ax.set_xlabel(f"{AXES[name][0]}" + ("" if AXES[name][1] == "-" else f" [{AXES[name][1]}]"))
-        ax.set_ylabel("peak fault-free ||r|| / threshold")
+        if k % ncol == 0:
+            ax.set_ylabel("peak fault-free ||r|| / threshold")
+        ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
-        if name in ("actuator_lag", "coulomb"):
-            ax.set_xscale("log")
+    for ax in axs.ravel()[len(axes_names):]:
+        ax.axis("off")
     axs[0][0].legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     if path is not None:

@@ -95,7 +95,7 @@ class PlantPorts:
         with np.errstate(over="ignore", invalid="ignore"):  # a state that blows up is refused just below
             s = plant.step(self.s, self.u.copy(), dt)
         x = plant.output(s)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise StepError(f"the state became non-finite over the step from t = {t:.9g} s: {x.tolist()} "
                             f"(from {self.x.tolist()} with torques {self.u.tolist()})")
         self.s = s
