@@ -18,7 +18,7 @@ import numpy as np
 
 from .exceptions import FDIError
 
-__all__ = ["main", "add_scenario_options", "scenario_from_args", "parse_float_list", "measure_matrix"]
+__all__ = ["main", "add_scenario_options", "add_diagnoser_options", "scenario_from_args", "parse_float_list", "measure_matrix"]
 
 COMMAND_MODULES = ("fdi.cosim", "fdi.build", "fdi.plantswap", "fdi.campaign", "fdi.codegen")
 
@@ -74,13 +74,18 @@ def add_scenario_options(p, duration=35.0):
                    help="loss of effectiveness rho in (0, 1] (1: complete failure)")
     p.add_argument("--duration", type=_finite("--duration"), default=duration, help=f"run length [s] ({duration})")
     p.add_argument("--seed", type=int, default=0, help="noise seed (0)")
+    add_diagnoser_options(p)
+    p.add_argument("--out", default=None, help="output folder")
+
+
+def add_diagnoser_options(p):
+    """``--window --threshold --noise-variance --step --no-stop`` (part of :func:`add_scenario_options`)."""
     p.add_argument("--window", type=_finite("--window"), default=0.1, help="moving-average window [s] (0.1)")
     p.add_argument("--threshold", type=_finite("--threshold"), default=8e-4, help="threshold on ||r_i|| (8e-4)")
     p.add_argument("--noise-variance", type=_finite("--noise-variance"), default=1e-6,
                    help="variance of the noise on each output (1e-6)")
     p.add_argument("--step", type=_finite("--step"), default=1e-3, help="sample/communication step [s] (0.001)")
     p.add_argument("--no-stop", action="store_true", help="do not stop the robot after isolation")
-    p.add_argument("--out", default=None, help="output folder")
 
 
 def scenario_from_args(a):

@@ -475,7 +475,8 @@ def _ints(s):
 
 def register(subparsers):
     """Add ``fdi validate``."""
-    from .cli import _finite, add_point_options
+    from .cli import _finite, add_diagnoser_options, add_point_options
+    from .cosim import _order_arg
     p = subparsers.add_parser(
         "validate", help="plant-swap validation: check a plant FMU against the contract and run the standard "
                          "campaign with it in place of RobotPlant (exit 0 only if every scenario passes)",
@@ -499,13 +500,9 @@ def register(subparsers):
     p.add_argument("--severities", type=_floats("--severities"), default=DEFAULT_SEVERITIES,
                    help="partial-failure severities in (0, 1), comma-separated (0.5,0.25); 'none': no partial "
                         "failures")
-    p.add_argument("--window", type=_finite("--window"), default=0.1, help="moving-average window [s] (0.1)")
-    p.add_argument("--threshold", type=_finite("--threshold"), default=8e-4, help="threshold on ||r_i|| (8e-4)")
-    p.add_argument("--noise-variance", type=_finite("--noise-variance"), default=1e-6,
-                   help="variance of the noise on each output (1e-6)")
-    p.add_argument("--step", type=_finite("--step"), default=1e-3, help="communication step [s] (0.001)")
-    p.add_argument("--no-stop", action="store_true", help="do not stop the robot after isolation")
-    p.add_argument("--order", default="gauss-seidel", help="step order of the master (gauss-seidel)")
+    add_diagnoser_options(p)
+    p.add_argument("--order", type=_order_arg, default="gauss-seidel",
+                   help="step order of the master: gauss-seidel (default), jacobi or a component sequence")
     p.add_argument("--plots", choices=("failed", "all"), default="failed",
                    help="scenarios that get their own residuals.png (failed); the overview shows all")
     p.add_argument("--only", help="run only these scenarios of the campaign, comma-separated "
@@ -520,17 +517,12 @@ def register(subparsers):
 
 def _base_from_args(a):
     from .cli import CLIError, parse_float_list
-    if a.phi is None and a.vx is None and a.vy is None:
-        base = Scenario(duration=a.duration)
-    else:
-        from .model import OperatingPoint
-        base = Scenario(point=OperatingPoint(a.phi or 0.0, 0.02 if a.vx is None else a.vx, a.vy or 0.0),
-                        duration=a.duration)
-    poles = None if a.poles is None else tuple(parse_float_list("--poles", a.poles))
     if a.fault_time >= a.duration:
         raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
-    return base.with_(window=a.window, threshold=a.threshold, noise_variance=a.noise_variance, h=a.step,
-                      stop=not a.no_stop, poles=poles)
+    poles = None if a.poles is None else tuple(parse_float_list("--poles", a.poles))
+    return Scenario.from_options(duration=a.duration, phi=a.phi, vx=a.vx, vy=a.vy, window=a.window,
+                                 threshold=a.threshold, stop=not a.no_stop, poles=poles,
+                                 noise_variance=a.noise_variance, h=a.step)
 
 
 def _cmd_validate(a):
