@@ -180,6 +180,7 @@ class ValidationReport:
     planned: list
     scenarios: list = field(default_factory=list)
     started: float = field(default_factory=time.time)
+    setup_error: str = None
 
     @property
     def complete(self):
@@ -208,7 +209,7 @@ class ValidationReport:
                 "errors": errors, "planned": len(self.planned), "run": len(self.scenarios),
                 "complete": self.complete, "plant": self.plant, "contract": self.contract,
                 "settings": self.settings, "scenarios": self.scenarios, "planned_scenarios": self.planned,
-                "elapsed": time.time() - self.started}
+                "setup_error": self.setup_error, "elapsed": time.time() - self.started}
 
     def write(self):
         """Write ``report.json`` and ``report.md`` (called after every scenario)."""
@@ -262,6 +263,8 @@ def _markdown(rep):
     lines += ["## Plant contract (SPEC section 6)", "",
               "The FMU fits the contract." if c["ok"] else "The FMU does **not** fit the contract:"]
     lines += [f"- problem: {p}" for p in c["problems"]] + [f"- warning: {w}" for w in c["warnings"]] + [""]
+    if rep.setup_error:
+        lines += ["## The co-simulation could not be set up", "", "```", rep.setup_error, "```", ""]
     done = [s for s in rep.scenarios if s["status"] != "error"]
     if done:
         lines += ["## Scenarios", "", scenario_table([(s["name"], s) for s in done]), ""]
@@ -330,22 +333,37 @@ def _settings(base, fault_time, seeds, severities):
             "design_params": base.diagnoser_params.as_dict()}
 
 
-def _resolve_plant(plant_fmu, fmu_dir):
-    """``(path, name, reference)``: None is the reference plant; a name of fmu_src/ is built into ``fmu_dir``."""
-    from .build import discover, ensure_fmus
+def _resolve_plant(plant_fmu, fmu_dir, build):
+    """``(path, name, reference)``: None is the reference plant; a name of fmu_src/ is built into ``fmu_dir``.
+
+    ``build="missing"`` builds only FMUs that are not there; ``"stale"`` also rebuilds those older
+    than their sources (what the command line does: rebuilding FMUs that this process has already
+    loaded is not safe with pythonfmu, so a library caller gets the files as they are).
+    """
+    from .build import build_fmus, discover, ensure_fmus
     from .ssp import COMPONENTS
-    ensure_fmus(fmu_dir, names=list(COMPONENTS))
+    fmu_dir = Path(fmu_dir)
+
+    def need(names):
+        if build == "stale":
+            return ensure_fmus(fmu_dir, names=names)
+        missing = [n for n in names if not (fmu_dir / f"{n}.fmu").is_file()]
+        if missing:
+            build_fmus(fmu_dir, names=missing)
+        return {n: fmu_dir / f"{n}.fmu" for n in names}
+
+    need(list(COMPONENTS))
     if plant_fmu is None:
-        return Path(fmu_dir) / f"{REFERENCE_PLANT}.fmu", REFERENCE_PLANT, True
+        return fmu_dir / f"{REFERENCE_PLANT}.fmu", REFERENCE_PLANT, True
     p = Path(plant_fmu)
     if not p.exists() and p.suffix == "" and str(plant_fmu) in discover():
-        return ensure_fmus(fmu_dir, names=[str(plant_fmu)])[str(plant_fmu)], str(plant_fmu), False
+        return need([str(plant_fmu)])[str(plant_fmu)], str(plant_fmu), False
     return p, p.stem, False
 
 
 def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_time=2.0, seeds=(0,),
                    severities=DEFAULT_SEVERITIES, base=None, mapping=None, plant_parameters=None, fmu_dir="fmus",
-                   order="gauss-seidel", plots="failed", only=None, progress=None):
+                   order="gauss-seidel", plots="failed", only=None, build="missing", progress=None):
     """Validate the diagnoser on a plant FMU: contract check, then the standard campaign by co-simulation.
 
     Parameters
@@ -383,6 +401,9 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     only : sequence of str, optional
         Run only the campaign's scenarios of these names (e.g. ``["fault-free",
         "fault 1"]``).
+    build : {"missing", "stale"}
+        Build the system's FMUs (and a named shipped plant) into ``fmu_dir`` when
+        missing, or also when older than their sources (``fdi validate`` does that).
     progress : callable, optional
         ``progress(i, n, entry)`` after every scenario.
 
@@ -414,7 +435,9 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
             raise PlantSwapError(f"scenario {unknown[0]!r} is not in the campaign; expected some of "
                                  + ", ".join(names))
         campaign = [(n, sc) for n, sc in campaign if n in set(only)]
-    path, name, reference = _resolve_plant(plant_fmu, fmu_dir)
+    if build not in ("missing", "stale"):
+        raise PlantSwapError(f"build must be 'missing' or 'stale'; got {build!r}")
+    path, name, reference = _resolve_plant(plant_fmu, fmu_dir, build)
     mapping = dict(mapping or {})
     plant_parameters = dict(plant_parameters or {})
     contract = check_plant(path, mapping)
@@ -426,8 +449,13 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     _check_plant_parameters(plant_parameters, contract)
     extra = {f"{REFERENCE_PLANT}.{k}": v for k, v in plant_parameters.items()}
     results = []
-    cs = CoSimulation(_default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
-                      mapping={REFERENCE_PLANT: mapping} if mapping else None)
+    try:
+        cs = CoSimulation(_default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
+                          mapping={REFERENCE_PLANT: mapping} if mapping else None)
+    except CosimError as exc:  # the system cannot be set up with this plant: say why in the report too
+        rep.setup_error = str(exc)
+        rep.write()
+        raise
     try:
         for i, (sname, sc) in enumerate(campaign):
             t = time.perf_counter()
@@ -542,7 +570,7 @@ def _cmd_validate(a):
     try:
         rep = validate_plant(a.plant, out, base=base, fault_time=a.fault_time, seeds=a.seeds,
                              severities=a.severities, mapping=mapping, plant_parameters=params, fmu_dir=a.fmus,
-                             order=a.order, plots=a.plots, progress=progress,
+                             order=a.order, plots=a.plots, progress=progress, build="stale",
                              only=None if not a.only else [n.strip() for n in a.only.split(",") if n.strip()])
     except PlantContractError:
         print(f"report written to {out}/ (report.json, report.md)")

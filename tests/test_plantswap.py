@@ -49,6 +49,17 @@ def test_campaign_is_the_standard_one():
     assert [(f.actuator, f.time, f.severity) for f in sc.faults] == [(2, 2.0, 0.25)] and sc.duration == 4.0
 
 
+@pytest.mark.parametrize("name", ["RobotPlantLinear", "RobotPlantHiFi"])
+def test_shipped_plants_are_valid_fmus_that_fit_the_contract(fmu_dir, name):
+    from fmpy.validation import validate_fmu
+    from fdi.contract import check_plant
+    assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
+    rep = check_plant(fmu_dir / f"{name}.fmu")
+    assert rep.ok and rep.warnings == []
+    assert set(rep.mapping) == {"tau1", "tau2", "tau3", "X", "Y", "phi", "VX", "VY", "Vphi", "X0", "Y0", "phi0",
+                                "VX0", "VY0", "Vphi0", "Rw", "M", "R", "Io", "IQ", "beta", "K"}
+
+
 def test_fdi_validate_without_plant_passes(fmu_dir, tmp_path, capsys):
     """The reference RobotPlant validates: exit 0, every scenario passes, both reports written."""
     out = tmp_path / "ref"
@@ -124,6 +135,9 @@ def test_linear_plant_decoupling_is_exact(fmu_dir, tmp_path):
     assert rep.ok
     s = by_name(rep.as_dict())
     noise = max(s["fault-free"]["peak_pre_fault"])
+    eng = simulate(BASE.with_(stop=False, faults=parse_faults("1", T_FAULT)), engine="reference", plant=LinearPlant())
+    assert s["fault 1"]["latch_times"] == eng.summary["latch_times"]
+    np.testing.assert_allclose(s["fault 1"]["peak_post_fault"], eng.summary["peak_post_fault"], rtol=1e-9)
     for e in rep.scenarios:
         healthy = [i for i in (1, 2, 3) if i not in e["faulty"]]
         for i in healthy:
