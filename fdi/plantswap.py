@@ -152,6 +152,20 @@ def _check_plant_parameters(params, contract):
         raise PlantSwapError("; ".join(problems))
 
 
+def _check_module_name(contract):
+    """A pythonfmu plant named like another component of the system cannot run beside it."""
+    from .ssp import COMPONENTS
+    md = contract.model_description
+    if md is None or md.coSimulation is None or not (md.generationTool or "").startswith("PythonFMU"):
+        return
+    ident = md.coSimulation.modelIdentifier
+    if ident in set(COMPONENTS) - {REFERENCE_PLANT}:
+        contract.problems.append(
+            f"the plant is a pythonfmu FMU named {ident!r}, like the system's {ident} component: pythonfmu runs "
+            "both from one Python module of that name in one process, so they cannot run together; give the "
+            "plant's slave class another name")
+
+
 def _explain(exc):
     """The reason of a co-simulation failure, traced back to the plant where the FMU logs allow.
 
@@ -274,11 +288,17 @@ def _markdown(rep):
     if errs:
         lines += ["## Scenarios that failed to run", ""]
         for s in errs:
-            lines += [f"### {s['name']}", "", s["reason"], "", f"FMU log of {s['component']}:", "", "```"]
-            lines += (s["fmu_log"] or ["(empty)"]) + ["```", ""]
-            for comp, log in s.get("fmu_logs", {}).items():
-                if comp != s["component"]:
-                    lines += [f"FMU log of {comp}:", "", "```"] + log + ["```", ""]
+            lines += [f"### {s['name']}", "", s["reason"], ""]
+            logs = dict(s.get("fmu_logs") or {})
+            if s["fmu_log"]:
+                logs[s["component"]] = s["fmu_log"]
+            if not logs:
+                lines += ["(no FMU logged anything)", ""]
+            for comp, log in logs.items():
+                lines += [f"FMU log of {comp}:", "", "```"] + log + ["```", ""]
+            if len(logs) and s["component"] not in logs:
+                lines += [f"({s['component']} logged nothing itself; pythonfmu FMUs in one process may deliver "
+                          "a message to another instance's logger)", ""]
     todo = [n for n in rep.planned if n not in {s["name"] for s in rep.scenarios}]
     if todo:
         lines += ["## Not run (yet)", "", ", ".join(todo), ""]
@@ -441,6 +461,7 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     mapping = dict(mapping or {})
     plant_parameters = dict(plant_parameters or {})
     contract = check_plant(path, mapping)
+    _check_module_name(contract)
     rep = ValidationReport(out_dir, {"fmu": str(path), "name": name, "reference": reference, "mapping": mapping,
                                      "parameters": plant_parameters}, contract.as_dict(),
                            _settings(base, fault_time, seeds, severities), [n for n, _ in campaign])

@@ -25,6 +25,11 @@ def contract_variables(rename=None, drop=(), change=None):
 def build_plant_fmu(tmp_path, name, variables, step="pass", init="", methods="", bundle_fdi=False):
     """Build a pythonfmu FMU ``name`` with the given variables into ``tmp_path``.
 
+    pythonfmu imports each FMU's slave module by its name into the one interpreter: two different
+    FMUs with the same name cannot run in one process (the second gets the first's class), so
+    every test FMU needs a name of its own across the whole suite (other test files build
+    ``Renamed``, ``Int``, ...).
+
     ``step`` is the body of ``do_step(self, t, dt)``, ``init`` extra lines at the end of
     ``__init__``, ``methods`` further method definitions; with ``bundle_fdi`` the fdi package
     goes into the FMU's resources (as fdi build does).

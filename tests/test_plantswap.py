@@ -154,7 +154,7 @@ def test_linear_plant_decoupling_is_exact(fmu_dir, tmp_path):
 
 
 def test_missing_output_is_rejected_before_anything_runs(tmp_path, fmu_dir, capsys):
-    fmu = build_plant_fmu(tmp_path, "NoVphi", contract_variables(drop=("Vphi",)))
+    fmu = build_plant_fmu(tmp_path, "PsNoVphi", contract_variables(drop=("Vphi",)))
     out = tmp_path / "r"
     rc = main(["validate", "--plant", str(fmu), "--fmus", str(fmu_dir), "--out", str(out)] + SHORT)
     assert rc == 2
@@ -166,7 +166,7 @@ def test_missing_output_is_rejected_before_anything_runs(tmp_path, fmu_dir, caps
 
 
 def test_output_declared_as_parameter_is_rejected(tmp_path, fmu_dir):
-    fmu = build_plant_fmu(tmp_path, "XParam", contract_variables(
+    fmu = build_plant_fmu(tmp_path, "PsXParam", contract_variables(
         change={"X": ("X", "parameter", "fixed", "true X [m]", "Real")}))
     with pytest.raises(PlantContractError, match=r"output X has causality 'parameter'; expected 'output'") as err:
         validate_plant(fmu, tmp_path / "r", base=BASE, fault_time=T_FAULT, fmu_dir=fmu_dir)
@@ -189,7 +189,7 @@ x = list(self.s)
 if 0.0 in u:            # a wheel that gets no torque (a complete failure, or the stop): NaN from now on
     self.broken = True
 if self.broken:
-    self.log(f"NanPlant: torque {u} at t = {t:.3f} s; outputs NaN", Fmi2Status.warning)
+    self.log(f"PsNanPlant: torque {u} at t = {t:.3f} s; outputs NaN", Fmi2Status.warning)
     x = [math.nan] * 6
 self.X, self.Y, self.phi, self.VX, self.VY, self.Vphi = x
 """
@@ -198,7 +198,7 @@ self.X, self.Y, self.phi, self.VX, self.VY, self.Vphi = x
 def test_plant_that_outputs_nan_mid_run_is_reported_and_nothing_is_lost(tmp_path, fmu_dir, capsys):
     """A plant that turns to NaN when a wheel gets no torque: the fault-free run passes and stays in the
     report; every run that reaches the NaN is an error with the exact reason and the FMU logs."""
-    fmu = build_plant_fmu(tmp_path, "NanPlant", contract_variables(), step=NAN_PLANT_STEP, init="self.broken = False",
+    fmu = build_plant_fmu(tmp_path, "PsNanPlant", contract_variables(), step=NAN_PLANT_STEP, init="self.broken = False",
                           methods=PLANT_START.format(X="X", phi="phi"), bundle_fdi=True)
     out = tmp_path / "nan"
     rc = main(["validate", "--plant", str(fmu), "--fmus", str(fmu_dir), "--out", str(out), "--severities", "none",
@@ -214,9 +214,9 @@ def test_plant_that_outputs_nan_mid_run_is_reported_and_nothing_is_lost(tmp_path
     assert e["reason"].startswith("co-simulation failed: the plant output X = nan at t = 1.001 s is not finite")
     logs = e["fmu_log"] + [line for log in e["fmu_logs"].values() for line in log]
     assert any("X_true = nan at t = 1.001 s is not finite" in line for line in logs)
-    assert any("NanPlant: torque [-0.0, -0.05, 0.1] at t = 1.000 s; outputs NaN" in line for line in logs)
+    assert any("PsNanPlant: torque [-0.0, -0.05, 0.1] at t = 1.000 s; outputs NaN" in line for line in logs)
     md = (out / "report.md").read_text()
-    assert "## Scenarios that failed to run" in md and "NanPlant: torque" in md
+    assert "## Scenarios that failed to run" in md and "PsNanPlant: torque" in md and "FMU log of" in md
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the Diagnoser FMU sees the huge (finite) state first
@@ -252,7 +252,7 @@ RENAME = {"tau1": "torque_1", "tau2": "torque_2", "tau3": "torque_3", "X": "pos_
 def test_renamed_plant_runs_through_a_mapping(tmp_path, fmu_dir):
     """A plant named differently fits with --map (or an .ssm) and gives the reference plant's results."""
     variables = contract_variables(rename=RENAME, drop=("M",))
-    fmu = build_plant_fmu(tmp_path, "Renamed", variables, step=RENAMED_STEP,
+    fmu = build_plant_fmu(tmp_path, "PsRenamed", variables, step=RENAMED_STEP,
                           methods=PLANT_START.format(X="pos_x", phi="heading"), bundle_fdi=True)
     out = tmp_path / "renamed"
     with pytest.raises(PlantContractError, match="input tau1 .* is missing"):
@@ -278,3 +278,11 @@ def test_validate_at_another_operating_point(fmu_dir, tmp_path):
     assert rep.ok
     assert rep.settings["point"]["phi"] == 0.5
     np.testing.assert_allclose(rep.settings["torques"], [0.0515874, -0.0991224, 0.0475350], atol=1e-7)
+
+
+def test_pythonfmu_plant_named_like_a_component_is_rejected(tmp_path, fmu_dir):
+    """pythonfmu imports a slave module by its name: a plant called SensorNoise would run the system's."""
+    fmu = build_plant_fmu(tmp_path, "SensorNoise", contract_variables())
+    with pytest.raises(PlantContractError, match="the plant is a pythonfmu FMU named 'SensorNoise', like the "
+                                                 "system's SensorNoise component"):
+        validate_plant(fmu, tmp_path / "r", base=BASE, fault_time=T_FAULT, fmu_dir=fmu_dir)
