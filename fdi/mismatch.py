@@ -7,7 +7,8 @@ the mismatched plant three times:
 ``nominal``
     the diagnoser designed on Table I at the threshold given (8e-4): its
     fault-free *margin* ``max_i peak ||rbar_i|| / threshold`` (above 1: false
-    alarm) and how many scenarios pass (:func:`fdi.report.verdict`);
+    alarm; measured without the stop, so that a false flag's stop transient
+    does not count) and how many scenarios pass (:func:`fdi.report.verdict`);
 ``redesigned``
     the diagnoser designed on the swapped plant's parameters (only for the
     parameter factors; actuator lag and Coulomb friction are not in the
@@ -109,16 +110,25 @@ class MismatchRow:
 
 
 def _score(results, threshold):
-    ff = [r for name, r in results if not r.scenario.faults]
-    peak = max(float(np.max(r.rnorm)) for r in ff)
     verdicts = [(name, verdict(r.summary)) for name, r in results]
     fails = [[name, why] for name, (ok, why) in verdicts if not ok]
     delays = [r.summary["isolation_delay"] for _, r in results if r.summary["isolation_delay"] is not None]
-    return peak / threshold, len(results) - len(fails), fails, (max(delays) if delays else None), peak
+    return len(results) - len(fails), fails, (max(delays) if delays else None)
+
+
+def _fault_free_peak(scenarios, hifi, design_params):
+    """Fault-free ``||rbar_i||`` traces without the stop (a false flag would stop the robot, and the
+    transient after the stop is not the mismatch's), stacked over the fault-free scenarios."""
+    runs = _campaign_results([(n, sc.with_(stop=False)) for n, sc in scenarios if not sc.faults], hifi,
+                             design_params)
+    return np.vstack([r.rnorm for _, r in runs])
 
 
 def mismatch_point(axis, value, scenarios):
     """Run the three variants at one mismatch size; returns a :class:`MismatchRow`.
+
+    The margin is the peak of the fault-free ``||rbar_i||`` without the stop, over the threshold;
+    pass/fail is the campaign's, with the stop.
 
     Parameters
     ----------
@@ -133,20 +143,22 @@ def mismatch_point(axis, value, scenarios):
         raise ScenarioError("the mismatch campaign needs a fault-free scenario to measure the margin")
     threshold = scenarios[0][1].threshold
     hifi = hifi_for(axis, value, scenarios[0][1].h)
-    res = _campaign_results(scenarios, hifi, RobotParams())
-    margin, passed, fails, delay, peak = _score(res, threshold)
-    row = MismatchRow(axis, float(value), threshold, margin, passed, len(res), fails, delay)
+    nominal = RobotParams()
+    ff = _fault_free_peak(scenarios, hifi, nominal)
+    passed, fails, delay = _score(_campaign_results(scenarios, hifi, nominal), threshold)
+    row = MismatchRow(axis, float(value), threshold, float(ff.max()) / threshold, passed, len(scenarios), fails,
+                      delay)
     if AXES[axis][2]:
-        red = _campaign_results(scenarios, hifi, hifi.robot_params())
-        row.redesigned_margin, row.redesigned_passed, row.redesigned_failures = _score(red, threshold)[:3]
-    calib = calibrate_threshold(np.vstack([r.rnorm for _, r in res if not r.scenario.faults]), margin=1.5)
-    recal = max(threshold, calib["threshold_peak"])
+        row.redesigned_margin = float(_fault_free_peak(scenarios, hifi, hifi.robot_params()).max()) / threshold
+        row.redesigned_passed, row.redesigned_failures = _score(
+            _campaign_results(scenarios, hifi, hifi.robot_params()), threshold)[:2]
+    recal = max(threshold, calibrate_threshold(ff, margin=1.5)["threshold_peak"])
     row.recalibrated_threshold = recal
     if recal == threshold:
         row.recalibrated_passed, row.recalibrated_failures = passed, fails
     else:
-        rc = _campaign_results(scenarios, hifi, RobotParams(), threshold=recal)
-        row.recalibrated_passed, row.recalibrated_failures = _score(rc, recal)[1:3]
+        row.recalibrated_passed, row.recalibrated_failures = _score(
+            _campaign_results(scenarios, hifi, nominal, threshold=recal), recal)[:2]
     return row
 
 

@@ -286,3 +286,21 @@ def test_pythonfmu_plant_named_like_a_component_is_rejected(tmp_path, fmu_dir):
     with pytest.raises(PlantContractError, match="the plant is a pythonfmu FMU named 'SensorNoise', like the "
                                                  "system's SensorNoise component"):
         validate_plant(fmu, tmp_path / "r", base=BASE, fault_time=T_FAULT, fmu_dir=fmu_dir)
+
+
+def test_hifi_fmu_reproduces_a_row_of_the_mismatch_study(fmu_dir, tmp_path):
+    """The study runs on the engines; through the hi-fi FMU the same mismatch (Coulomb 12 mN.m, the rest
+    nominal) gives the same fault-free margin and the same verdict.  Without the stop: after a (false)
+    flag the engines differ at the stop instant (the filters' command of step k or k-1), and the margin is
+    the peak over the whole run."""
+    from fdi.mismatch import mismatch_point
+    base = BASE.with_(stop=False)
+    scen = [(n, sc) for n, sc in standard_campaign(base, T_FAULT, severities=()) if n == "fault-free"]
+    row = mismatch_point("coulomb", 0.012, scen)
+    settings = {"M_factor": 1.0, "IQ_factor": 1.0, "beta_factor": 1.0, "actuator_lag": 0.0, "coulomb": 0.012}
+    rep = validate_plant("RobotPlantHiFi", tmp_path / "c", base=base, fault_time=T_FAULT, severities=(),
+                         plant_parameters=settings, fmu_dir=fmu_dir, only=["fault-free"])
+    e = rep.scenarios[0]
+    assert row.margin > 1 and row.passed == 0
+    assert e["fault_free_margin"] == pytest.approx(row.margin, rel=1e-9)
+    assert not e["pass"] and e["reason"] == row.failures[0][1]
