@@ -38,7 +38,7 @@ from .report import verdict
 from .simulation import simulate
 
 __all__ = ["AXES", "DEFAULT_VALUES", "MismatchRow", "hifi_for", "run_on_plant", "mismatch_point", "mismatch_study",
-           "mismatch_table", "plot_mismatch"]
+           "mismatch_table", "mismatch_limits", "limits_table", "plot_mismatch"]
 
 #: The mismatch kinds with their unit and whether re-designing on the plant's parameters applies.
 AXES = {"M_factor": ("mass factor", "-", True), "IQ_factor": ("body inertia factor", "-", True),
@@ -219,6 +219,56 @@ def mismatch_table(rows):
             _fmt_pass(r.redesigned_passed, r.total, r.redesigned_failures),
             f"{r.recalibrated_threshold:.2e}", _fmt_pass(r.recalibrated_passed, r.total, r.recalibrated_failures)])
             + " |")
+    return "\n".join(lines)
+
+
+def mismatch_limits(rows):
+    """Where the nominal design starts to fail, per axis and direction, from :func:`mismatch_study` rows.
+
+    Walking away from the nominal value (factor 1, lag 0, Coulomb 0; its row is ``rows[0]``) in each
+    direction: ``false_alarm`` is the size at which the margin crosses 1 (linear interpolation
+    between the two measured sizes around the crossing; None if it stays below 1 over the sweep)
+    and ``first_failure`` the first measured size at which a scenario fails (None if none does).
+
+    Returns
+    -------
+    dict
+        ``{axis: {"below": {...}, "above": {...}}}`` (``below`` only for the factors).
+    """
+    out = {}
+    nominal = rows[0]
+    for axis in dict.fromkeys(r.axis for r in rows[1:]):
+        ref = 1.0 if AXES[axis][2] else 0.0
+        pts = sorted([(r.value, r) for r in rows[1:] if r.axis == axis], key=lambda p: p[0])
+        res = {}
+        for side, sel in (("below", lambda v: v < ref), ("above", lambda v: v > ref)):
+            side_pts = [(v, r) for v, r in pts if sel(v)]
+            if not side_pts:
+                continue
+            side_pts.sort(key=lambda p: abs(p[0] - ref))
+            prev_v, prev_m = ref, nominal.margin
+            crossing = first_fail = None
+            for v, r in side_pts:
+                if crossing is None and r.margin > 1.0 >= prev_m:
+                    crossing = prev_v + (1.0 - prev_m) * (v - prev_v) / (r.margin - prev_m)
+                if first_fail is None and r.passed < r.total:
+                    first_fail = v
+                prev_v, prev_m = v, r.margin
+            res[side] = {"false_alarm": crossing, "first_failure": first_fail}
+        out[axis] = res
+    return out
+
+
+def limits_table(limits):
+    """A markdown table of :func:`mismatch_limits`."""
+    def fmt(v, unit):
+        return "none in the sweep" if v is None else f"{v:.3g}" + ("" if unit == "-" else f" {unit}")
+    lines = ["| mismatch | direction | margin reaches 1 at | first failing size |", "|---|---|---|---|"]
+    for axis, sides in limits.items():
+        name, unit, _ = AXES[axis]
+        for side, d in sides.items():
+            lines.append(f"| {name} | {side} nominal | {fmt(d['false_alarm'], unit)} | "
+                         f"{fmt(d['first_failure'], unit)} |")
     return "\n".join(lines)
 
 

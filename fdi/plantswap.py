@@ -602,7 +602,8 @@ def _cmd_validate(a):
 
 
 def _cmd_sweep(a, base, out):
-    from .mismatch import AXES, DEFAULT_VALUES, mismatch_study, mismatch_table, plot_mismatch
+    from .mismatch import (AXES, DEFAULT_VALUES, limits_table, mismatch_limits, mismatch_study, mismatch_table,
+                           plot_mismatch)
     axes = list(DEFAULT_VALUES) if not a.axes else [s.strip() for s in a.axes.split(",") if s.strip()]
     bad = [x for x in axes if x not in AXES]
     if bad:
@@ -612,11 +613,16 @@ def _cmd_sweep(a, base, out):
     rows = mismatch_study(scenarios, {x: DEFAULT_VALUES[x] for x in axes}, workers=a.workers)
     out.mkdir(parents=True, exist_ok=True)
     table = mismatch_table(rows)
+    limits = mismatch_limits(rows)
     write_json(out / "mismatch.json", {"settings": _settings(base, a.fault_time, a.seeds, a.severities),
-                                       "rows": [r.as_dict() for r in rows]})
+                                       "rows": [r.as_dict() for r in rows], "limits": limits})
     plot_mismatch(rows, out / "mismatch.png")
-    (out / "mismatch.md").write_text("# Mismatch study\n\n" + table + "\n\n![margin against mismatch](mismatch.png)\n")
+    (out / "mismatch.md").write_text("# Mismatch study\n\n" + table + "\n\n## Where the nominal design starts to "
+                                     "fail\n\n" + limits_table(limits)
+                                     + "\n\n![margin against mismatch](mismatch.png)\n")
     print(table)
+    print()
+    print(limits_table(limits))
     print(f"\n{len(rows)} mismatch points x {len(scenarios)} scenarios in {time.perf_counter() - t:.0f} s; "
           f"written to {out}/ (mismatch.json, mismatch.md, mismatch.png)")
     return 0

@@ -64,3 +64,19 @@ def test_study_table_and_cli(tmp_path):
     data = json.loads((out / "mismatch.json").read_text())
     assert len(data["rows"]) == 1 + 5 and (out / "mismatch.png").stat().st_size > 0
     assert all(r["passed"] == r["total"] == 7 for r in data["rows"])    # body inertia: harmless
+    assert data["limits"]["IQ_factor"]["above"] == {"false_alarm": None, "first_failure": None}
+    assert "## Where the nominal design starts to fail" in (out / "mismatch.md").read_text()
+
+
+def test_limits_interpolate_the_margin_crossing_and_name_the_first_failure():
+    from fdi.mismatch import MismatchRow, limits_table, mismatch_limits
+    nominal = MismatchRow("M_factor", 1.0, 8e-4, 0.25, 13, 13)
+    rows = [nominal,
+            MismatchRow("beta_factor", 0.9, 8e-4, 1.25, 0, 13), MismatchRow("beta_factor", 0.95, 8e-4, 0.75, 13, 13),
+            MismatchRow("beta_factor", 1.1, 8e-4, 0.95, 12, 13),
+            MismatchRow("coulomb", 0.002, 8e-4, 0.5, 13, 13), MismatchRow("coulomb", 0.004, 8e-4, 1.5, 0, 13)]
+    lim = mismatch_limits(rows)
+    assert lim["beta_factor"]["below"] == {"false_alarm": pytest.approx(0.925), "first_failure": 0.9}
+    assert lim["beta_factor"]["above"] == {"false_alarm": None, "first_failure": 1.1}
+    assert lim["coulomb"] == {"above": {"false_alarm": pytest.approx(0.003), "first_failure": 0.004}}
+    assert "| Coulomb torque | above nominal | 0.003 N.m | 0.004 N.m |" in limits_table(lim)

@@ -304,3 +304,24 @@ def test_hifi_fmu_reproduces_a_row_of_the_mismatch_study(fmu_dir, tmp_path):
     assert row.margin > 1 and row.passed == 0
     assert e["fault_free_margin"] == pytest.approx(row.margin, rel=1e-9)
     assert not e["pass"] and e["reason"] == row.failures[0][1]
+
+
+def test_interrupted_validation_keeps_what_it_did(fmu_dir, tmp_path):
+    """The reports are rewritten after every scenario: a validation stopped after the first keeps it."""
+    class Stop(Exception):
+        pass
+
+    def progress(i, n, entry):
+        if i == 1:
+            raise Stop
+
+    out = tmp_path / "cut"
+    with pytest.raises(Stop):
+        validate_plant(None, out, base=BASE, fault_time=T_FAULT, severities=(), fmu_dir=fmu_dir,
+                       only=["fault-free", "fault 1"], progress=progress)
+    rep = report(out)
+    assert rep["verdict"] == "INCOMPLETE" and rep["run"] == 1 and not rep["complete"]
+    assert rep["scenarios"][0]["name"] == "fault-free" and rep["scenarios"][0]["pass"]
+    md = (out / "report.md").read_text()
+    assert "**Verdict: INCOMPLETE**" in md and "## Not run (yet)\n\nfault 1" in md
+    assert (out / "residuals_overview.png").is_file()
