@@ -50,7 +50,7 @@ from .exceptions import FDIError
 from .model import STATE_NAMES, STATE_UNITS
 
 __all__ = ["ContractVariable", "PLANT_CONTRACT", "ContractReport", "PlantContractError", "MappingError",
-           "check_plant", "require_plant", "parse_mapping", "read_ssm_mapping", "load_mapping", "unit_of",
+           "check_plant", "require_plant", "parse_mapping", "read_ssm_mapping", "load_mapping", "declared_unit",
            "same_unit"]
 
 
@@ -135,7 +135,7 @@ def same_unit(a, b):
     return pa[0] == pb[0] and abs(pa[1] - pb[1]) <= 1e-12 * max(abs(pa[1]), abs(pb[1]))
 
 
-def unit_of(var, unit_definitions=()):
+def declared_unit(var):
     """The unit of a model variable and where it came from: ``(unit, source)`` or ``(None, None)``.
 
     Looks at the ``unit`` attribute, then the ``declaredType``'s unit, then the
@@ -267,7 +267,7 @@ def _check_variable(cv, var, fmu_name, unit_definitions, rep):
     if var.causality == cv.causality and var.variability not in cv.variabilities:
         rep.problems.append(f"{label} has variability {var.variability!r}; expected "
                             + " or ".join(repr(v) for v in cv.variabilities))
-    unit, source = unit_of(var)
+    unit, source = declared_unit(var)
     if unit is None:
         rep.warnings.append(f"{label} states no unit (expected {cv.unit}); assumed to be {cv.unit}")
         return
