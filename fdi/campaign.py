@@ -490,9 +490,9 @@ def _cosim_out(scenario, thresholds, cosim, session=None):
 
 def _open_cosim(cosim):
     """One co-simulation of the FMUs (and the swapped plant), reused by every run of a chunk."""
-    from .cosim import CoSimulation, _default_system
+    from .cosim import CoSimulation, default_system
     plant = cosim.get("plant")
-    return CoSimulation(_default_system(), fmus=cosim["fmu_dir"], replace={"RobotPlant": plant} if plant else None)
+    return CoSimulation(default_system(), fmus=cosim["fmu_dir"], replace={"RobotPlant": plant} if plant else None)
 
 
 def run_one(run, engine="fast", thresholds=(), cosim=None, session=None):

@@ -62,7 +62,7 @@ from .simulation import SimulationResult
 from .ssp import SystemStructure, read_ssd
 
 __all__ = ["CosimError", "CoSimulation", "CosimResult", "CosimScenarioResult", "cosim_scenario", "scenario_parameters",
-           "native_diagnoser", "ROBOT_SEQUENCE", "ORDERS", "register"]
+           "native_diagnoser", "default_system", "ROBOT_SEQUENCE", "ORDERS", "register"]
 
 #: Gauss-Seidel sequence along the robot system's signal flow (see the module docstring).
 ROBOT_SEQUENCE = ("SensorNoise", "Diagnoser", "Supervisor", "FaultInjection", "RobotPlant")
@@ -764,7 +764,8 @@ def _record_names():
             + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)])
 
 
-def _default_system():
+def default_system():
+    """The robot's SSP system: the committed ``ssp/`` folder if present, else one generated in memory."""
     from .ssp import SSP_DIR, robot_system
     return SSP_DIR if (SSP_DIR / "SystemStructure.ssd").is_file() else robot_system()
 
@@ -814,7 +815,7 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         raise CosimError("diagnoser= applies when cosim_scenario opens the co-simulation; for an open one, "
                          "give CoSimulation replace={'Diagnoser': native_diagnoser(scenario)}")
     if own:
-        system = ssp if ssp is not None else _default_system()
+        system = ssp if ssp is not None else default_system()
         is_archive = ssp is not None and Path(ssp).suffix.lower() == ".ssp"
         fmus = fmu_dir if fmu_dir is not None else (None if is_archive else Path("fmus"))
         replace = {"RobotPlant": plant} if plant is not None else {}

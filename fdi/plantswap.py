@@ -440,7 +440,7 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     PlantSwapError
         A plant parameter the FMU does not have.
     """
-    from .cosim import CoSimulation, CosimError, _default_system, cosim_scenario, write_cosim_run
+    from .cosim import CoSimulation, CosimError, default_system, cosim_scenario, write_cosim_run
     if plots not in ("failed", "all"):
         raise PlantSwapError(f"plots must be 'failed' or 'all'; got {plots!r}")
     out_dir = Path(out_dir)
@@ -471,7 +471,7 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     extra = {f"{REFERENCE_PLANT}.{k}": v for k, v in plant_parameters.items()}
     results = []
     try:
-        cs = CoSimulation(_default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
+        cs = CoSimulation(default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
                           mapping={REFERENCE_PLANT: mapping} if mapping else None)
     except CosimError as exc:  # the system cannot be set up with this plant: say why in the report too
         rep.setup_error = str(exc)
