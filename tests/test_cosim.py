@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _libcosim import run_libcosim  # tests/_libcosim.py
 
 from fdi.cli import main
 from fdi.cosim import CoSimulation, CosimError, cosim_scenario
@@ -20,7 +21,7 @@ from fdi.evaluation import Fault
 from fdi.report import verdict
 from fdi.simulation import Scenario, paper_scenarios, parse_faults, simulate
 from fdi.ssp import (Component, Connection, Connector, ParameterSet, SystemStructure, fault_parameter_set,
-                     fmpy_parameter_set, pack_ssp, read_ssd, robot_system, write_ssd)
+                     fmpy_parameter_set, pack_ssp, read_ssd, robot_system)
 
 # --------------------------------------------------------------------------------------------------------
 # the toy loop: Int (x' = u, explicit Euler, output at t + h) and G (u = -k x at t, memoryless)
@@ -335,25 +336,13 @@ def test_fmpy_simulate_ssp_agrees_within_the_jacobi_lag(short_ssp, ours_on_short
 
 
 def test_libcosim_agrees_with_our_jacobi(short_ssp, ours_on_short):
-    from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    log_output_level(CosimLogLevel.ERROR)
-    ex = CosimExecution.from_ssp_file(str(short_ssp), step_size=int(1e6))  # ns
-    assert ex.num_slaves() == 5
-    obs, last = CosimObserver.create_time_series(), CosimObserver.create_last_value()
-    ex.add_observer(obs)
-    ex.add_observer(last)
-    d = ex.slave_index_from_instance_name("Diagnoser")
-    refs = {v.name.decode(): v.reference for v in ex.slave_variables(d)}
-    for i in (1, 2, 3):
-        obs.start_time_series(d, refs[f"r{i}"], CosimVariableType.REAL)
-    assert ex.simulate_until(int(1.5e9))
+    names = [f"r{i}" for i in (1, 2, 3)]
+    series, flags, slaves = run_libcosim(short_ssp, 1.5, "Diagnoser", names, ("fault1", "fault2", "fault3"))
+    assert slaves == 5
     ja, gs = ours_on_short["jacobi"], ours_on_short["gauss-seidel"]
     lib = []
-    for i in (1, 2, 3):
-        _, steps, r = obs.time_series_real_samples(d, refs[f"r{i}"], 0, 1502)
+    for i, name in zip((1, 2, 3), names, strict=True):
+        steps, r = series[name]
         assert steps[:3] == [0, 1, 2] and len(r) == 1500
         lib.append(r)
         # libcosim's sample n (time n h) is the output after n steps, our row n.  Both are Jacobi masters
@@ -362,8 +351,7 @@ def test_libcosim_agrees_with_our_jacobi(short_ssp, ours_on_short):
     lat_lib = _latch_steps(np.column_stack(lib), 8e-4)
     lat_gs = _latch_steps(np.column_stack([gs[f"Diagnoser.r{i}"][:1500] for i in (1, 2, 3)]), 8e-4)
     assert lat_lib[1] is None and all(1 <= lat_lib[i] - lat_gs[i] <= 3 for i in (0, 2))
-    flags = last.last_boolean_values(d, [refs["fault1"], refs["fault2"], refs["fault3"]])
-    assert list(flags) == [True, False, True]
+    assert flags == {"fault1": True, "fault2": False, "fault3": True}
 
 
 def test_same_fmus_loaded_twice_and_run_twice_give_identical_results(robot, fmu_dir, tmp_path):

@@ -16,6 +16,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 import pytest
+from _libcosim import run_libcosim  # tests/_libcosim.py
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
@@ -534,20 +535,8 @@ def test_ssp_variant_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path):
                                    rtol=RTOL, atol=ATOL)
     assert runs["native"]["Diagnoser.fault1"][-1] and runs["native"]["Diagnoser.fault3"][-1]
     # another importer: libcosim (a C++ master, Jacobi) runs the native archive like our Jacobi master
-    from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    log_output_level(CosimLogLevel.ERROR)
-    ex = CosimExecution.from_ssp_file(str(tmp_path / "native.ssp"), step_size=int(1e6))  # ns
-    obs = CosimObserver.create_time_series()
-    ex.add_observer(obs)
-    d = ex.slave_index_from_instance_name("Diagnoser")
-    refs = {v.name.decode(): v.reference for v in ex.slave_variables(d)}
+    series, _, _ = run_libcosim(tmp_path / "native.ssp", 1.3, "Diagnoser", [f"r{i}" for i in (1, 2, 3)])
     for i in (1, 2, 3):
-        obs.start_time_series(d, refs[f"r{i}"], CosimVariableType.REAL)
-    assert ex.simulate_until(int(1.3e9))
-    for i in (1, 2, 3):
-        _, _, r = obs.time_series_real_samples(d, refs[f"r{i}"], 0, 1302)
+        r = series[f"r{i}"][1]
         assert len(r) == 1300
         np.testing.assert_allclose(r, jacobi[f"Diagnoser.r{i}"][:1300], rtol=RTOL, atol=ATOL)
