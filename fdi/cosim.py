@@ -864,7 +864,8 @@ class CosimScenarioResult(SimulationResult):
 
 
 def _scenario_result(scenario, res):
-    from .evaluation import summarize
+    from .evaluation import fault_step
+    from .simulation import run_summary
     d = res.data
     N = len(d) - 1
     h = scenario.h
@@ -880,12 +881,10 @@ def _scenario_result(scenario, res):
     tau = scenario.torques()
     stopped_rows = np.flatnonzero(np.all(u == 0.0, axis=1)) if scenario.stop and np.any(tau != 0) else []
     stop_step = int(stopped_rows[0]) if len(stopped_rows) else None
-    summary = summarize([None if k is None else k * h for k in latch], scenario.faults, stop_step is not None,
-                        wrong_flag_horizon=1.0)
-    kf = min((int(np.ceil(f.time / h - 1e-9)) for f in scenario.faults), default=N)
-    summary["peak_pre_fault"] = [float(v) for v in (rn[:kf].max(axis=0) if kf > 0 else np.zeros(3))]
-    summary["peak_post_fault"] = [float(v) for v in (rn[kf:].max(axis=0) if kf < N else np.zeros(3))]
-    summary["stop_time"] = None if stop_step is None else stop_step * h
+    kf = min((fault_step(f.time, h) for f in scenario.faults), default=N)
+    summary = run_summary(scenario, {"latch": latch, "stop_step": stop_step,
+                                     "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),
+                                     "peak_post": rn[kf:].max(axis=0) if kf < N else np.zeros(3)})
     t = np.arange(N) * h + (d["time"][0])
     return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, cosim=res)
 
