@@ -11,7 +11,7 @@ Prints runs per minute of
 
 * the single-run engine looped: :func:`fdi.simulation.simulate` (full traces, as ``fdi simulate`` uses it)
   called in a Python loop, one process;
-* the campaign path (:func:`fdi.campaign.run_campaign`, rows streamed to disk) on 1 and on 2 local
+* the campaign path (:func:`fdi.studies.campaign.run_campaign`, rows streamed to disk) on 1 and on 2 local
   worker processes, and its summary (statistics and plots) apart;
 
 with the ratio campaign / looped engine and the 2-worker speed-up (target >= 1.7x on 2 cores), next to the
@@ -30,9 +30,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fdi.campaign import parse_campaign, run_campaign, scenario_from_params
-from fdi.campaign_stats import write_summary
 from fdi.simulation import run_kernel, simulate
+from fdi.studies.campaign import parse_campaign, run_campaign, scenario_from_params
+from fdi.studies.campaign_stats import write_summary
 
 SETS = ["none", "1", "2", "3", "1,2", "1,3", "2,3"]
 

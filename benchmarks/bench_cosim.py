@@ -15,13 +15,14 @@ import argparse
 import time
 from pathlib import Path
 
-from fdi.cosim import CoSimulation, _ensure_fmus, cosim_scenario
+from fdi.fmi.master import CoSimulation
 from fdi.simulation import Scenario, parse_faults
+from fdi.studies.cosim import cosim_scenario, ensure_system_fmus
 
 
 def _io_time(cs, sc, order):
     """Seconds spent in get/set calls, by wrapping every FMI get/set function of the libraries."""
-    import fdi.cosim as C
+    import fdi.fmi.master as C
     spent = [0.0]
     orig = C._Instance.__init__
 
@@ -69,7 +70,7 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=35.0)
     p.add_argument("--order", default="gauss-seidel")
     a = p.parse_args(argv)
-    _ensure_fmus(a.fmus)
+    ensure_system_fmus(a.fmus)
     ssp = Path(__file__).resolve().parents[1] / "ssp"
     sc = Scenario(faults=parse_faults("1,3", min(25.0, a.duration - 1.0)), duration=a.duration)
     with CoSimulation(ssp, fmus=a.fmus) as cs:

@@ -20,9 +20,15 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from fdi.build import build_fmus
 from fdi.design import design
-from fdi.evaluation import Fault, FaultInjector, OnlineDiagnoser, SensorNoise, Supervisor
+from fdi.evaluation import (
+    Fault,
+    FaultInjector,
+    OnlineDiagnoser,
+    SensorNoise,
+    Supervisor,
+)
+from fdi.fmi.build import build_fmus
 from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES, OperatingPoint, Robot
 
 X0 = OperatingPoint.paper().state()

@@ -4,9 +4,9 @@ Measured in one run on the same recorded inputs (a closed-loop scenario with a
 fault, from ``fdi.simulate``):
 
 * the native FMU ``DiagnoserNative`` through FMPy (set 9 inputs, ``doStep``, get
-  3 residuals and 4 flags: :func:`fdi.codegen.replay_fmu`);
+  3 residuals and 4 flags: :func:`fdi.fmi.replay.replay_fmu`);
 * the pythonfmu ``Diagnoser`` FMU through FMPy, with the very same loop (skipped,
-  with a message, if ``fdi.build`` is not available);
+  with a message, if ``fdi.fmi.build`` is not available);
 * the bare generated C step function (``fdi_diag_step``), in a small C timing
   harness compiled here with ``-O2`` (``benchmarks/bench_step.c``).
 
@@ -25,16 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi.codegen import build_native_fmu, replay_fmu, spec_from_options, write_library
+from fdi.fmi.codegen import spec_from_options, write_library
+from fdi.fmi.native import build_native_fmu
+from fdi.fmi.replay import replay_fmu
 from fdi.simulation import Scenario, parse_faults, simulate
 
 HERE = Path(__file__).resolve().parent
 
 
 def pythonfmu_diagnoser(out):
-    """Build the pythonfmu Diagnoser with fdi.build, or None when that module is not there."""
+    """Build the pythonfmu Diagnoser with fdi.fmi.build, or None when that module is not there."""
     try:
-        from fdi.build import build_fmus
+        from fdi.fmi.build import build_fmus
     except ImportError:
         return None
     return build_fmus(out, ["Diagnoser"])["Diagnoser"]
@@ -90,7 +92,7 @@ def main(argv=None):
         print(f"pythonfmu / native through FMPy: {ratio:.1f}x  (target >= 5x: {'met' if ratio >= 5 else 'NOT met'})")
         print(f"agreement: residuals max relative difference {rel:.2e}, flags identical at every step: {same}")
     else:
-        print("pythonfmu Diagnoser not benchmarked: fdi.build (the pythonfmu FMU builder) is not available")
+        print("pythonfmu Diagnoser not benchmarked: fdi.fmi.build (the pythonfmu FMU builder) is not available")
     print(f"native FMU / bare C step: {nat * 1e9 / ns:.0f}x (what is left is FMPy's call overhead); bare step "
           f"target < 1 us: {'met' if ns < 1e3 else 'NOT met'}")
 

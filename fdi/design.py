@@ -6,13 +6,14 @@ fault signatures ``L_1 .. L_k``, the generator for fault ``i`` is the filter::
     wdot = F w - E y + G u + P c,      r = M w - H y
 
 whose error ``e = w - P x`` obeys ``edot = F e - P L_i m_i``, ``r = M e``: it sees
-fault ``i`` and is blind to every other ``L_j`` (SPEC section 3).  Synthesis
+fault ``i`` and is blind to every other ``L_j`` (docs/theory.md §3).  Synthesis
 follows Massoumnia (1986): ``S*`` is the infimal unobservability subspace
 containing ``sum_{j != i} Im L_j``; ``P`` projects onto ``X / S*``; ``D0`` makes
 ``S*`` invariant; ``H`` has ``ker HC = S* + ker C``; ``D1`` places the poles of
 ``A0 + D1 M``.
 """
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -211,7 +212,7 @@ class ResidualGenerator:
 
 
 def default_poles(model, order):
-    """Default poles: "about twice as fast" as the model (SPEC section 3).
+    """Default poles: "about twice as fast" as the model (docs/theory.md §3).
 
     For the robot with ``C = I`` (order 4) this gives ``2 a2, -2 b2, -100, -120``;
     other orders take as many of ``2 a2, -2 b2, -100, -120, -140, ...`` as needed.
@@ -224,9 +225,7 @@ def default_poles(model, order):
 
 def _place(A0, Mm, poles, fault):
     """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement)."""
-    import warnings
-
-    import control
+    import control  # lazy: python-control takes ~1 s to import, and only pole placement needs it
     try:
         with warnings.catch_warnings():
             # scipy's YT iteration warns when it stops short of its robustness goal; the placed
@@ -336,7 +335,6 @@ def design_generator(model, fault, signatures=None, poles=None, atol=None, analy
             "gain_norm": float(np.linalg.norm(D, 2)), "cond_F_eigvecs": float(np.linalg.cond(np.linalg.eig(F)[1])),
             "placement_error": place_err}
     if info["cond_F_eigvecs"] > 1e8:
-        import warnings
         warnings.warn(f"fault {fault}: F is ill-conditioned (eigenvector condition {info['cond_F_eigvecs']:.3g}); "
                       "consider other poles", RuntimeWarning, stacklevel=2)
     return ResidualGenerator(fault=fault, F=F, E=E, G=G, M=Mm, H=H, P=P, Pc=P @ c, D=D,
@@ -386,7 +384,7 @@ class DiagnoserDesign:
         return [discretize(g, h) for g in self.generators]
 
     def as_dict(self):
-        """The design export of SPEC section 6 (plain lists, JSON-ready)."""
+        """The design export of docs/theory.md §6 (plain lists, JSON-ready)."""
         m = self.model
         out = {"A": m.A.tolist(), "B": m.B.tolist(), "C": m.C.tolist(), "c": m.c.tolist(),
                "x0": None if m.x0 is None else m.x0.tolist(),

@@ -274,7 +274,7 @@ def calibrate_threshold(rnorm, k_rms=4.0, margin=1.5, skip=0.0, h=None):
 
 
 def summarize(latch_times, faults, stopped, nfaults=3, wrong_flag_horizon=None):
-    """The scenario summary of SPEC section 6.
+    """The scenario summary of docs/theory.md §6.
 
     Parameters
     ----------

@@ -13,7 +13,7 @@ transformed inputs ``U1 = tau1 + tau2 - 2 tau3``, ``U2 = tau1 - tau2``,
 
 with ``D = 3 Io + 2 M Rw^2``, ``a1 = K Rw / D``, ``a2 = -3 beta / D``,
 ``a4 = 3 Io / D``, ``b1 = R K Rw / (IQ Rw^2 + 3 Io R^2)`` and
-``b2 = 3 beta R^2 / (IQ Rw^2 + 3 Io R^2)`` (SPEC section 1).
+``b2 = 3 beta R^2 / (IQ Rw^2 + 3 Io R^2)`` (docs/theory.md §1).
 """
 
 from dataclasses import dataclass, field, fields, replace
@@ -99,7 +99,7 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class Coefficients:
-    """Coefficients of the nonlinear model (SPEC section 1)."""
+    """Coefficients of the nonlinear model (docs/theory.md §1)."""
 
     a1: float
     a2: float
@@ -223,7 +223,7 @@ class Robot:
         return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     def jacobians(self, x, u):
-        """Analytic Jacobians ``(A, B)`` of ``f`` at ``(x, u)`` (SPEC section 2)."""
+        """Analytic Jacobians ``(A, B)`` of ``f`` at ``(x, u)`` (docs/theory.md §2)."""
         a1, a2, a4, b1, b2 = self.coef.a1, self.coef.a2, self.coef.a4, self.coef.b1, self.coef.b2
         phi, vx, vy, vp = x[2], x[3], x[4], x[5]
         U1, U2, _ = T_U @ np.asarray(u, dtype=float)

@@ -15,15 +15,15 @@ Every plant follows one small protocol, so that the reference engine
 Three plants:
 
 :class:`NominalPlant`
-    the nonlinear robot of SPEC section 1 (:class:`fdi.model.Robot`, RK4);
+    the nonlinear robot of docs/theory.md §1 (:class:`fdi.model.Robot`, RK4);
 :class:`LinearPlant`
-    its linearisation ``xdot = A x + B u + c`` at a design point (SPEC
-    section 2), integrated exactly (zero-order hold) or with the same RK4;
+    its linearisation ``xdot = A x + B u + c`` at a design point (docs/theory.md
+    §2), integrated exactly (zero-order hold) or with the same RK4;
 :class:`HiFiPlant`
     the robot with first-order actuator (motor current) dynamics, smoothed
     Coulomb friction on the wheels and parameters off nominal (:class:`HiFi`).
 
-Wheel kinematics (SPEC section 1)
+Wheel kinematics (docs/theory.md §1)
 ---------------------------------
 Wheel ``i`` sits at angle ``theta_i`` (30, 150, 270 degrees) in the body frame,
 at distance ``R`` from ``Q``, and drives along the counter-clockwise tangent
@@ -103,7 +103,7 @@ def _rk4(f, s, u, h):
 
 
 class NominalPlant:
-    """The nonlinear robot of SPEC section 1 behind the plant protocol (RK4, as every engine).
+    """The nonlinear robot of docs/theory.md §1 behind the plant protocol (RK4, as every engine).
 
     Parameters
     ----------
@@ -251,7 +251,7 @@ class HiFiPlant:
 
     Internal state ``s = [X, Y, phi, VX, VY, Vphi, tau_a1, tau_a2, tau_a3]``::
 
-        xdot     = f(x, tau_a - (Fc / K) tanh(w(x) / w_s))        (f: SPEC section 1, scaled parameters)
+        xdot     = f(x, tau_a - (Fc / K) tanh(w(x) / w_s))        (f: docs/theory.md §1, scaled parameters)
         tau_adot = (tau - tau_a) / T                                (tau_a = tau when T = 0)
 
     with ``w(x)`` the wheel speeds of :func:`wheel_speeds`.  The motor currents

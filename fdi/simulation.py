@@ -21,8 +21,16 @@ import numpy as np
 
 from ._checks import as_matrix, finite_scalar
 from .design import design_bank
-from .evaluation import (Fault, FaultInjector, OnlineDiagnoser, SensorNoise, Supervisor, fault_step,
-                         summarize, window_samples)
+from .evaluation import (
+    Fault,
+    FaultInjector,
+    OnlineDiagnoser,
+    SensorNoise,
+    Supervisor,
+    fault_step,
+    summarize,
+    window_samples,
+)
 from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
@@ -161,7 +169,7 @@ class Scenario:
     @classmethod
     def from_options(cls, faults=None, fault_time=25.0, severity=1.0, duration=35.0, seed=0, phi=None,
                      vx=None, vy=None, window=0.1, threshold=8e-4, stop=True, **kw):
-        """A scenario from the command-line options of SPEC section 6.
+        """A scenario from the command-line options of docs/theory.md §6.
 
         Without ``phi``, ``vx`` or ``vy`` the point is the paper's (torques
         ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium torques at
@@ -306,7 +314,7 @@ def run_kernel(scenario, record=True, grid=None):
     dict with ``latch`` (3,), ``stop_step``, ``peak_pre`` (3,), ``peak_post`` (3,),
     ``cross`` (3, G) and, if ``record``, ``x, u_cmd, u_applied, rnorm`` and ``noise``.
     """
-    from ._kernel import closed_loop
+    from ._kernel import closed_loop  # lazy: loading the compiled kernel costs ~0.4 s
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
     N = scenario.steps
     coef = scenario.plant_params.coefficients().as_array()

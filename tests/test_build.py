@@ -8,8 +8,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from fdi.build import BuildError, build_fmus, discover, ensure_fmus, find_fmu_src
 from fdi.cli import main
+from fdi.fmi.build import BuildError, build_fmus, discover, ensure_fmus, find_fmu_src
 
 
 @pytest.fixture()
@@ -64,9 +64,9 @@ def test_a_class_named_otherwise_than_its_folder_is_an_error(src):
 def test_unknown_names_and_missing_sources_are_errors(src, tmp_path, monkeypatch):
     with pytest.raises(BuildError, match="no FMU source named 'Nope'; fmu_src has .*RobotPlant"):
         build_fmus(tmp_path / "out", names=["Nope"], src=src)
-    import fdi.build
+    import fdi.fmi.build
     monkeypatch.delenv("FDI_FMU_SRC", raising=False)
-    monkeypatch.setattr(fdi.build, "_checkout_fmu_src", lambda: tmp_path / "site-packages" / "fmu_src")
+    monkeypatch.setattr(fdi.fmi.build, "_checkout_fmu_src", lambda: tmp_path / "site-packages" / "fmu_src")
     with pytest.raises(BuildError, match="fmu_src/ .* not found; looked in .*site-packages/fmu_src"):
         find_fmu_src()
     monkeypatch.setenv("FDI_FMU_SRC", str(src))

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from scipy.stats import poisson
 
-from fdi.campaign import (
+from fdi.cli import main
+from fdi.simulation import Scenario, run_kernel, simulate
+from fdi.studies.campaign import (
     CampaignError,
     first_crossings,
     load_campaign,
@@ -21,9 +23,7 @@ from fdi.campaign import (
     read_rows,
     run_campaign,
 )
-from fdi.campaign_stats import poisson_rate
-from fdi.cli import main
-from fdi.simulation import Scenario, run_kernel, simulate
+from fdi.studies.campaign_stats import poisson_rate
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -332,7 +332,7 @@ def test_example_campaign_loads():
 
 def test_cosim_engine_equals_fast_engine(fmu_dir, tmp_path):
     """The cosim engine (the five FMUs, and a swapped plant FMU) gives the fast engine's latches."""
-    pytest.importorskip("fdi.cosim")
+    pytest.importorskip("fdi.fmi.master")
     import shutil
     shutil.copy(fmu_dir / "RobotPlant.fmu", tmp_path / "OtherPlant.fmu")
     text = f"""
@@ -359,7 +359,7 @@ fmu_dir = "{fmu_dir}"
 
 
 def test_cosim_engine_records_missing_fmus(tmp_path):
-    pytest.importorskip("fdi.cosim")
+    pytest.importorskip("fdi.fmi.master")
     text = f"engine = 'cosim'\nseeds = 2\n[base]\nduration = 0.5\n[cosim]\nfmu_dir = '{tmp_path / 'nowhere'}'\n"
     res = run_campaign(parse_campaign(text), tmp_path / "o", workers=1, progress=False)
     assert res["failed"] == 2 and all(r["status"] == "error" for r in res["rows"])

@@ -1,14 +1,21 @@
-"""The plant contract check (fdi.contract) on FMUs really built by pythonfmu in tmp_path."""
+"""The plant contract check (fdi.fmi.contract) on FMUs really built by pythonfmu in tmp_path."""
 
 import xml.etree.ElementTree as ET
 import zipfile
 
 import pytest
-
 from _plantfmu import build_plant_fmu, contract_variables
 
-from fdi.contract import (MappingError, PlantContractError, check_plant, load_mapping, parse_mapping,
-                          read_ssm_mapping, require_plant, same_unit)
+from fdi.fmi.contract import (
+    MappingError,
+    PlantContractError,
+    check_plant,
+    load_mapping,
+    parse_mapping,
+    read_ssm_mapping,
+    require_plant,
+    same_unit,
+)
 
 
 def edit_model_description(fmu, out, edit):

@@ -16,12 +16,23 @@ import pytest
 from _libcosim import run_libcosim  # tests/_libcosim.py
 
 from fdi.cli import main
-from fdi.cosim import CoSimulation, CosimError, cosim_scenario
 from fdi.evaluation import Fault
-from fdi.report import verdict
+from fdi.fmi.master import CosimError, CoSimulation
+from fdi.fmi.ssp import (
+    Component,
+    Connection,
+    Connector,
+    ParameterSet,
+    SystemStructure,
+    fault_parameter_set,
+    fmpy_parameter_set,
+    pack_ssp,
+    read_ssd,
+    robot_system,
+)
 from fdi.simulation import Scenario, paper_scenarios, parse_faults, simulate
-from fdi.ssp import (Component, Connection, Connector, ParameterSet, SystemStructure, fault_parameter_set,
-                     fmpy_parameter_set, pack_ssp, read_ssd, robot_system)
+from fdi.studies.cosim import cosim_scenario
+from fdi.studies.report import verdict
 
 # --------------------------------------------------------------------------------------------------------
 # the toy loop: Int (x' = u, explicit Euler, output at t + h) and G (u = -k x at t, memoryless)
@@ -269,7 +280,7 @@ def test_gauss_seidel_reproduces_fdi_simulate(robot):
 
 
 def test_paper_scenarios_by_cosimulation(robot):
-    """SPEC section 5's results (short runs: faults at 2 s): every scenario isolated, only the faulty
+    """docs/theory.md §5's results (short runs: faults at 2 s): every scenario isolated, only the faulty
     flags, within tens of milliseconds, and exactly at the simulation engine's samples."""
     for name, sc in paper_scenarios(fault_time=FAULT_TIME, **SHORT):
         co = cosim_scenario(sc, cosim=robot)
@@ -425,14 +436,14 @@ def test_paper_timing_end_to_end(robot):
     sc = Scenario(faults=parse_faults("1,3", 25.0), duration=26.0)
     co = cosim_scenario(sc, cosim=robot)
     assert verdict(co.summary)[0] and co.summary["false_alarms"] == []
-    assert max(co.summary["peak_pre_fault"]) < 3e-4  # SPEC section 5: about 2.5e-4 over 60 s
+    assert max(co.summary["peak_pre_fault"]) < 3e-4  # docs/theory.md §5: about 2.5e-4 over 60 s
     assert 0.015 <= co.summary["isolation_delay"] <= 0.035
     assert co.latch_steps == simulate(sc).latch_steps
 
 
 def test_fdi_demo_with_the_native_diagnoser(fmu_dir, tmp_path):
     """The main job with the native C diagnoser packed as the system's Diagnoser (short runs, in-process)."""
-    from fdi.demo import run_demo
+    from fdi.studies.demo import run_demo
     fmus = tmp_path / "fmus"
     shutil.copytree(fmu_dir, fmus)
     out = tmp_path / "paper"

@@ -12,12 +12,20 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from fdi.build import discover
 from fdi.design import design_bank
 from fdi.evaluation import OnlineDiagnoser
-from fdi.fmilog import logging_callbacks, release_callbacks
-from fdi.fmuslave import unit_of
-from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES, OperatingPoint, Robot, RobotParams, linearize
+from fdi.fmi.build import discover
+from fdi.fmi.log import logging_callbacks, release_callbacks
+from fdi.fmi.slave import unit_of
+from fdi.model import (
+    INPUT_NAMES,
+    PAPER_TORQUES,
+    STATE_NAMES,
+    OperatingPoint,
+    Robot,
+    RobotParams,
+    linearize,
+)
 from fdi.simulation import Scenario, parse_faults, simulate
 
 TABLE = {  # the shared interface table of HELPERS.md: inputs, outputs, parameters

@@ -1,4 +1,4 @@
-"""The mismatch study (fdi.mismatch): margins and pass counts against plant mismatch, on the engines."""
+"""The mismatch study (fdi.studies.mismatch): margins and pass counts against plant mismatch, on the engines."""
 
 import json
 
@@ -6,11 +6,17 @@ import pytest
 
 from fdi.cli import main
 from fdi.exceptions import ScenarioError
-from fdi.mismatch import hifi_for, mismatch_point, mismatch_study, mismatch_table, run_on_plant
 from fdi.model import RobotParams
 from fdi.plants import HiFi
-from fdi.plantswap import standard_campaign
 from fdi.simulation import Scenario, parse_faults, simulate
+from fdi.studies.mismatch import (
+    hifi_for,
+    mismatch_point,
+    mismatch_study,
+    mismatch_table,
+    run_on_plant,
+)
+from fdi.studies.plantswap import standard_campaign
 
 BASE = Scenario(duration=2.2)
 
@@ -69,7 +75,7 @@ def test_study_table_and_cli(tmp_path):
 
 
 def test_limits_interpolate_the_margin_crossing_and_name_the_first_failure():
-    from fdi.mismatch import MismatchRow, limits_table, mismatch_limits
+    from fdi.studies.mismatch import MismatchRow, limits_table, mismatch_limits
     nominal = MismatchRow("M_factor", 1.0, 8e-4, 0.25, 13, 13)
     rows = [nominal,
             MismatchRow("beta_factor", 0.9, 8e-4, 1.25, 0, 13), MismatchRow("beta_factor", 0.95, 8e-4, 0.75, 13, 13),

@@ -1,4 +1,4 @@
-"""The robot model: coefficients, torque map, equilibria, linearization (SPEC sections 1-2)."""
+"""The robot model: coefficients, torque map, equilibria, linearization (docs/theory.md §§1-2)."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ import fdi
 from fdi.model import PAPER_TORQUES, T_U, Robot, RobotParams
 
 
-def test_coefficients_match_spec():
+def test_coefficients_match_theory():
     k = RobotParams().coefficients()
     np.testing.assert_allclose(k.as_array(), [2.64466307, -39.33275151, 0.04792129483, 31.4027494, 77.06116942],
                                rtol=1e-9)
@@ -38,7 +38,7 @@ def test_equilibrium_is_equilibrium(phi, vx, vy):
     np.testing.assert_allclose(xdot[:3], [vx, vy, 0.0], atol=1e-15)
 
 
-def test_equilibrium_example_from_spec():
+def test_equilibrium_example_from_theory():
     np.testing.assert_allclose(fdi.equilibrium_torques(0.5, 0.0, 0.02), [0.0515874, -0.0991224, 0.0475350], atol=5e-8)
 
 

@@ -21,18 +21,17 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from fdi.cli import main
-from fdi.codegen import (
+from fdi.exceptions import DesignError, DimensionError, IsolabilityError
+from fdi.fmi.codegen import (
     NATIVE_MODEL_NAME,
     generate_library,
     load_design,
-    native_fmu_for,
-    native_guid,
-    replay_fmu,
     spec_from_options,
     spec_from_scenario,
     write_library,
 )
-from fdi.exceptions import DesignError, DimensionError, IsolabilityError
+from fdi.fmi.native import native_fmu_for, native_guid
+from fdi.fmi.replay import replay_fmu
 from fdi.simulation import Scenario, parse_faults, simulate
 
 HERE = Path(__file__).resolve().parent
@@ -104,7 +103,7 @@ def compile_c(out, sources, includes, libs=("-lm",)):
 @needs_cc
 @pytest.mark.parametrize("measure", [None, "X,Y,phi"])
 def test_library_compiles_warning_free_without_heap(tmp_path, measure):
-    from fdi.cli import measure_matrix
+    from fdi.cli._options import measure_matrix
     s = spec_from_options(C=measure_matrix(measure))
     h, c = write_library(s, tmp_path, prefix="robot_fdi")
     assert h.name == "robot_fdi.h" and c.name == "robot_fdi.c"
@@ -227,7 +226,7 @@ def test_native_fmu_runs_in_a_c_host_without_python(native_fmu, tmp_path):
 @needs_cc
 def test_source_only_fmu_compiles_with_fmpy_compile(spec, recorded, reference, tmp_path):
     """sources/ is enough to build the binary elsewhere: `fmpy compile` (all warnings, warnings as errors)."""
-    from fdi.codegen import build_native_fmu
+    from fdi.fmi.native import build_native_fmu
     fmu = build_native_fmu(spec, tmp_path / "src.fmu", compile=False)
     with zipfile.ZipFile(fmu) as z:
         assert not [n for n in z.namelist() if n.startswith("binaries/")]
@@ -298,7 +297,7 @@ class Live:
     def __init__(self, fmu, recorded):
         from fmpy.fmi2 import FMU2Slave
 
-        from fdi.fmilog import logging_callbacks
+        from fdi.fmi.log import logging_callbacks
         md = fmpy.read_model_description(str(fmu))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.ins = [self.vr[n] for n in ("X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3")]
@@ -488,8 +487,8 @@ def test_fdi_cosim_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path, caps
 
 
 def test_cosim_builds_a_native_diagnoser_for_another_design(fmu_dir, tmp_path):
-    from fdi.cosim import cosim_scenario
-    from fdi.ssp import COMPONENTS
+    from fdi.fmi.ssp import COMPONENTS
+    from fdi.studies.cosim import cosim_scenario
     fmus = tmp_path / "fmus"
     fmus.mkdir()
     for n in COMPONENTS:
@@ -513,9 +512,9 @@ def test_ssp_variant_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path):
     validates against FMPy's SSP schemas and runs like the pythonfmu variant."""
     from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
 
-    from fdi.cosim import CoSimulation
     from fdi.evaluation import Fault
-    from fdi.ssp import fault_parameter_set, pack_ssp, robot_system
+    from fdi.fmi.master import CoSimulation
+    from fdi.fmi.ssp import fault_parameter_set, pack_ssp, robot_system
     ps = fault_parameter_set("fault 1+3 at 1 s", [Fault(1, 1.0), Fault(3, 1.0)])
     runs = {}
     for variant in ("python", "native"):

@@ -5,7 +5,15 @@ import pytest
 
 from fdi.exceptions import ScenarioError
 from fdi.model import PAPER_TORQUES, OperatingPoint, Robot, RobotParams, linearize
-from fdi.plants import HiFi, HiFiPlant, LinearPlant, NominalPlant, make_plant, wheel_jacobian, wheel_speeds
+from fdi.plants import (
+    HiFi,
+    HiFiPlant,
+    LinearPlant,
+    NominalPlant,
+    make_plant,
+    wheel_jacobian,
+    wheel_speeds,
+)
 
 X0 = np.array([0.0, 0.0, 0.0, 0.02, 0.0, 0.0])
 TAU = np.array(PAPER_TORQUES)
@@ -41,7 +49,7 @@ def test_wheel_speeds_of_pure_rotation_and_translation():
 @pytest.mark.parametrize("phi", [0.0, 0.5, -2.0, 3.0])
 def test_wheel_map_is_the_transpose_of_the_models_force_map(phi):
     """Virtual power: Rw J(phi)^T maps wheel forces to (Fx, Fy, torque); the model's input matrix B
-    (SPEC section 2) must be that map scaled by 2 a1 (forces) and b1 / R (torque)."""
+    (docs/theory.md §2) must be that map scaled by 2 a1 (forces) and b1 / R (torque)."""
     p = RobotParams()
     k = p.coefficients()
     G = p.Rw * wheel_jacobian(phi, p).T

@@ -1,4 +1,4 @@
-"""Plant-swap validation (fdi.plantswap, fdi validate) on FMUs really built and co-simulated.
+"""Plant-swap validation (fdi.studies.plantswap, fdi validate) on FMUs really built and co-simulated.
 
 The campaigns here are short (fault at 1 s, 2.2 s runs, which still covers the 1 s wrong-flag
 horizon of the verdict) and mostly without the partial failures, to keep the suite quick.
@@ -8,15 +8,19 @@ import json
 
 import numpy as np
 import pytest
-
 from _plantfmu import build_plant_fmu, contract_variables
 
 from fdi.cli import main
-from fdi.contract import PlantContractError
+from fdi.fmi.contract import PlantContractError
 from fdi.model import OperatingPoint
 from fdi.plants import HiFi, HiFiPlant, LinearPlant
-from fdi.plantswap import PlantSwapError, parse_plant_parameters, standard_campaign, validate_plant
 from fdi.simulation import Scenario, parse_faults, simulate
+from fdi.studies.plantswap import (
+    PlantSwapError,
+    parse_plant_parameters,
+    standard_campaign,
+    validate_plant,
+)
 
 T_FAULT, DURATION = 1.0, 2.2
 SHORT = ["--fault-time", str(T_FAULT), "--duration", str(DURATION)]
@@ -52,7 +56,8 @@ def test_campaign_is_the_standard_one():
 @pytest.mark.parametrize("name", ["RobotPlantLinear", "RobotPlantHiFi"])
 def test_shipped_plants_are_valid_fmus_that_fit_the_contract(fmu_dir, name):
     from fmpy.validation import validate_fmu
-    from fdi.contract import check_plant
+
+    from fdi.fmi.contract import check_plant
     assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
     rep = check_plant(fmu_dir / f"{name}.fmu")
     assert rep.ok and rep.warnings == []
@@ -71,7 +76,7 @@ def test_fdi_validate_without_plant_passes(fmu_dir, tmp_path, capsys):
     s = by_name(rep)
     assert s["fault-free"]["latch_times"] == {"1": None, "2": None, "3": None}
     assert s["fault-free"]["fault_free_margin"] < 0.5
-    # SPEC section 5: complete failures isolated 17-28 ms after the fault (actuator 3 fastest)
+    # docs/theory.md §5: complete failures isolated 17-28 ms after the fault (actuator 3 fastest)
     for name in ("fault 1", "fault 2", "fault 3"):
         assert 0.017 <= s[name]["isolation_delay"] <= 0.032
     assert s["fault 3"]["isolation_delay"] < s["fault 1"]["isolation_delay"]
@@ -293,7 +298,7 @@ def test_hifi_fmu_reproduces_a_row_of_the_mismatch_study(fmu_dir, tmp_path):
     nominal) gives the same fault-free margin and the same verdict.  Without the stop: after a (false)
     flag the engines differ at the stop instant (the filters' command of step k or k-1), and the margin is
     the peak over the whole run."""
-    from fdi.mismatch import mismatch_point
+    from fdi.studies.mismatch import mismatch_point
     base = BASE.with_(stop=False)
     scen = [(n, sc) for n, sc in standard_campaign(base, T_FAULT, severities=()) if n == "fault-free"]
     row = mismatch_point("coulomb", 0.012, scen)

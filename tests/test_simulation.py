@@ -5,7 +5,14 @@ import pytest
 import scipy.linalg as la
 
 import fdi
-from fdi.evaluation import Fault, MovingAverage, OnlineDiagnoser, SensorNoise, calibrate_threshold, summarize
+from fdi.evaluation import (
+    Fault,
+    MovingAverage,
+    OnlineDiagnoser,
+    SensorNoise,
+    calibrate_threshold,
+    summarize,
+)
 from fdi.simulation import Scenario, paper_scenarios, parse_faults, run_kernel, simulate
 
 
@@ -59,7 +66,7 @@ def test_paper_fault_free_has_no_alarm_in_60_s(paper_runs):
     res = paper_runs["fault-free"]
     assert res.summary["false_alarms"] == []
     peak = max(res.summary["peak_pre_fault"])
-    # SPEC section 5: fault-free peak about 2.5e-4, well under the 8e-4 threshold
+    # docs/theory.md §5: fault-free peak about 2.5e-4, well under the 8e-4 threshold
     assert 1e-4 < peak < 4e-4
 
 
@@ -69,7 +76,7 @@ def test_paper_faults_are_isolated(paper_runs, name):
     assert s["isolated"], s
     assert s["false_alarms"] == []
     assert s["wrong_flags_within"] == {}
-    # SPEC section 5 reports 17-28 ms with its D1; the delay depends on the (non-unique) output injection
+    # docs/theory.md §5 reports 17-28 ms with its D1; the delay depends on the (non-unique) output injection
     assert 0.010 <= s["isolation_delay"] <= 0.040
     assert s["stopped"]
     assert set(int(k) for k, v in s["latch_times"].items() if v is not None) == set(s["faulty"])

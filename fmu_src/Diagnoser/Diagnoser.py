@@ -32,9 +32,19 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 from fdi._checks import finite_scalar  # noqa: E402
 from fdi.design import default_poles, design_bank  # noqa: E402
 from fdi.evaluation import OnlineDiagnoser  # noqa: E402
-from fdi.fmuslave import (DEFAULT_EXPERIMENT, ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, STATE_DESCRIPTIONS,  # noqa: E402
-                          boolean, check_step, finite_inputs, fmi_boundary, log_warnings, reals,
-                          torque_descriptions)
+from fdi.fmi.slave import (  # noqa: E402
+    DEFAULT_EXPERIMENT,
+    ROBOT_PARAM_NAMES,
+    ROBOT_PARAMETERS,
+    STATE_DESCRIPTIONS,
+    boolean,
+    check_step,
+    finite_inputs,
+    fmi_boundary,
+    log_warnings,
+    reals,
+    torque_descriptions,
+)
 from fdi.model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize  # noqa: E402
 
 FIXED = Fmi2Variability.fixed

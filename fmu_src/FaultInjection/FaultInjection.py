@@ -3,7 +3,7 @@
 Each actuator i has a fault time fault_time_i and a severity rho_i in [0, 1] (0: healthy, the
 default; 1: complete failure).  From t >= fault_time_i on (within 1e-9 communication steps, the
 rule of fdi.evaluation.FaultInjector) actuator i delivers (1 - rho_i) of its commanded torque,
-tau_i = (1 - rho_i) tau_i_cmd, i.e. the fault mode m_i = -rho_i u_i of SPEC section 3; several
+tau_i = (1 - rho_i) tau_i_cmd, i.e. the fault mode m_i = -rho_i u_i of docs/theory.md §3; several
 actuators may fail at once.  Memoryless: do_step(t, dt) outputs the applied torques at t from
 the commands at t; before the first step the outputs are those of the start time.  The fault
 times and severities are tunable.
@@ -21,8 +21,15 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
 from fdi._checks import finite_scalar  # noqa: E402
 from fdi.evaluation import STEP_SLACK, Fault  # noqa: E402
-from fdi.fmuslave import (DEFAULT_EXPERIMENT, StepError, check_step, finite_inputs, fmi_boundary,  # noqa: E402
-                          reals, torque_descriptions)
+from fdi.fmi.slave import (  # noqa: E402
+    DEFAULT_EXPERIMENT,
+    StepError,
+    check_step,
+    finite_inputs,
+    fmi_boundary,
+    reals,
+    torque_descriptions,
+)
 from fdi.model import INPUT_NAMES  # noqa: E402
 
 CMD_NAMES = tuple(n + "_cmd" for n in INPUT_NAMES)

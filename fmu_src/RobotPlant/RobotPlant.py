@@ -1,6 +1,6 @@
 """RobotPlant: the nonlinear three-wheel omnidirectional robot, pure physics.
 
-Each do_step(t, dt) integrates xdot = f(x, u) of SPEC section 1 (fdi.model.Robot) over one
+Each do_step(t, dt) integrates xdot = f(x, u) of docs/theory.md §1 (fdi.model.Robot) over one
 communication step with one classical Runge-Kutta step (fdi.model.Robot.rk4_step), the applied
 torques held at their values at t.  The outputs are the true state at t + dt; before the first
 step they are the initial state X0..Vphi0.  No faults and no noise inside: actuator faults live
@@ -18,9 +18,9 @@ if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code 
 
 from pythonfmu import Fmi2Slave  # noqa: E402
 
-from fdi.fmuslave import DEFAULT_EXPERIMENT, fmi_boundary  # noqa: E402
+from fdi.fmi.plantslave import PlantPorts  # noqa: E402
+from fdi.fmi.slave import DEFAULT_EXPERIMENT, fmi_boundary  # noqa: E402
 from fdi.plants import NominalPlant  # noqa: E402
-from fdi.plantslave import PlantPorts  # noqa: E402
 
 
 @fmi_boundary
@@ -34,7 +34,7 @@ class RobotPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        # the plant contract's ports (fdi.plantslave), shared with RobotPlantLinear and RobotPlantHiFi
+        # the plant contract's ports (fdi.fmi.plantslave), shared with RobotPlantLinear and RobotPlantHiFi
         self.ports = PlantPorts(self, NominalPlant)
 
     def exit_initialization_mode(self):

@@ -1,6 +1,6 @@
 """RobotPlantHiFi: the robot with actuator dynamics, Coulomb wheel friction and off-nominal parameters.
 
-The nonlinear robot of SPEC section 1 (fdi.plants.HiFiPlant) with the Table I parameters Rw..K
+The nonlinear robot of docs/theory.md §1 (fdi.plants.HiFiPlant) with the Table I parameters Rw..K
 scaled by M_factor, Io_factor, IQ_factor and beta_factor; first-order motor-current dynamics
 T dtau_a/dt = tau - tau_a with T = actuator_lag (0: torques act at once; the currents start in
 steady state with the first applied torques); and Coulomb friction Fc tanh(w_i / w_s) on each
@@ -22,9 +22,9 @@ if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code 
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
-from fdi.fmuslave import DEFAULT_EXPERIMENT, fmi_boundary, integer, reals  # noqa: E402
+from fdi.fmi.plantslave import PlantPorts  # noqa: E402
+from fdi.fmi.slave import DEFAULT_EXPERIMENT, fmi_boundary, integer, reals  # noqa: E402
 from fdi.plants import HiFi, HiFiPlant  # noqa: E402
-from fdi.plantslave import PlantPorts  # noqa: E402
 
 #: The defaults of this FMU (a plausible real robot); fdi.plants.HiFi() is the nominal robot.
 DEFAULTS = HiFi(M_factor=1.2, IQ_factor=1.1, beta_factor=1.05, actuator_lag=0.003, coulomb=0.001)

@@ -1,4 +1,4 @@
-"""RobotPlantLinear: the robot linearised at a design point, xdot = A x + B u + c (SPEC section 2).
+"""RobotPlantLinear: the robot linearised at a design point, xdot = A x + B u + c (docs/theory.md §2).
 
 At initialisation the robot (Rw..K) is linearised with fdi.model.linearize at the design point
 (op_phi, op_VX, op_VY with the torques op_tau1..3, or the equilibrium torques there when
@@ -19,9 +19,9 @@ if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code 
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
-from fdi.fmuslave import DEFAULT_EXPERIMENT, boolean, fmi_boundary  # noqa: E402
+from fdi.fmi.plantslave import PlantPorts, point_parameters  # noqa: E402
+from fdi.fmi.slave import DEFAULT_EXPERIMENT, boolean, fmi_boundary  # noqa: E402
 from fdi.plants import LinearPlant  # noqa: E402
-from fdi.plantslave import PlantPorts, point_parameters  # noqa: E402
 
 
 @fmi_boundary

@@ -18,8 +18,15 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
 from fdi.evaluation import SensorNoise as Noise  # noqa: E402
 from fdi.exceptions import ScenarioError  # noqa: E402
-from fdi.fmuslave import (DEFAULT_EXPERIMENT, STATE_DESCRIPTIONS, check_step, finite_inputs,  # noqa: E402
-                          fmi_boundary, integer, reals)
+from fdi.fmi.slave import (  # noqa: E402
+    DEFAULT_EXPERIMENT,
+    STATE_DESCRIPTIONS,
+    check_step,
+    finite_inputs,
+    fmi_boundary,
+    integer,
+    reals,
+)
 from fdi.model import STATE_NAMES  # noqa: E402
 
 TRUE_NAMES = tuple(n + "_true" for n in STATE_NAMES)

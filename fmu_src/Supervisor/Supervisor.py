@@ -18,8 +18,16 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
 from fdi._checks import finite_scalar  # noqa: E402
 from fdi.evaluation import STEP_SLACK  # noqa: E402
-from fdi.fmuslave import (DEFAULT_EXPERIMENT, StepError, boolean, check_step, finite_inputs,  # noqa: E402
-                          fmi_boundary, reals, torque_descriptions)
+from fdi.fmi.slave import (  # noqa: E402
+    DEFAULT_EXPERIMENT,
+    StepError,
+    boolean,
+    check_step,
+    finite_inputs,
+    fmi_boundary,
+    reals,
+    torque_descriptions,
+)
 from fdi.model import INPUT_NAMES, PAPER_TORQUES  # noqa: E402
 
 REF_NAMES = tuple(n + "_ref" for n in INPUT_NAMES)

@@ -2,7 +2,7 @@
    diagnoser's binary with dlopen, holds VX at 0.03 m/s (off the design point
    0.02) with the design torques for N steps of 1 ms, and prints r1 r2 r3 and
    fault1 fault2 fault3.  Usage: host BINARY.so GUID N
-   Value references (fixed by fdi.codegen): X..Vphi 0..5, tau1..3 6..8,
+   Value references (fixed by fdi.fmi.codegen): X..Vphi 0..5, tau1..3 6..8,
    r1..r3 9..11, fault1..3 101..103. */
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>

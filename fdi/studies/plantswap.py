@@ -1,11 +1,11 @@
 """Plant-swap validation: does the diagnoser still isolate every fault on another plant?
 
 :func:`validate_plant` (``fdi validate``) takes a plant FMU (the reference
-``RobotPlant`` by default), checks it against the plant contract of SPEC
-section 6 (:mod:`fdi.contract`) before anything runs, swaps it into the SSP
+``RobotPlant`` by default), checks it against the plant contract of docs/theory.md
+§6 (:mod:`fdi.fmi.contract`) before anything runs, swaps it into the SSP
 system in place of ``RobotPlant``, and runs the standard campaign
 (:func:`standard_campaign`) through the co-simulation master
-(:func:`fdi.cosim.cosim_scenario`): fault-free, each single and each concurrent
+(:func:`fdi.studies.cosim.cosim_scenario`): fault-free, each single and each concurrent
 complete failure, and each single partial failure at a few severities, for
 every noise seed.
 
@@ -24,7 +24,7 @@ It writes, into the output folder,
 
 Both reports are rewritten after every scenario, so a validation that is
 interrupted, or whose plant fails mid-run, keeps what it did.  A scenario
-passes when :func:`fdi.report.verdict` says so: every faulty flag latched, no
+passes when :func:`fdi.studies.report.verdict` says so: every faulty flag latched, no
 false alarm, no wrong flag within 1 s of the fault.  The verdict is PASS only
 if every planned scenario ran and passed.
 
@@ -39,13 +39,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .contract import PlantContractError, check_plant, load_mapping
-from .exceptions import FDIError, ScenarioError
+from ..design import default_poles
+from ..exceptions import FDIError, ScenarioError
+from ..fmi.build import build_fmus, discover, ensure_fmus
+from ..fmi.contract import check_plant
+from ..fmi.master import CosimError, CoSimulation
+from ..fmi.ssp import COMPONENTS
+from ..model import linearize
+from ..simulation import Scenario, parse_faults
+from .cosim import cosim_scenario, default_system, write_cosim_run
+from .plotting import pyplot
 from .report import scenario_table, verdict, write_json
-from .simulation import Scenario, parse_faults
 
 __all__ = ["standard_campaign", "validate_plant", "ValidationReport", "PlantSwapError", "parse_plant_parameters",
-           "register", "PAIRS", "DEFAULT_SEVERITIES", "REFERENCE_PLANT"]
+           "settings", "PAIRS", "DEFAULT_SEVERITIES", "REFERENCE_PLANT"]
 
 #: The concurrent complete failures of the campaign.
 PAIRS = ((1, 2), (1, 3), (2, 3))
@@ -154,7 +161,6 @@ def _check_plant_parameters(params, contract):
 
 def _check_module_name(contract):
     """A pythonfmu plant named like another component of the system cannot run beside it."""
-    from .ssp import COMPONENTS
     md = contract.model_description
     if md is None or md.coSimulation is None or not (md.generationTool or "").startswith("PythonFMU"):
         return
@@ -274,7 +280,7 @@ def _markdown(rep):
              f"- diagnoser: window {st['window']} s, threshold {st['threshold']:g}, poles {st['poles']}, "
              f"noise variance {st['noise_variance']:g}", ""]
     c = rep.contract
-    lines += ["## Plant contract (SPEC section 6)", "",
+    lines += ["## Plant contract (docs/theory.md §6)", "",
               "The FMU fits the contract." if c["ok"] else "The FMU does **not** fit the contract:"]
     lines += [f"- problem: {p}" for p in c["problems"]] + [f"- warning: {w}" for w in c["warnings"]] + [""]
     if rep.setup_error:
@@ -315,8 +321,7 @@ def _markdown(rep):
 
 def _overview_plot(rep, results, path):
     """One small panel per scenario: ``||rbar_i|| / threshold`` for i = 1..3, the threshold at 1."""
-    from .plotting import _plt
-    plt = _plt()
+    plt = pyplot()
     n = len(results)
     cols = 4
     rows = (n + cols - 1) // cols
@@ -342,9 +347,7 @@ def _overview_plot(rep, results, path):
     plt.close(fig)
 
 
-def _settings(base, fault_time, seeds, severities):
-    from .design import default_poles
-    from .model import linearize
+def settings(base, fault_time, seeds, severities):
     poles = base.poles if base.poles is not None else default_poles(linearize(base.point, base.diagnoser_params), 4)
     return {"point": base.point.as_dict(), "torques": [float(v) for v in base.torques()], "fault_time": fault_time,
             "duration": base.duration, "h": base.h, "seeds": list(seeds), "severities": list(severities),
@@ -360,8 +363,6 @@ def _resolve_plant(plant_fmu, fmu_dir, build):
     than their sources (what the command line does: rebuilding FMUs that this process has already
     loaded is not safe with pythonfmu, so a library caller gets the files as they are).
     """
-    from .build import build_fmus, discover, ensure_fmus
-    from .ssp import COMPONENTS
     fmu_dir = Path(fmu_dir)
 
     def need(names):
@@ -407,14 +408,14 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
         ``poles``, ``duration``, ``h``, ``noise_variance``, ``stop``,
         ``design_params``); default: ``Scenario(duration=4.0)``.
     mapping : dict, optional
-        ``{contract name: FMU name}`` (see :mod:`fdi.contract`).
+        ``{contract name: FMU name}`` (see :mod:`fdi.fmi.contract`).
     plant_parameters : dict, optional
         Parameters to set on the plant FMU, e.g. ``{"coulomb": 0.002}`` (contract
         names are mapped).
     fmu_dir : str or Path
         Folder with the five FMUs of the system (built if needed).
     order : str
-        Step order of the master (see :mod:`fdi.cosim`).
+        Step order of the master (see :mod:`fdi.fmi.master`).
     plots : {"failed", "all"}
         Which scenarios get their own ``residuals.png`` (a figure costs about a
         second); ``residuals_overview.png`` always shows every scenario.
@@ -434,13 +435,12 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
 
     Raises
     ------
-    fdi.contract.PlantContractError
+    fdi.fmi.contract.PlantContractError
         The FMU does not fit the contract (``report.json`` and ``report.md``
         are written first, with every problem).
     PlantSwapError
         A plant parameter the FMU does not have.
     """
-    from .cosim import CoSimulation, CosimError, default_system, cosim_scenario, write_cosim_run
     if plots not in ("failed", "all"):
         raise PlantSwapError(f"plots must be 'failed' or 'all'; got {plots!r}")
     out_dir = Path(out_dir)
@@ -464,7 +464,7 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     _check_module_name(contract)
     rep = ValidationReport(out_dir, {"fmu": str(path), "name": name, "reference": reference, "mapping": mapping,
                                      "parameters": plant_parameters}, contract.as_dict(),
-                           _settings(base, fault_time, seeds, severities), [n for n, _ in campaign])
+                           settings(base, fault_time, seeds, severities), [n for n, _ in campaign])
     rep.write()
     contract.raise_for_problems()
     _check_plant_parameters(plant_parameters, contract)
@@ -503,126 +503,3 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     return rep
 
 
-# --- command line ---------------------------------------------------------------------------------------------
-
-def _floats(name):
-    def conv(s):
-        from .cli import parse_float_list
-        if s.strip().lower() in ("none", ""):
-            return ()
-        return tuple(float(v) for v in parse_float_list(name, s))
-    return conv
-
-
-def _ints(s):
-    try:
-        return tuple(int(v) for v in s.split(",") if v.strip())
-    except ValueError:
-        import argparse
-        raise argparse.ArgumentTypeError(f"--seeds must be comma-separated integers; got {s!r}") from None
-
-
-def register(subparsers):
-    """Add ``fdi validate``."""
-    from .cli import _finite, add_diagnoser_options, add_point_options
-    from .cosim import _order_arg
-    p = subparsers.add_parser(
-        "validate", help="plant-swap validation: check a plant FMU against the contract and run the standard "
-                         "campaign with it in place of RobotPlant (exit 0 only if every scenario passes)",
-        description="Check PLANT.fmu against the plant contract (SPEC section 6), swap it into the SSP system in "
-                    "place of RobotPlant and co-simulate the standard campaign: fault-free, each single and each "
-                    "concurrent complete failure, each single partial failure at the --severities. Writes "
-                    "report.json and report.md into --out. With --sweep: the mismatch study on the engines instead.")
-    p.add_argument("--plant", help="plant FMU (default: the reference RobotPlant); RobotPlantLinear or "
-                                   "RobotPlantHiFi: the shipped plants, built if needed")
-    p.add_argument("--map", dest="map_spec", help="name mapping contract=theirs,..., e.g. tau1=torque_1,X=x")
-    p.add_argument("--ssm", help="name mapping as an SSP 1.0 parameter mapping file (.ssm): source = contract "
-                                 "name, target = the FMU's")
-    p.add_argument("--plant-param", action="append", default=[],
-                   help="set plant FMU parameters NAME=VALUE[,NAME=VALUE] (repeatable), e.g. coulomb=0.002")
-    p.add_argument("--out", default="out/validate", help="report folder (out/validate)")
-    p.add_argument("--fmus", default="fmus", help="folder with the system's FMUs (fmus/, built if needed)")
-    add_point_options(p)
-    p.add_argument("--fault-time", type=_finite("--fault-time"), default=2.0, help="fault time [s] (2)")
-    p.add_argument("--duration", type=_finite("--duration"), default=4.0, help="run length [s] (4)")
-    p.add_argument("--seeds", type=_ints, default=(0,), help="noise seeds, comma-separated (0)")
-    p.add_argument("--severities", type=_floats("--severities"), default=DEFAULT_SEVERITIES,
-                   help="partial-failure severities in (0, 1), comma-separated (0.5,0.25); 'none': no partial "
-                        "failures")
-    add_diagnoser_options(p)
-    p.add_argument("--order", type=_order_arg, default="gauss-seidel",
-                   help="step order of the master: gauss-seidel (default), jacobi or a component sequence")
-    p.add_argument("--plots", choices=("failed", "all"), default="failed",
-                   help="scenarios that get their own residuals.png (failed); the overview shows all")
-    p.add_argument("--only", help="run only these scenarios of the campaign, comma-separated "
-                                  "(e.g. 'fault-free,fault 1+2')")
-    p.add_argument("--sweep", action="store_true",
-                   help="run the mismatch study (fdi.mismatch) instead: margin and pass rate against mass, "
-                        "inertia, friction, actuator lag and Coulomb friction mismatch")
-    p.add_argument("--axes", help="with --sweep: the mismatch kinds, comma-separated (default: all)")
-    p.add_argument("--workers", type=int, default=2, help="with --sweep: processes (2)")
-    p.set_defaults(func=_cmd_validate)
-
-
-def _base_from_args(a):
-    from .cli import CLIError, parse_float_list
-    if a.fault_time >= a.duration:
-        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
-    poles = None if a.poles is None else tuple(parse_float_list("--poles", a.poles))
-    return Scenario.from_options(duration=a.duration, phi=a.phi, vx=a.vx, vy=a.vy, window=a.window,
-                                 threshold=a.threshold, stop=not a.no_stop, poles=poles,
-                                 noise_variance=a.noise_variance, h=a.step)
-
-
-def _cmd_validate(a):
-    base = _base_from_args(a)
-    out = Path(a.out)
-    if a.sweep:
-        return _cmd_sweep(a, base, out)
-    mapping = load_mapping(a.map_spec, a.ssm)
-    params = {}
-    for spec in a.plant_param:
-        params.update(parse_plant_parameters(spec))
-
-    def progress(i, n, e):
-        extra = "" if e["pass"] else f"  ({e['reason']})"
-        print(f"[{i:2d}/{n}] {e['name']:<22s} {e['status'].upper()}{extra}", flush=True)
-
-    try:
-        rep = validate_plant(a.plant, out, base=base, fault_time=a.fault_time, seeds=a.seeds,
-                             severities=a.severities, mapping=mapping, plant_parameters=params, fmu_dir=a.fmus,
-                             order=a.order, plots=a.plots, progress=progress, build="stale",
-                             only=None if not a.only else [n.strip() for n in a.only.split(",") if n.strip()])
-    except PlantContractError:
-        print(f"report written to {out}/ (report.json, report.md)")
-        raise
-    print(f"\n{rep.verdict}: {rep.passed} of {len(rep.planned)} scenarios pass; report written to {out}/ "
-          "(report.json, report.md)")
-    return 0 if rep.ok else 1
-
-
-def _cmd_sweep(a, base, out):
-    from .mismatch import (AXES, DEFAULT_VALUES, limits_table, mismatch_limits, mismatch_study, mismatch_table,
-                           plot_mismatch)
-    axes = list(DEFAULT_VALUES) if not a.axes else [s.strip() for s in a.axes.split(",") if s.strip()]
-    bad = [x for x in axes if x not in AXES]
-    if bad:
-        raise PlantSwapError(f"--axes: unknown mismatch {bad[0]!r}; expected some of {', '.join(AXES)}")
-    scenarios = standard_campaign(base, a.fault_time, a.seeds, a.severities)
-    t = time.perf_counter()
-    rows = mismatch_study(scenarios, {x: DEFAULT_VALUES[x] for x in axes}, workers=a.workers)
-    out.mkdir(parents=True, exist_ok=True)
-    table = mismatch_table(rows)
-    limits = mismatch_limits(rows)
-    write_json(out / "mismatch.json", {"settings": _settings(base, a.fault_time, a.seeds, a.severities),
-                                       "rows": [r.as_dict() for r in rows], "limits": limits})
-    plot_mismatch(rows, out / "mismatch.png")
-    (out / "mismatch.md").write_text("# Mismatch study\n\n" + table + "\n\n## Where the nominal design starts to "
-                                     "fail\n\n" + limits_table(limits)
-                                     + "\n\n![margin against mismatch](mismatch.png)\n")
-    print(table)
-    print()
-    print(limits_table(limits))
-    print(f"\n{len(rows)} mismatch points x {len(scenarios)} scenarios in {time.perf_counter() - t:.0f} s; "
-          f"written to {out}/ (mismatch.json, mismatch.md, mismatch.png)")
-    return 0

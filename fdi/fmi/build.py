@@ -19,7 +19,6 @@ A slave class may set ``fmu_options`` (a dict of pythonfmu model options such as
 ``{"canHandleVariableCommunicationStepSize": False}``).
 """
 
-import argparse
 import html
 import importlib.util
 import os
@@ -27,14 +26,19 @@ import re
 import shutil
 import sys
 import tempfile
-import time
+import warnings
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from .exceptions import FDIError
+from pythonfmu import Boolean, FmuBuilder, Integer, Real, String
 
-__all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus", "register", "NATIVE_NAME",
+from ..exceptions import FDIError
+from .codegen import spec_from_options, template_dir
+from .native import build_native_fmu
+from .slave import UNITS, unit_of
+
+__all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus", "NATIVE_NAME",
            "STEP_CONVENTION", "RUNTIME_NEEDS"]
 
 #: The rule pythonfmu's binary uses to find the slave class in the script.
@@ -67,7 +71,7 @@ ERRORS = (
     "--debug-logging).")
 
 
-#: The native (C, no Python) diagnoser FMU that build_fmus also builds (fdi.codegen; not a pythonfmu folder).
+#: The native (C, no Python) diagnoser FMU that build_fmus also builds (fdi.fmi.codegen; not a pythonfmu folder).
 NATIVE_NAME = "DiagnoserNative"
 
 
@@ -132,7 +136,7 @@ def _newest_mtime(paths):
 
 
 def _fdi_package():
-    return Path(__file__).resolve().parent
+    return Path(__file__).resolve().parents[1]
 
 
 def _stage_fdi(stage):
@@ -157,9 +161,7 @@ def _load_slave(name, script):
 
 
 def _variables(slave):
-    from pythonfmu import Boolean, Integer, Real, String
     kinds = {Real: "Real", Integer: "Integer", Boolean: "Boolean", String: "String"}
-    from .fmuslave import unit_of
     rows = []
     for vr, v in slave.vars.items():
         kind = next(k for t, k in kinds.items() if isinstance(v, t))
@@ -202,13 +204,12 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:left;vertical-align:top}
 <p>{html.escape(ERRORS)}</p>
 <h2>What it needs at run time</h2>
 <p>{html.escape(RUNTIME_NEEDS)}</p>
-<p>Built by fdi (fdi/build.py) with pythonfmu; FMI 2.0 co-simulation.</p>
+<p>Built by fdi (fdi/fmi/build.py) with pythonfmu; FMI 2.0 co-simulation.</p>
 </body></html>
 """
 
 
 def _unit_element(name):
-    from .fmuslave import UNITS
     unit = ET.Element("Unit", {"name": name})
     ET.SubElement(unit, "BaseUnit", {k: str(v) for k, v in UNITS[name].items()})
     return unit
@@ -270,7 +271,6 @@ def _rewrite_zip(tmp_fmu, final, md_bytes):
 
 
 def _build_one(name, script, out_dir, stage):
-    from pythonfmu import FmuBuilder
     saved_path = list(sys.path)
     for mod in (name, f"_fdi_build_{name}"):
         sys.modules.pop(mod, None)
@@ -350,14 +350,12 @@ def build_fmus(out_dir="fmus", names=None, src=None):
 
 
 def _build_native(out_dir, required):
-    """``DiagnoserNative.fmu``: the C diagnoser of :mod:`fdi.codegen` for the default design (the interface
+    """``DiagnoserNative.fmu``: the C diagnoser of :mod:`fdi.fmi.codegen` for the default design (the interface
     table's defaults).  Needs cmake and a C compiler; without them it is skipped with a warning unless
     ``required``."""
-    from .codegen import build_native_fmu, spec_from_options
     if not (shutil.which("cmake") and (shutil.which("cc") or shutil.which("gcc"))):
         if required:
             raise BuildError(f"{NATIVE_NAME} needs cmake and a C compiler on PATH (FMPy compiles it with CMake)")
-        import warnings
         warnings.warn(f"{NATIVE_NAME} not built: no cmake or C compiler on PATH", RuntimeWarning, stacklevel=3)
         return None
     return build_native_fmu(spec_from_options(), out_dir)
@@ -378,7 +376,6 @@ def ensure_fmus(out_dir="fmus", names=None, src=None):
     stale = []
     for n in wanted:
         if n == NATIVE_NAME:
-            from .codegen import template_dir
             folder = template_dir()
         elif n not in scripts:
             raise BuildError(f"no FMU source named {n!r}; fmu_src has {', '.join(scripts) or 'none'}")
@@ -393,23 +390,3 @@ def ensure_fmus(out_dir="fmus", names=None, src=None):
     return {n: out_dir / f"{n}.fmu" for n in wanted}
 
 
-def _cmd_build(a):
-    t0 = time.perf_counter()
-    names = None if not a.only else [s.strip() for s in a.only.split(",") if s.strip()]
-    built = build_fmus(a.out, names, a.src)
-    for name, path in built.items():
-        print(f"{name:16s} {path}  ({path.stat().st_size / 1024:.0f} kB)")
-    print(f"built {len(built)} FMU(s) in {time.perf_counter() - t0:.2f} s")
-    return 0
-
-
-def register(subparsers):
-    """Add ``fdi build [--out DIR] [--only NAMES] [--src DIR]``."""
-    p = subparsers.add_parser("build", help="build the FMUs of fmu_src/ with pythonfmu",
-                              description="Build every FMU of fmu_src/ (one folder per FMU) into DIR/<Name>.fmu, "
-                              f"and {NATIVE_NAME}.fmu (the diagnoser as C, for the default design).",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--out", default="fmus", help="output folder")
-    p.add_argument("--only", default=None, help="comma-separated FMU names (default: all)")
-    p.add_argument("--src", default=None, help="FMU source folder (default: fmu_src/ next to the fdi package)")
-    p.set_defaults(func=_cmd_build)

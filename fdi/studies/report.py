@@ -9,7 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_run", "write_summary", "write_csv", "scenario_table", "json_default", "write_json", "verdict"]
+from .plotting import plot_residuals
+
+__all__ = ["write_run", "write_simulation", "write_summary", "write_csv", "scenario_table", "json_default",
+           "write_json", "verdict", "SUMMARY_KEYS"]
+
+#: The summary entries the commands print after a run (docs/theory.md §6).
+SUMMARY_KEYS = ("faulty", "fault_time", "latch_times", "isolation_delay", "false_alarms", "wrong_flags", "stopped")
 
 
 def json_default(o):
@@ -50,7 +56,6 @@ def write_csv(path, names, data, precision=12):
 
 def write_run(outdir, summary, names, data, t, rnorm, threshold, title=None, stop_time=None, plot=True):
     """Write ``summary.json``, ``run.csv`` and (if ``plot``) ``residuals.png`` for one run into ``outdir``."""
-    from .plotting import plot_residuals
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     write_summary(outdir, summary)
@@ -61,6 +66,14 @@ def write_run(outdir, summary, names, data, t, rnorm, threshold, title=None, sto
     plot_residuals(t, rnorm, threshold, outdir / "residuals.png", fault_time=summary.get("fault_time"),
                    latch_times=lt, title=title, stop_time=stop_time)
     return outdir
+
+
+def write_simulation(res, outdir, title=None):
+    """Write summary.json, run.csv and residuals.png of a :class:`fdi.simulation.SimulationResult`."""
+    names, data = res.columns()
+    summary = dict(res.summary, scenario=res.scenario.as_dict(), engine="simulate")
+    return write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
+                     stop_time=res.summary.get("stop_time"))
 
 
 def _fmt_t(v):

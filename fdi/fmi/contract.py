@@ -1,4 +1,4 @@
-"""The plant contract of SPEC section 6, checked on an FMU before anything runs.
+"""The plant contract of docs/theory.md §6, checked on an FMU before anything runs.
 
 A plant FMU fits the contract when it is an FMI 2.0 co-simulation FMU with
 
@@ -46,8 +46,12 @@ from dataclasses import dataclass, field
 from math import pi
 from pathlib import Path
 
-from .exceptions import FDIError
-from .model import STATE_NAMES, STATE_UNITS
+import fmpy
+from fmpy.ssp.ssd import read_ssm
+from fmpy.validation import validate_fmu
+
+from ..exceptions import FDIError
+from ..model import STATE_NAMES, STATE_UNITS
 
 __all__ = ["ContractVariable", "PLANT_CONTRACT", "ContractReport", "PlantContractError", "MappingError",
            "check_plant", "require_plant", "parse_mapping", "read_ssm_mapping", "load_mapping", "declared_unit",
@@ -93,7 +97,7 @@ def _contract():
     return tuple(out)
 
 
-#: The plant contract of SPEC section 6, in order: inputs, outputs, initial-state parameters, robot parameters.
+#: The plant contract of docs/theory.md §6, in order: inputs, outputs, initial-state parameters, robot parameters.
 PLANT_CONTRACT = _contract()
 
 # --- units --------------------------------------------------------------------------------------------------------
@@ -185,7 +189,6 @@ def parse_mapping(spec):
 
 def read_ssm_mapping(path):
     """``{source: target}`` from an SSP 1.0 parameter mapping file (checked against the SSP schema)."""
-    from fmpy.ssp.ssd import read_ssm
     path = Path(path)
     if not path.is_file():
         raise MappingError(f"mapping file {path} does not exist; expected an SSP 1.0 .ssm file")
@@ -247,7 +250,7 @@ class ContractReport:
         """Raise :class:`PlantContractError` listing every problem, if there is any."""
         if self.problems:
             n = len(self.problems)
-            msg = (f"plant FMU {self.path} does not fit the plant contract (SPEC section 6): "
+            msg = (f"plant FMU {self.path} does not fit the plant contract (docs/theory.md §6): "
                    f"{n} problem{'s' if n > 1 else ''}:\n" + "\n".join(f"  - {p}" for p in self.problems))
             raise PlantContractError(msg, self.problems, self)
         return self
@@ -309,7 +312,6 @@ def check_plant(path, mapping=None, validate=True):
     >>> rep.ok, rep.problems
     (True, [])
     """
-    import fmpy
     path = Path(path)
     rep = ContractReport(path)
     mapping = dict(mapping or {})
@@ -362,7 +364,6 @@ def check_plant(path, mapping=None, validate=True):
     if extra:
         rep.warnings.append(f"inputs not in the contract stay at their start values: {', '.join(extra)}")
     if validate and not rep.problems:
-        from fmpy.validation import validate_fmu
         for msg in validate_fmu(str(path)):
             (rep.warnings if "InitialUnknowns" in msg else rep.problems).append(f"FMPy validation: {msg}")
     return rep

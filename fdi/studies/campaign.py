@@ -11,7 +11,7 @@ can be finished with ``resume=True`` without running anything twice.
 (:class:`concurrent.futures.ProcessPoolExecutor`) or on an existing Dask
 distributed cluster, and appends one JSON line per run to ``rows.jsonl`` as the
 chunks finish.  A run that raises is recorded with its error; the others go on.
-The statistics (:mod:`fdi.campaign_stats`) are written at the end to
+The statistics (:mod:`fdi.studies.campaign_stats`) are written at the end to
 ``summary.json``, ``summary.md`` and plots.
 
 Engines
@@ -21,7 +21,7 @@ Engines
     run at 1 ms).  One compiled loop per run measured 4x faster than the same
     loop vectorised over a batch of runs in NumPy (see ``docs/campaigns.md``).
 ``cosim``
-    the FMU co-simulation of :func:`fdi.cosim.cosim_scenario`, optionally with
+    the FMU co-simulation of :func:`fdi.studies.cosim.cosim_scenario`, optionally with
     a swapped plant FMU, the FMUs opened once per chunk; about 0.9 ms a step
     (half a minute for 35 s), for checking the fast engine's statistics on the FMUs.
 """
@@ -30,17 +30,25 @@ import hashlib
 import itertools
 import json
 import math
+import multiprocessing as mp
 import os
 import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from .exceptions import FDIError
-from .model import RobotParams
+from ..exceptions import FDIError
+from ..fmi.master import CoSimulation
+from ..model import RobotParams
+from ..simulation import Scenario, run_kernel, run_summary
+from .campaign_stats import write_summary
+from .cosim import cosim_scenario, default_system
+from .report import json_default
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -56,7 +64,6 @@ __all__ = [
     "load_campaign",
     "parse_campaign",
     "read_rows",
-    "register",
     "run_campaign",
     "run_one",
     "scenario_from_params",
@@ -457,7 +464,6 @@ def scenario_from_params(params):
     ``phi``, ``vx``, ``vy`` the point is the paper's, else the equilibrium at
     that point (unset ones ``0, 0.02, 0``), as in ``fdi simulate``.
     """
-    from .simulation import Scenario
     p = params
     return Scenario.from_options(
         faults=list(p["faults"]), fault_time=p["fault_time"] or 0.0, severity=p["severity"] or 1.0,
@@ -483,14 +489,12 @@ def first_crossings(rnorm, thresholds):
 
 
 def _cosim_out(scenario, thresholds, cosim, session=None):
-    from .cosim import cosim_scenario
     res = cosim_scenario(scenario, cosim["fmu_dir"], plant=cosim.get("plant"), cosim=session)
     return res.summary, first_crossings(res.rnorm, thresholds)
 
 
 def _open_cosim(cosim):
     """One co-simulation of the FMUs (and the swapped plant), reused by every run of a chunk."""
-    from .cosim import CoSimulation, default_system
     plant = cosim.get("plant")
     return CoSimulation(default_system(), fmus=cosim["fmu_dir"], replace={"RobotPlant": plant} if plant else None)
 
@@ -506,7 +510,6 @@ def run_one(run, engine="fast", thresholds=(), cosim=None, session=None):
     and recorded as ``error`` (``"Type: message"``).  ``cosim`` holds the ``[cosim]``
     options of the ``cosim`` engine; ``session``, an open co-simulation to reuse.
     """
-    from .simulation import run_kernel, run_summary
     t0 = time.perf_counter()
     row = {"id": run.id, "index": run.index, "params": run.params}
     try:
@@ -574,14 +577,11 @@ def _chunks(runs, workers, most=32):
 
 
 def _json_line(row):
-    from .report import json_default
     return json.dumps(row, default=json_default, separators=(",", ":")) + "\n"
 
 
 def _local_results(runs, args, workers):
     """Run ``runs`` in chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
-    import multiprocessing as mp
-    import threading
     chunks = _chunks(runs, workers, CHUNK[args[0]])
     # On Linux, fork after warming the kernel and the first design here, so workers start with both loaded;
     # only from a single-threaded process (forking a threaded one can deadlock), else spawn fresh workers.
@@ -603,7 +603,10 @@ def _local_results(runs, args, workers):
 
 def _dask_results(runs, args, scheduler):
     """Run ``runs`` in chunks on a Dask distributed cluster; yields each chunk's rows as it finishes."""
-    from distributed import Client, as_completed
+    from distributed import (  # lazy: Dask is an optional dependency (the cluster extra)
+        Client,
+        as_completed,
+    )
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
@@ -621,7 +624,6 @@ def _dask_results(runs, args, scheduler):
 
 
 def _bar_class():
-    from tqdm import tqdm
 
     class Bar(tqdm):
         monitor_interval = 0  # no monitor thread: local workers are forked from this process
@@ -662,7 +664,6 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
         ``rows`` (the campaign's rows in run order), ``ran``, ``failed``,
         ``missing`` (runs without a row) and ``summary`` (or None).
     """
-    from .campaign_stats import write_summary
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     if workers is None:
@@ -710,50 +711,3 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     return {"rows": rows, "ran": ran, "failed": failed, "missing": missing, "summary": summary}
 
 
-# ---------------------------------------------------------------------------------------------------------------
-# command line
-
-
-def _cmd_campaign(a):
-    campaign = load_campaign(a.file)
-    out = Path(a.out or Path("out") / "campaign" / Path(a.file).stem)
-    print(f"{campaign.name}: {len(campaign)} runs ({campaign.engine} engine), "
-          + (f"on the Dask cluster at {a.scheduler}" if a.scheduler else f"on {a.workers or os.cpu_count()} "
-             "local processes") + f"; rows stream to {out / ROWS}")
-    try:
-        res = run_campaign(campaign, out, workers=a.workers, scheduler=a.scheduler, resume=a.resume,
-                           limit=a.limit)
-    except KeyboardInterrupt:
-        rows, _ = read_rows(out / ROWS)
-        print(f"\ninterrupted: {len(rows)} rows kept in {out / ROWS}; finish with --resume", file=sys.stderr)
-        return 130
-    print(f"{res['ran']} runs done now ({res['failed']} failed), {len(res['rows'])} of {len(campaign)} in total")
-    if res["missing"]:
-        print(f"{res['missing']} runs still missing; finish with --resume")
-        return 0
-    print(f"summary written to {out}/ (summary.json, summary.md, plots)")
-    return 0
-
-
-def register(subparsers):
-    """Add ``fdi campaign FILE [--out DIR] [--workers N] [--scheduler ADDRESS] [--resume]``."""
-    def positive_int(s):
-        try:
-            v = int(s)
-        except ValueError:
-            v = 0
-        if v < 1:
-            import argparse
-            raise argparse.ArgumentTypeError(f"expected a positive integer; got {s!r}")
-        return v
-    p = subparsers.add_parser("campaign", help="run many scenarios and their detection statistics",
-                              description="Run the campaign described by FILE (TOML, see docs/campaigns.md), "
-                              "streaming one row per run to OUT/rows.jsonl, then write OUT/summary.json, "
-                              "summary.md and plots.")
-    p.add_argument("file", help="campaign file (TOML)")
-    p.add_argument("--out", help="output folder (default: out/campaign/<file name>)")
-    p.add_argument("--workers", type=positive_int, help="local processes (default: every core)")
-    p.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
-    p.add_argument("--resume", action="store_true", help="run only the runs missing from OUT/rows.jsonl")
-    p.add_argument("--limit", type=positive_int, help="run at most this many of the missing runs")
-    p.set_defaults(func=_cmd_campaign)

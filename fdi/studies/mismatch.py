@@ -1,14 +1,14 @@
 """How much plant mismatch the diagnoser designed on the nominal model tolerates.
 
 For each kind of mismatch (one at a time, the rest nominal) and each of its
-sizes, the standard campaign of :func:`fdi.plantswap.standard_campaign` runs on
+sizes, the standard campaign of :func:`fdi.studies.plantswap.standard_campaign` runs on
 the mismatched plant three times:
 
 ``nominal``
     the diagnoser designed on Table I at the threshold given (8e-4): its
     fault-free *margin* ``max_i peak ||rbar_i|| / threshold`` (above 1: false
     alarm; measured without the stop, so that a false flag's stop transient
-    does not count) and how many scenarios pass (:func:`fdi.report.verdict`);
+    does not count) and how many scenarios pass (:func:`fdi.studies.report.verdict`);
 ``redesigned``
     the diagnoser designed on the swapped plant's parameters (only for the
     parameter factors; actuator lag and Coulomb friction are not in the
@@ -23,19 +23,20 @@ design_params=...)``), actuator lag and Coulomb friction on the reference
 engine with :class:`fdi.plants.HiFiPlant`.  No FMI here.
 """
 
+import re
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-import re
 from math import ceil
 
 import numpy as np
 
-from .evaluation import calibrate_threshold
-from .exceptions import ScenarioError
-from .model import RobotParams
-from .plants import HiFi, HiFiPlant
+from ..evaluation import calibrate_threshold
+from ..exceptions import ScenarioError
+from ..model import RobotParams
+from ..plants import HiFi, HiFiPlant
+from ..simulation import simulate
+from .plotting import pyplot
 from .report import verdict
-from .simulation import simulate
 
 __all__ = ["AXES", "DEFAULT_VALUES", "MismatchRow", "hifi_for", "run_on_plant", "mismatch_point", "mismatch_study",
            "mismatch_table", "mismatch_limits", "limits_table", "plot_mismatch"]
@@ -274,8 +275,7 @@ def limits_table(limits):
 
 def plot_mismatch(rows, path=None):
     """Margin (nominal and re-designed) and pass rate against the mismatch size, one panel per axis."""
-    from .plotting import _plt
-    plt = _plt()
+    plt = pyplot()
     axes_names = list(dict.fromkeys(r.axis for r in rows[1:])) or ["M_factor"]
     ncol = min(3, len(axes_names))
     nrow = (len(axes_names) + ncol - 1) // ncol

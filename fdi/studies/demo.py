@@ -1,5 +1,5 @@
 """``fdi demo``: the main job.  Build the FMUs, pack the SSP archive, co-simulate the paper's seven
-scenarios with :mod:`fdi.cosim`, compare each with ``fdi simulate``, and write one report folder::
+scenarios with :mod:`fdi.fmi.master`, compare each with ``fdi simulate``, and write one report folder::
 
     out/paper/
         report.md, report.html      the table, the comparison, the timings, the plots
@@ -9,11 +9,21 @@ scenarios with :mod:`fdi.cosim`, compare each with ``fdi simulate``, and write o
 """
 
 import html
+import multiprocessing as mp
 import os
+import shutil
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from ..fmi.master import CosimError, CoSimulation
+from ..fmi.ssp import DIAGNOSER_FMUS, pack_ssp, robot_system, scenario_file_name
+from ..simulation import paper_scenarios, simulate
+from .cosim import cosim_scenario, ensure_system_fmus, native_diagnoser, write_cosim_run
+from .report import scenario_table, verdict, write_json
 
 __all__ = ["run_demo", "compare_runs"]
 
@@ -49,8 +59,6 @@ def _md_to_html_table(md):
 def _run_chunk(ssp, tasks, order):
     """Co-simulate scenarios from the packed system (FMUs extracted once), run ``fdi simulate`` on
     each, write each scenario's folder; returns ``[(name, summary, comparison, timing)]``."""
-    from .cosim import CoSimulation, cosim_scenario, write_cosim_run
-    from .simulation import simulate
     out = []
     with CoSimulation(ssp) as cs:
         for name, sc, folder in tasks:
@@ -84,23 +92,15 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
         everything in this process.
     diagnoser : {"python", "native"}
         The pythonfmu Diagnoser FMU, or the native C one generated for the paper's design
-        (:func:`fdi.cosim.native_diagnoser`), packed as the system's ``Diagnoser``.
+        (:func:`fdi.studies.cosim.native_diagnoser`), packed as the system's ``Diagnoser``.
     """
-    from .cosim import _ensure_fmus
-    from .report import scenario_table, verdict, write_json
-    from .simulation import paper_scenarios
-    from .ssp import pack_ssp, scenario_file_name
     t_all = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    _ensure_fmus(fmu_dir)
+    ensure_system_fmus(fmu_dir)
     t_build = time.perf_counter() - t
     if diagnoser == "native":
-        import shutil
-        import tempfile
-        from .cosim import native_diagnoser
-        from .ssp import DIAGNOSER_FMUS, robot_system
         with tempfile.TemporaryDirectory() as stage:  # the five FMUs with the native diagnoser under its SSP name
             for f in Path(fmu_dir).glob("*.fmu"):
                 shutil.copy(f, stage)
@@ -110,7 +110,6 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     elif diagnoser == "python":
         ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
     else:
-        from .cosim import CosimError
         raise CosimError(f"diagnoser must be 'python' or 'native'; got {diagnoser!r}")
     print(f"FMUs ready in {fmu_dir}/ ({t_build:.1f} s); system packed as {ssp}")
     scenarios = paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)
@@ -121,8 +120,6 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     if jobs == 1:
         results = _run_chunk(ssp, tasks, order)
     else:  # one worker process per core, each with its own FMU instances (a fresh interpreter: spawn)
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
         chunks = [tasks[i::jobs] for i in range(jobs)]
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
             parts = list(pool.map(_run_chunk, [ssp] * jobs, chunks, [order] * jobs))
@@ -152,7 +149,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
              "built with pythonfmu, the Diagnoser a native C FMU generated for the paper's design")
     intro = (f"Five FMI 2.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
              f"{which}) wired by the SSP system `{ssp.name}`, run by the fdi master "
-             f"(`fdi.cosim`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
+             f"(`fdi.fmi.master`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
              f"scenario, faults (complete actuator failures) at {fault_time:g} s, noise variance 1e-6, seed {seed}.")
     md = ["# The paper's scenarios by co-simulation", "", intro, "", "## Isolation results", "", table, "",
           f"Every scenario {'passes' if passed else 'does NOT pass'}: faulty flags latched after the fault, no false "

@@ -25,10 +25,17 @@ import math
 import re
 
 import numpy as np
-from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu import (
+    Boolean,
+    DefaultExperiment,
+    Fmi2Causality,
+    Fmi2Variability,
+    Integer,
+    Real,
+)
 from pythonfmu.enums import Fmi2Status
 
-from .exceptions import FDIError
+from ..exceptions import FDIError
 
 __all__ = ["StepError", "fmi_boundary", "reals", "boolean", "integer", "finite_inputs", "unit_of",
            "check_step", "log_warnings", "torque_descriptions", "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS", "ROBOT_PARAM_NAMES"]

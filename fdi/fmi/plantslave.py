@@ -2,16 +2,16 @@
 
 Every plant FMU in ``fmu_src/`` (``RobotPlantLinear``, ``RobotPlantHiFi``) is
 the same adapter: inputs ``tau1..3`` [N.m], outputs the true state ``X .. Vphi``,
-parameters ``X0 .. Vphi0`` and the Table I parameters ``Rw .. K`` (SPEC
-section 6), plus its own parameters; ``do_step(t, dt)`` takes one step of a
+parameters ``X0 .. Vphi0`` and the Table I parameters ``Rw .. K`` (docs/theory.md
+§6), plus its own parameters; ``do_step(t, dt)`` takes one step of a
 plant object (``initial``, ``step``, ``output``, see :mod:`fdi.plants`) with
 the torques at ``t`` and outputs the state at ``t + dt``; before the first step
 the outputs are the initial state.  :class:`PlantPorts` does that; a slave
 registers its own parameters, says how to build its plant, and forwards
 ``exit_initialization_mode`` and ``do_step`` to it.
 
-Errors follow :mod:`fdi.fmuslave`: a non-finite input, a bad step or a state
-that becomes non-finite is a :class:`fdi.fmuslave.StepError` (``fmi2Discard``,
+Errors follow :mod:`fdi.fmi.slave`: a non-finite input, a bad step or a state
+that becomes non-finite is a :class:`fdi.fmi.slave.StepError` (``fmi2Discard``,
 message in the FMU log, outputs unchanged); invalid parameters fail the
 initialisation.
 """
@@ -19,9 +19,18 @@ initialisation.
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Variability
 
-from .fmuslave import (ROBOT_PARAM_NAMES, ROBOT_PARAMETERS, STATE_DESCRIPTIONS, StepError, boolean, check_step,
-                       finite_inputs, reals, torque_descriptions)
-from .model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams
+from ..model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams
+from .slave import (
+    ROBOT_PARAM_NAMES,
+    ROBOT_PARAMETERS,
+    STATE_DESCRIPTIONS,
+    StepError,
+    boolean,
+    check_step,
+    finite_inputs,
+    reals,
+    torque_descriptions,
+)
 
 __all__ = ["PlantPorts", "point_parameters", "X0_NAMES", "OP_NAMES", "OP_TAU_NAMES"]
 

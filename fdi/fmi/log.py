@@ -11,6 +11,9 @@ dispatches on the callbacks' ``componentEnvironment`` to a per-instance sink.
 import ctypes
 import itertools
 
+from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.logging import addLoggerProxy
+
 __all__ = ["logging_callbacks", "release_callbacks", "STATUS_NAMES"]
 
 STATUS_NAMES = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
@@ -44,8 +47,6 @@ def logging_callbacks(log=None):
     fmpy.fmi2.fmi2CallbackFunctions
         Keep it alive as long as the instance; call :func:`release_callbacks` after freeing it.
     """
-    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-    from fmpy.logging import addLoggerProxy
     if not _LOGGER:
         _LOGGER.append(fmi2CallbackLoggerTYPE(_dispatch))
     sink = next(_SINK_IDS)

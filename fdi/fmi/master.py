@@ -2,7 +2,7 @@
 
 The master knows FMI and SSP, and nothing about fault diagnosis:
 
-* it reads the system with :func:`fdi.ssp.read_ssd` (an ``.ssd``, its folder or
+* it reads the system with :func:`fdi.fmi.ssp.read_ssd` (an ``.ssd``, its folder or
   a ``.ssp`` archive), extracts every FMU once, looks value references up by
   name, and checks every connector and connection against the FMUs' model
   descriptions (existence, type, causality) before anything runs;
@@ -17,13 +17,13 @@ Step orders
 ``"gauss-seidel"`` (default)
     FMUs are stepped one after the other along a sequence; after each
     ``do_step`` its outputs are passed on at once, so later FMUs in the
-    sequence see values of the same macro step.  The default sequence for the
-    robot system follows the signal flow from the plant's state:
-    SensorNoise -> Diagnoser -> Supervisor -> FaultInjection -> RobotPlant.  With
-    the project's step convention (memoryless blocks compute their outputs at
-    ``t`` inside ``do_step(t, h)``; the plant outputs its state at ``t + h``)
-    this is exactly the step semantics of :mod:`fdi.evaluation`, so the latch
-    times of ``fdi simulate`` are reproduced.
+    sequence see values of the same macro step.  The default sequence is the
+    order of the components in the SSD.  With the step convention "memoryless
+    blocks compute their outputs at ``t`` inside ``do_step(t, h)``; a stateful
+    block outputs its state at ``t + h``", listing the components along the
+    signal flow and the stateful one last makes every block see the values of
+    the same sample (the robot system of :mod:`fdi.fmi.ssp` does this:
+    SensorNoise -> Diagnoser -> Supervisor -> FaultInjection -> RobotPlant).
 ``"jacobi"``
     every FMU steps from the outputs of the previous macro step (all inputs set,
     then all ``do_step``, then all outputs read).  Order-independent and
@@ -36,7 +36,8 @@ Recording: row 0 holds the outputs after initialisation (time ``t0``), row
 ``k + 1`` the outputs after macro step ``k`` (time ``t_{k+1}``), as FMI defines
 an output after ``do_step(t_k, h)``.  Under the project's convention a
 memoryless FMU's output in row ``k + 1`` is the value it computed from its
-inputs at ``t_k``; :func:`cosim_scenario` realigns the traces to samples.
+inputs at ``t_k`` (:func:`fdi.studies.cosim.cosim_scenario` realigns the traces to
+samples for the robot).
 
 Examples
 --------
@@ -56,16 +57,16 @@ from math import isclose
 from pathlib import Path
 
 import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Integer, fmi2Real, fmi2True, fmi2ValueReference
 
-from .exceptions import FDIError
-from .simulation import SimulationResult
+from ..exceptions import FDIError
+from .log import logging_callbacks, release_callbacks
 from .ssp import SystemStructure, read_ssd
 
-__all__ = ["CosimError", "CoSimulation", "CosimResult", "CosimScenarioResult", "cosim_scenario", "scenario_parameters",
-           "native_diagnoser", "default_system", "ROBOT_SEQUENCE", "ORDERS", "register"]
+__all__ = ["CosimError", "CoSimulation", "CosimResult", "ORDERS"]
 
-#: Gauss-Seidel sequence along the robot system's signal flow (see the module docstring).
-ROBOT_SEQUENCE = ("SensorNoise", "Diagnoser", "Supervisor", "FaultInjection", "RobotPlant")
 ORDERS = ("gauss-seidel", "jacobi")
 _TYPES = {"Real": "r", "Integer": "i", "Enumeration": "i", "Boolean": "b"}
 _STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
@@ -139,7 +140,6 @@ class _Unit:
     """One component's FMU: extracted once, its variables by name (through the mapping)."""
 
     def __init__(self, name, path, mapping=None):
-        from fmpy import extract, read_model_description
         self.name = name
         self.path = Path(path)
         if not self.path.is_file():
@@ -194,9 +194,7 @@ class _Instance:
     """A live FMU2Slave with its log and the per-step transfer plan."""
 
     def __init__(self, unit, start_time, stop_time, logging_on=False):
-        from fmpy.fmi2 import FMU2Slave
 
-        from .fmilog import logging_callbacks
         self.unit = unit
         self.name = unit.name
         self._messages = []  # (status, text), filled by the FMU through the callbacks
@@ -204,7 +202,7 @@ class _Instance:
         self.initialized = False
         self.step_time = 0.0
         # FMPy's logger proxy forwards every FMU's messages to one global logger: a process-lifetime one
-        # that dispatches on the callbacks' componentEnvironment (fdi.fmilog.logging_callbacks), so each
+        # that dispatches on the callbacks' componentEnvironment (fdi.fmi.log.logging_callbacks), so each
         # instance's messages reach its own log and no freed logger is ever called
         cb = logging_callbacks(self._messages)
         self._keep = cb
@@ -223,7 +221,6 @@ class _Instance:
         return [f"[{_STATUS[st] if 0 <= st < len(_STATUS) else st}] {text}" for st, text in self._messages[-_LOG_KEEP:]]
 
     def call(self, what, fn, t):
-        from fmpy.fmi1 import FMICallException
         try:
             return fn()
         except FMICallException as exc:
@@ -258,7 +255,6 @@ class _Instance:
             except Exception:  # noqa: BLE001
                 pass
             self.instantiated = False
-            from .fmilog import release_callbacks
             release_callbacks(self._keep)
 
 
@@ -279,12 +275,11 @@ class CoSimulation:
         ``{component: {contract name: FMU variable name}}`` for FMUs whose
         variables are named differently; every other name maps to itself.
     sequence : sequence of str, optional
-        Default Gauss-Seidel sequence (default: :data:`ROBOT_SEQUENCE` when the
-        system has exactly those components, else the SSD's order).
+        Default Gauss-Seidel sequence (default: the SSD's component order).
 
     Raises
     ------
-    CosimError, fdi.ssp.SSPError
+    CosimError, fdi.fmi.ssp.SSPError
         A missing FMU file, a connector or connection to a variable that does not
         exist, a type or causality mismatch.
     """
@@ -346,7 +341,7 @@ class CoSimulation:
                 raise CosimError(f"connection {c}: type mismatch, {c.start_element}.{c.start_connector} is a {a.type} "
                                  f"but {c.end_element}.{c.end_connector} is a {b.type}", c.end_element)
         if sequence is None:
-            sequence = ROBOT_SEQUENCE if set(ROBOT_SEQUENCE) == set(s.components) else tuple(s.components)
+            sequence = tuple(s.components)
         self.sequence = self._check_sequence(sequence)
 
     # -------------------------------------------------------------------------------------------------
@@ -577,7 +572,6 @@ class CoSimulation:
         """The stepping loop.  Calls the FMI functions of each FMU's library directly (the
         ctypes functions FMPy's ``FMU2Slave`` prepared, with their argtypes) on value-reference
         arrays and buffers built once, and checks each status itself: no per-step Python objects."""
-        from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2True, fmi2ValueReference
         SR, SI = plan["SR"], plan["SI"]
         P_real = ctypes.POINTER(fmi2Real)
         P_int = ctypes.POINTER(fmi2Integer)
@@ -699,298 +693,3 @@ class _Failed(Exception):
         self.label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
 
 
-# ---------------------------------------------------------------------------------------------------------
-# scenarios: the bridge between fdi.simulation.Scenario and the FMUs' parameters
-
-_STATES = ("X", "Y", "phi", "VX", "VY", "Vphi")
-_ROBOT_PARAMS = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
-
-
-def scenario_parameters(scenario):
-    """FMU parameters ``{"Component.name": value}`` that run ``scenario`` (SPEC section 6 options).
-
-    Faults go to FaultInjection (``fault_time1..3``, ``severity1..3``), seed and
-    variance to SensorNoise, the design point, robot parameters, poles, window,
-    threshold, ``h`` and initial estimate to the Diagnoser, the initial state
-    and robot parameters to RobotPlant, the operating-point torques and the stop
-    to the Supervisor.
-
-    Raises
-    ------
-    CosimError
-        For a scenario the FMUs cannot express (``C`` other than every state, poles
-        that are not four real numbers).
-    """
-    from .design import default_poles
-    from .model import linearize
-    sc = scenario
-    if sc.C is not None:
-        raise CosimError("the Diagnoser FMU measures all six states; a scenario with its own C "
-                         f"({len(sc.C)} outputs) cannot be co-simulated")
-    p = {}
-    by = {f.actuator: f for f in sc.faults}
-    for i in (1, 2, 3):
-        f = by.get(i)
-        p[f"FaultInjection.fault_time{i}"] = float(f.time) if f else 1e9
-        p[f"FaultInjection.severity{i}"] = float(f.severity) if f else 0.0
-    p["SensorNoise.variance"] = float(sc.noise_variance)
-    p["SensorNoise.seed"] = int(sc.seed)
-    pt = sc.point
-    p.update({"Diagnoser.op_phi": pt.phi, "Diagnoser.op_VX": pt.vx, "Diagnoser.op_VY": pt.vy})
-    p["Diagnoser.op_equilibrium"] = pt.tau is None
-    if pt.tau is not None:
-        p.update({f"Diagnoser.op_tau{i + 1}": float(v) for i, v in enumerate(pt.tau)})
-    dp = sc.diagnoser_params
-    p.update({f"Diagnoser.{n}": float(getattr(dp, n)) for n in _ROBOT_PARAMS})
-    poles = sc.poles if sc.poles is not None else tuple(default_poles(linearize(pt, dp), 4))
-    if len(poles) != 4 or any(isinstance(v, complex) and v.imag != 0 for v in poles):
-        raise CosimError(f"the Diagnoser FMU takes four real poles (pole1..pole4); got {list(poles)}")
-    p.update({f"Diagnoser.pole{i + 1}": float(np.real(v)) for i, v in enumerate(poles)})
-    p.update({"Diagnoser.window": sc.window, "Diagnoser.threshold": sc.threshold, "Diagnoser.h": sc.h})
-    x0 = sc.initial_state()
-    for n, v in zip(_STATES, x0):
-        p[f"Diagnoser.{n}0"] = float(v)
-        p[f"RobotPlant.{n}0"] = float(v)
-    p.update({f"RobotPlant.{n}": float(getattr(sc.plant_params, n)) for n in _ROBOT_PARAMS})
-    p.update({f"Supervisor.tau{i + 1}_ref": float(v) for i, v in enumerate(sc.torques())})
-    p["Supervisor.stop"] = bool(sc.stop)
-    p["Supervisor.stop_delay"] = float(sc.stop_delay)
-    return p
-
-
-def _record_names():
-    return ([f"RobotPlant.{n}" for n in _STATES] + [f"SensorNoise.{n}" for n in _STATES]
-            + [f"Supervisor.tau{i}" for i in (1, 2, 3)] + [f"FaultInjection.tau{i}" for i in (1, 2, 3)]
-            + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)])
-
-
-def default_system():
-    """The robot's SSP system: the committed ``ssp/`` folder if present, else one generated in memory."""
-    from .ssp import SSP_DIR, robot_system
-    return SSP_DIR if (SSP_DIR / "SystemStructure.ssd").is_file() else robot_system()
-
-
-def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
-                   diagnoser="python", parameters=None):
-    """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
-
-    Parameters
-    ----------
-    scenario : fdi.simulation.Scenario
-    fmu_dir : str or Path, optional
-        Folder with the five FMUs (default: those of ``ssp`` when it is a ``.ssp`` archive, else ``fmus/``).
-    plant : str or Path, optional
-        Another plant FMU to run as RobotPlant.
-    ssp : str or Path, optional
-        The system: ``.ssd``, its folder or ``.ssp`` (default: the repository's ``ssp/``).
-    order : str or sequence
-        Step order, see :meth:`CoSimulation.run`.
-    mapping : dict, optional
-        ``{contract name: FMU name}`` for the swapped plant.
-    cosim : CoSimulation, optional
-        Reuse an open co-simulation (FMUs extracted once) instead of building one.
-    diagnoser : {"python", "native"}
-        Run the pythonfmu Diagnoser or the native one (:func:`native_diagnoser`) as ``Diagnoser``.
-    parameters : dict, optional
-        Further ``{"Component.name": value}`` set after the scenario's (e.g. a swapped
-        plant's own parameters).
-
-    Returns
-    -------
-    CosimScenarioResult
-        A :class:`fdi.simulation.SimulationResult` (same traces, columns and
-        summary as ``fdi simulate``), with the raw :class:`CosimResult` as ``cosim``.
-
-    Notes
-    -----
-    Rows are realigned to samples ``k = 0 .. N-1``: the plant's state ``x_k`` is its
-    output before macro step ``k``, every other signal the output of the FMU's
-    ``do_step(t_k, h)`` (see the module docstring).  Latch times are the first
-    samples at which the recorded flags are true.
-    """
-    own = cosim is None
-    if diagnoser not in ("python", "native"):
-        raise CosimError(f"diagnoser must be 'python' or 'native'; got {diagnoser!r}")
-    if not own and diagnoser != "python":
-        raise CosimError("diagnoser= applies when cosim_scenario opens the co-simulation; for an open one, "
-                         "give CoSimulation replace={'Diagnoser': native_diagnoser(scenario)}")
-    if own:
-        system = ssp if ssp is not None else default_system()
-        is_archive = ssp is not None and Path(ssp).suffix.lower() == ".ssp"
-        fmus = fmu_dir if fmu_dir is not None else (None if is_archive else Path("fmus"))
-        replace = {"RobotPlant": plant} if plant is not None else {}
-        if diagnoser == "native":
-            replace["Diagnoser"] = native_diagnoser(scenario, fmus)
-        cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
-                             mapping={"RobotPlant": mapping} if mapping else None)
-    try:
-        params = scenario_parameters(scenario)
-        for n in _ROBOT_PARAMS:  # a plant from elsewhere need not expose the Table I parameters
-            if not cosim.has_variable("RobotPlant", n):
-                default = getattr(type(scenario.plant_params)(), n)
-                if getattr(scenario.plant_params, n) != default:
-                    raise CosimError(f"the RobotPlant FMU has no parameter {n!r}, so the scenario's plant "
-                                     f"parameter {n} = {getattr(scenario.plant_params, n)} cannot be set", "RobotPlant")
-                params.pop(f"RobotPlant.{n}")
-        params.update(parameters or {})
-        res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order)
-    finally:
-        if own:
-            cosim.close()
-    return _scenario_result(scenario, res)
-
-
-def native_diagnoser(scenario, fmu_dir=None):
-    """The native (C) diagnoser FMU for ``scenario``'s design, in ``fmu_dir`` (default ``fmus/``).
-
-    The design parameters of that FMU are fixed when it is generated (not the threshold and the initial
-    estimate, which it takes as parameters), so each design has its own:
-    ``DiagnoserNative.fmu`` (what ``fdi build`` makes, the default design) or a
-    ``DiagnoserNative-<id>.fmu`` built earlier for the same design is reused, else one is built there.
-    """
-    from .codegen import native_fmu_for, spec_from_scenario
-    folder = Path(fmu_dir if fmu_dir is not None else "fmus")
-    folder.mkdir(parents=True, exist_ok=True)
-    # threshold (tunable) and initial estimate X0..Vphi0 are parameters of the FMU: they need no FMU of their own
-    design_only = scenario.with_(threshold=type(scenario)().threshold, x0=None)
-    return native_fmu_for(spec_from_scenario(design_only), folder)
-
-
-@dataclass
-class CosimScenarioResult(SimulationResult):
-    """A :class:`fdi.simulation.SimulationResult` from co-simulation; ``cosim`` is the raw record."""
-
-    cosim: CosimResult = None
-
-
-def _scenario_result(scenario, res):
-    from .evaluation import fault_step
-    from .simulation import run_summary
-    d = res.data
-    N = len(d) - 1
-    h = scenario.h
-    col = lambda names, rows: np.column_stack([d[n][rows] for n in names]).astype(float)  # noqa: E731
-    now, after = slice(0, N), slice(1, N + 1)
-    x = col([f"RobotPlant.{n}" for n in _STATES], now)
-    y = col([f"SensorNoise.{n}" for n in _STATES], after)
-    u = col([f"Supervisor.tau{i}" for i in (1, 2, 3)], after)
-    ua = col([f"FaultInjection.tau{i}" for i in (1, 2, 3)], after)
-    rn = col([f"Diagnoser.r{i}" for i in (1, 2, 3)], after)
-    flags = np.column_stack([d[f"Diagnoser.fault{i}"][after] for i in (1, 2, 3)]).astype(bool)
-    latch = [int(np.argmax(flags[:, i])) if flags[:, i].any() else None for i in range(3)]
-    tau = scenario.torques()
-    stopped_rows = np.flatnonzero(np.all(u == 0.0, axis=1)) if scenario.stop and np.any(tau != 0) else []
-    stop_step = int(stopped_rows[0]) if len(stopped_rows) else None
-    kf = min((fault_step(f.time, h) for f in scenario.faults), default=N)
-    summary = run_summary(scenario, {"latch": latch, "stop_step": stop_step,
-                                     "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),
-                                     "peak_post": rn[kf:].max(axis=0) if kf < N else np.zeros(3)})
-    t = np.arange(N) * h + (d["time"][0])
-    return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, cosim=res)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# command line: fdi cosim, fdi demo
-
-def _ensure_fmus(fmu_dir):
-    """Build the five FMUs into ``fmu_dir`` if needed (fdi.build), else check they are there."""
-    from .ssp import COMPONENTS
-    try:
-        from .build import ensure_fmus
-    except ModuleNotFoundError as exc:
-        if exc.name != "fdi.build":
-            raise
-        missing = [n for n in COMPONENTS if not (Path(fmu_dir) / f"{n}.fmu").is_file()]
-        if missing:
-            raise CosimError(f"FMUs missing in {fmu_dir}: {', '.join(missing)}; build them first") from None
-        return
-    ensure_fmus(fmu_dir, names=list(COMPONENTS))
-
-
-def write_cosim_run(res, outdir, title=None, extra=None, plot=True):
-    """Write summary.json, run.csv and (if ``plot``) residuals.png of a :class:`CosimScenarioResult`
-    (the files and columns of ``fdi simulate``)."""
-    from .report import write_run
-    names, data = res.columns()
-    c = res.cosim
-    summary = dict(res.summary, scenario=res.scenario.as_dict(), engine="cosim",
-                   order=c.order if isinstance(c.order, str) else list(c.order),
-                   cosim={"macro_steps": c.steps, "step": c.step, "wall_time": c.wall_time,
-                          "init_time": c.init_time, "do_step_time": c.step_times, "overhead": c.overhead})
-    summary.update(extra or {})
-    return write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
-                     stop_time=res.summary.get("stop_time"), plot=plot)
-
-
-def _order_arg(s):
-    if s in ORDERS:
-        return s
-    parts = [p.strip() for p in s.split(",") if p.strip()]
-    if len(parts) < 2:
-        import argparse
-        raise argparse.ArgumentTypeError(f"--order must be {' or '.join(ORDERS)} or a comma-separated component "
-                                         f"sequence; got {s!r}")
-    return parts
-
-
-def _cmd_cosim(a):
-    import json
-    from .cli import scenario_from_args
-    sc = scenario_from_args(a)
-    fmu_dir = a.fmus
-    if a.ssp is None or Path(a.ssp).suffix.lower() != ".ssp" or a.fmus_given:
-        _ensure_fmus(fmu_dir)
-    else:
-        fmu_dir = None
-    res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser)
-    out = Path(a.out or "out/cosim")
-    write_cosim_run(res, out, title=f"co-simulation, faults {a.faults or 'none'}"
-                    + (", native diagnoser" if a.diagnoser == "native" else ""), extra={"diagnoser": a.diagnoser})
-    print(json.dumps({k: res.summary[k] for k in ("faulty", "fault_time", "latch_times", "isolation_delay",
-                                                   "false_alarms", "wrong_flags", "stopped")}, indent=1))
-    c = res.cosim
-    print(f"{c.steps} macro steps in {c.wall_time:.2f} s ({c.steps / c.wall_time:.0f} steps/s, "
-          f"overhead {c.overhead:.2f} x the FMUs' do_step time)")
-    print(f"written to {out}/ (summary.json, run.csv, residuals.png)")
-    return 0
-
-
-def register(subparsers):
-    """Add ``fdi cosim`` and ``fdi demo``."""
-    from .cli import add_scenario_options
-    p = subparsers.add_parser("cosim", help="co-simulate one scenario with the FMUs (FMPy master, SSP system)")
-    add_scenario_options(p)
-    p.add_argument("--fmus", default=None, help="folder with the five FMUs (default fmus/, built if needed)")
-    p.add_argument("--ssp", default=None, help="system: .ssd, its folder or .ssp archive (default: the repository's "
-                                               "ssp/)")
-    p.add_argument("--plant", default=None, help="run this plant FMU as RobotPlant")
-    p.add_argument("--order", type=_order_arg, default="gauss-seidel",
-                   help="gauss-seidel (default), jacobi, or a comma-separated Gauss-Seidel sequence")
-    p.add_argument("--diagnoser", choices=("python", "native"), default="python",
-                   help="the pythonfmu Diagnoser (default) or the native C one (DiagnoserNative, generated for the "
-                        "scenario's design and built into --fmus if not there yet)")
-    p.set_defaults(func=_cmd_cosim_entry)
-    d = subparsers.add_parser("demo", help="the main job: build the FMUs, pack the .ssp, co-simulate the paper's "
-                                           "seven scenarios and write a report")
-    d.add_argument("--out", default="out/paper", help="report folder (out/paper)")
-    d.add_argument("--fmus", default="fmus", help="FMU folder (fmus/, built if needed)")
-    d.add_argument("--duration", type=float, default=35.0, help="run length [s] (35)")
-    d.add_argument("--fault-time", type=float, default=25.0, help="fault time [s] (25)")
-    d.add_argument("--seed", type=int, default=0, help="noise seed (0)")
-    d.add_argument("--order", type=_order_arg, default="gauss-seidel", help="step order (gauss-seidel)")
-    d.add_argument("--diagnoser", choices=("python", "native"), default="python",
-                   help="the pythonfmu Diagnoser (default) or the native C one generated for the paper's design")
-    d.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core for runs of 10 s or more)")
-    d.set_defaults(func=_cmd_demo)
-
-
-def _cmd_cosim_entry(a):
-    a.fmus_given = a.fmus is not None
-    a.fmus = a.fmus or "fmus"
-    return _cmd_cosim(a)
-
-
-def _cmd_demo(a):
-    from .demo import run_demo
-    return run_demo(a.out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
-                    jobs=a.jobs, diagnoser=a.diagnoser)

@@ -10,7 +10,7 @@ interface table as components and connects them components to components::
     Diagnoser.fault_detected -> Supervisor.fault_detected
 
 Conventions chosen so that FMPy's ``read_ssd``/``simulate_ssp``, libcosim and
-:mod:`fdi.cosim` all accept the same files:
+:mod:`fdi.fmi.master` all accept the same files:
 
 * the prefixes are exactly ``ssd:``, ``ssc:``, ``ssv:`` (libcosim reads the XML
   with literal prefixed names), every connector carries its type element
@@ -37,8 +37,15 @@ import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
+from urllib.parse import unquote, urlparse
 
-from .exceptions import FDIError
+import fmpy.ssp
+from fmpy.ssp.ssd import Parameter
+from fmpy.ssp.ssd import ParameterSet as FmpyParameterSet
+from lxml import etree
+
+from ..exceptions import FDIError
+from ..simulation import paper_scenarios
 
 __all__ = ["SSPError", "Connector", "Component", "Connection", "ParameterSet", "SystemStructure",
            "read_ssd", "read_ssv", "write_ssd", "write_ssv", "write_system", "pack_ssp", "robot_system",
@@ -54,20 +61,21 @@ TYPES = ("Real", "Integer", "Boolean", "String")
 KINDS = ("input", "output", "parameter", "calculatedParameter", "inout")
 SSD_NAME = "SystemStructure.ssd"
 #: The committed system sources (``SystemStructure.ssd`` and the ``.ssv`` files), in the repository.
-SSP_DIR = Path(__file__).resolve().parent.parent / "ssp"
+SSP_DIR = Path(__file__).resolve().parents[2] / "ssp"
 
 _STATES = ("X", "Y", "phi", "VX", "VY", "Vphi")
 _TAUS = ("tau1", "tau2", "tau3")
 
-#: The five components: name -> list of (connector, kind, type), from the interface table.
+#: The five components: name -> list of (connector, kind, type), from the interface table (docs/theory.md §6),
+#: in the Gauss-Seidel step order along the signal flow, the plant (the stateful one) last (see fdi.fmi.master).
 COMPONENTS = {
-    "RobotPlant": [(n, "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _STATES],
     "SensorNoise": [(n + "_true", "input", "Real") for n in _STATES] + [(n, "output", "Real") for n in _STATES],
     "Diagnoser": ([(n, "input", "Real") for n in _STATES] + [(n, "input", "Real") for n in _TAUS]
                   + [(f"r{i}", "output", "Real") for i in (1, 2, 3)]
                   + [(f"fault{i}", "output", "Boolean") for i in (1, 2, 3)] + [("fault_detected", "output", "Boolean")]),
     "Supervisor": [("fault_detected", "input", "Boolean")] + [(n, "output", "Real") for n in _TAUS],
     "FaultInjection": [(n + "_cmd", "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _TAUS],
+    "RobotPlant": [(n, "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _STATES],
 }
 
 #: The connections, (start element, start connector, end element, end connector).
@@ -191,7 +199,6 @@ class SystemStructure:
         """Where the FMU of ``component`` is: a path (read from a file) or an archive member."""
         src = self.components[component].source
         if src.startswith("file:"):
-            from urllib.parse import unquote, urlparse
             return Path(unquote(urlparse(src).path))
         if self.archive is not None:
             return str(PurePosixPath(src))
@@ -227,7 +234,6 @@ def _q(prefix, tag):
 
 
 def _schema_dir():
-    import fmpy.ssp
     return Path(fmpy.ssp.__file__).parent / "schema"
 
 
@@ -247,7 +253,6 @@ def validate_xml(root, schema, where):
     SSPError
         With every schema violation, one per line.
     """
-    from lxml import etree
     fname = {"ssd": "SystemStructureDescription.xsd", "ssv": "SystemStructureParameterValues.xsd"}[schema]
     xsd = etree.XMLSchema(file=str(_schema_dir() / fname))
     if not xsd.validate(root):
@@ -292,7 +297,6 @@ class _Source:
 
 
 def _parse(data, where):
-    from lxml import etree
     try:
         return etree.parse(io.BytesIO(data)).getroot()
     except etree.XMLSyntaxError as exc:
@@ -497,12 +501,10 @@ def _binding(src, b, what, validate):
 # writing
 
 def _xml_bytes(root):
-    from lxml import etree
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
 def _ssv_root(ps):
-    from lxml import etree
     root = etree.Element(_q("ssv", "ParameterSet"), nsmap={"ssv": NS["ssv"]}, version="1.0", name=ps.name)
     params = etree.SubElement(root, _q("ssv", "Parameters"))
     for name, (t, v) in ps.values.items():
@@ -519,7 +521,6 @@ def write_ssv(path, ps):
 
 
 def _ssd_root(s):
-    from lxml import etree
     nsmap = {k: NS[k] for k in ("ssd", "ssc", "ssv", "osp")}
     root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=nsmap, version="1.0", name=s.name,
                          generationTool="fdi")
@@ -637,7 +638,6 @@ def paper_parameter_sets(fault_time=25.0, severity=1.0):
         ``fault_time1..3`` [s] (1e9: never) and ``severity1..3`` (0: healthy) for
         fault-free, 1, 2, 3, 1+2, 1+3, 2+3.
     """
-    from .simulation import paper_scenarios
     out = []
     for name, sc in paper_scenarios(fault_time=fault_time, duration=max(35.0, fault_time + 1.0)):
         out.append((name, fault_parameter_set(name, sc.faults, severity)))
@@ -658,7 +658,7 @@ def fault_parameter_set(name, faults, severity=None):
 
 
 #: The FMU of the ``Diagnoser`` component for each diagnoser variant (the same interface either way):
-#: the pythonfmu one, or the native C one of :mod:`fdi.codegen` (needs no Python).
+#: the pythonfmu one, or the native C one of :mod:`fdi.fmi.codegen` (needs no Python).
 DIAGNOSER_FMUS = {"python": "Diagnoser.fmu", "native": "DiagnoserNative.fmu"}
 
 
@@ -704,8 +704,6 @@ def robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step
 def fmpy_parameter_set(system):
     """The bound parameters of ``system`` as the ``parameter_set`` that ``fmpy.ssp.simulation.simulate_ssp``
     takes (FMPy applies no SSD binding itself; it wants names prefixed ``Component.``)."""
-    from fmpy.ssp.ssd import Parameter
-    from fmpy.ssp.ssd import ParameterSet as FmpyParameterSet
     out = FmpyParameterSet(name="bindings")
     for c in system.components.values():
         for n, (t, v) in c.parameters.items():
@@ -713,6 +711,6 @@ def fmpy_parameter_set(system):
     return out
 
 
-if __name__ == "__main__":  # regenerate the committed sources: python -m fdi.ssp
+if __name__ == "__main__":  # regenerate the committed sources: python -m fdi.fmi.ssp
     for p in write_system():
         print(p)

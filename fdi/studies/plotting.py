@@ -2,13 +2,16 @@
 
 import numpy as np
 
-__all__ = ["plot_residuals", "plot_states"]
+from ..model import STATE_NAMES, STATE_UNITS
+
+__all__ = ["plot_residuals", "plot_states", "pyplot"]
 
 
-def _plt():
-    import matplotlib
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
+    import matplotlib  # lazy: importing matplotlib costs ~0.3 s, and most commands draw nothing
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: as above
     return plt
 
 
@@ -28,7 +31,7 @@ def plot_residuals(t, rnorm, threshold, path=None, fault_time=None, latch_times=
     latch_times : sequence of float or None, optional
         Marked on each panel.
     """
-    plt = _plt()
+    plt = pyplot()
     rnorm = np.atleast_2d(np.asarray(rnorm))
     t = np.asarray(t)
     k = rnorm.shape[1]
@@ -72,8 +75,7 @@ def plot_residuals(t, rnorm, threshold, path=None, fault_time=None, latch_times=
 
 def plot_states(t, x, path=None, title=None):
     """The six states over time."""
-    from .model import STATE_NAMES, STATE_UNITS
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(9, 6), sharex=True)
     for j, ax in enumerate(axes.T.ravel()):
         ax.plot(t, x[:, j], lw=0.8)

@@ -35,8 +35,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
-from .evaluation import fault_step
+from ..evaluation import fault_step
+from .plotting import pyplot
+from .report import write_json
 
 __all__ = [
     "DIAGNOSER_SETTINGS",
@@ -72,7 +75,6 @@ def poisson_rate(events, hours, confidence=0.95):
     >>> round(poisson_rate(0, 1.0)["upper"], 4)  # the "rule of three": -ln(0.05)
     2.9957
     """
-    from scipy.stats import chi2
     k = int(events)
     a = 1.0 - confidence
     out = {"events": k, "hours": float(hours), "confidence": confidence, "method": "exact Poisson (Garwood)"}
@@ -301,8 +303,7 @@ def _save(plt, fig, path):
 
 def plot_delays(delays, label, path):
     """Histogram of the isolation delays of each fault set (``delays``: fault set -> list of seconds)."""
-    from .plotting import _plt
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     every = [1e3 * x for d in delays.values() for x in d]
     bins = np.histogram_bin_edges(every, bins=min(50, max(5, len(every) // 5)))  # one set of bins for all
@@ -318,8 +319,7 @@ def plot_delays(delays, label, path):
 
 def plot_tradeoff(group, path):
     """False-alarm rate and delays against the threshold, and the rate-against-delay curve."""
-    from .plotting import _plt
-    plt = _plt()
+    plt = pyplot()
     t = group["tradeoff"]
     thr = np.array([p["threshold"] for p in t])
     rate = np.array([p["false_alarm"]["rate_per_hour"] or 0.0 for p in t])
@@ -368,8 +368,7 @@ def plot_tradeoff(group, path):
 
 def plot_isolation_map(group, path):
     """Isolation rate over one or two settings (e.g. severity x fault time)."""
-    from .plotting import _plt
-    plt = _plt()
+    plt = pyplot()
     m = group["isolation_map"]
     rate = np.array([[np.nan if x is None else x for x in row] for row in m["rate"]], dtype=float)
     labels = [[json.dumps(v) if isinstance(v, (dict, list)) else f"{v:g}" if isinstance(v, float) else str(v)
@@ -450,7 +449,6 @@ def _markdown(summary, plots):
 
 def write_summary(campaign, rows, out):
     """Write ``summary.json``, ``summary.md`` and the plots of a campaign into ``out``; returns the summary."""
-    from .report import write_json
     out = Path(out)
     summary = summarize_rows(campaign, rows)
     ok = [r for r in rows if r["status"] == "ok"]

@@ -1,0 +1,47 @@
+"""``fdi cosim``: one scenario by FMI co-simulation of the robot system's FMUs."""
+
+import json
+from pathlib import Path
+
+from ..studies.cosim import cosim_scenario, ensure_system_fmus, write_cosim_run
+from ..studies.report import SUMMARY_KEYS
+from ._options import add_scenario_options, order_arg, scenario_from_args
+
+__all__ = ["register"]
+
+
+def run(a):
+    sc = scenario_from_args(a)
+    fmu_dir = a.fmus or "fmus"
+    if a.ssp is None or Path(a.ssp).suffix.lower() != ".ssp" or a.fmus is not None:
+        ensure_system_fmus(fmu_dir)
+    else:
+        fmu_dir = None  # the FMUs packed in the .ssp
+    res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser)
+    out = Path(a.out or "out/cosim")
+    write_cosim_run(res, out, title=f"co-simulation, faults {a.faults or 'none'}"
+                    + (", native diagnoser" if a.diagnoser == "native" else ""), extra={"diagnoser": a.diagnoser})
+    print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
+    c = res.cosim
+    print(f"{c.steps} macro steps in {c.wall_time:.2f} s ({c.steps / c.wall_time:.0f} steps/s, "
+          f"overhead {c.overhead:.2f} x the FMUs' do_step time)")
+    print(f"written to {out}/ (summary.json, run.csv, residuals.png)")
+    return 0
+
+
+def register(sub):
+    """Add ``fdi cosim``."""
+    p = sub.add_parser("cosim", help="co-simulate one scenario with the FMUs (FMPy master, SSP system)")
+    add_scenario_options(p)
+    p.add_argument("--fmus", default=None, help="folder with the five FMUs (default fmus/, built if needed)")
+    p.add_argument("--ssp", default=None, help="system: .ssd, its folder or .ssp archive (default: the repository's "
+                                               "ssp/)")
+    p.add_argument("--plant", default=None, help="run this plant FMU as RobotPlant")
+    p.add_argument("--order", type=order_arg, default="gauss-seidel",
+                   help="gauss-seidel (default), jacobi, or a comma-separated Gauss-Seidel sequence")
+    p.add_argument("--diagnoser", choices=("python", "native"), default="python",
+                   help="the pythonfmu Diagnoser (default) or the native C one (DiagnoserNative, generated for the "
+                        "scenario's design and built into --fmus if not there yet)")
+    p.set_defaults(func=run)
+
+    return p

@@ -1,0 +1,42 @@
+"""``fdi paper``: the paper's seven scenarios with the simulation engine."""
+
+from pathlib import Path
+
+from ..simulation import paper_scenarios, simulate
+from ..studies.report import scenario_table, verdict, write_json, write_simulation
+from ._options import CLIError, finite
+
+__all__ = ["register"]
+
+
+def run(a):
+    out = Path(a.out or "out/paper-sim")
+    rows = []
+    if a.fault_time >= a.duration:
+        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    kw = dict(duration=a.duration, seed=a.seed, window=a.window, threshold=a.threshold, stop=not a.no_stop,
+              fault_time=a.fault_time)
+    for name, sc in paper_scenarios(**kw):
+        res = simulate(sc)
+        write_simulation(res, out / name.replace(" ", "_").replace("+", "-"), title=name)
+        rows.append((name, res.summary))
+    table = scenario_table(rows)
+    print(table)
+    (out / "report.md").write_text("# The paper's scenarios (fdi simulate engine)\n\n" + table + "\n")
+    write_json(out / "results.json", {name: s for name, s in rows})
+    ok = all(verdict(s)[0] for _, s in rows)
+    print(f"\n{'all scenarios pass' if ok else 'SOME SCENARIOS FAIL'}; written to {out}/")
+    return 0 if ok else 1
+
+
+def register(sub):
+    pp = sub.add_parser("paper", help="the paper's seven scenarios with the simulation engine")
+    pp.add_argument("--duration", type=finite("--duration"), default=35.0)
+    pp.add_argument("--fault-time", type=finite("--fault-time"), default=25.0)
+    pp.add_argument("--seed", type=int, default=0)
+    pp.add_argument("--window", type=finite("--window"), default=0.1)
+    pp.add_argument("--threshold", type=finite("--threshold"), default=8e-4)
+    pp.add_argument("--no-stop", action="store_true")
+    pp.add_argument("--out")
+    pp.set_defaults(func=run)
+    return pp

@@ -1,0 +1,497 @@
+"""The diagnoser as dependency-free C99 code, generated from a design.
+
+The generated library (``fdi_diag.h`` / ``fdi_diag.c``) holds the bank's
+discretised matrices as constants and steps exactly like
+:class:`fdi.evaluation.OnlineDiagnoser`: the same arithmetic in the same order
+(residual ``M w - H y``, ring-buffer moving average with a running sum, norm,
+latch on ``> threshold``, filter advance ``Ad w + Bd [y; u; 1]``), in double
+precision, so the two agree to rounding (residual norms to about 1e-12
+relative, flags at the same samples).  It allocates nothing and calls nothing
+but ``sqrt``.
+
+The native FMU around it is :mod:`fdi.fmi.native`; :mod:`fdi.fmi.replay` steps a
+diagnoser FMU on recorded data.
+
+Entry points: :func:`spec_from_design`, :func:`spec_from_options`,
+:func:`spec_from_scenario`, :func:`load_design` (a ``fdi design --json`` export)
+give a :class:`NativeSpec` (checked by :func:`check_spec`);
+:func:`generate_library` / :func:`write_library` emit the C library.
+"""
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from string import Template
+from xml.sax.saxutils import escape as _escape
+
+import numpy as np
+
+from .. import __version__
+from ..design import DECOUPLING_RTOL, DiscreteGenerator, ResidualGenerator, design_bank, discretize
+from ..evaluation import OnlineDiagnoser, window_samples
+from ..exceptions import DesignError, DimensionError, FDIError, IsolabilityError
+from ..model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize
+from ..simulation import bank_arrays
+
+__all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
+           "load_design", "check_spec", "generate_library", "write_library", "design_comment", "NATIVE_MODEL_NAME",
+           "TEMPLATE_DIR", "template_dir", "FMU_PREFIX", "PARAM_NAMES", "c_literal", "escape"]
+
+#: Model name (and model identifier) of the native diagnoser FMU.
+NATIVE_MODEL_NAME = "DiagnoserNative"
+
+#: The C templates: the library (``diagnoser.h.in``, ``diagnoser.c.in``) and the FMI 2.0 wrapper
+#: (``fmi2Functions.c``), in ``fmu_src/native/`` of the source checkout (see :func:`template_dir`).
+TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "fmu_src" / "native"
+_TEMPLATES = ("diagnoser.h.in", "diagnoser.c.in", "fmi2Functions.c")
+
+
+def template_dir():
+    """The folder of the C templates: ``native/`` in the FMU sources (``$FDI_FMU_SRC`` or ``fmu_src/``).
+
+    Raises
+    ------
+    CodegenError
+        The templates are not there (fdi installed without its source checkout).
+    """
+    for cand in (os.environ.get("FDI_FMU_SRC"), TEMPLATE_DIR.parent):
+        if cand and all((Path(cand) / "native" / t).is_file() for t in _TEMPLATES):
+            return Path(cand) / "native"
+    raise CodegenError(f"the C templates ({', '.join(_TEMPLATES)}) are not in {TEMPLATE_DIR}; run fdi from its "
+                       "source checkout (scripts/setup_venv.sh installs it editable) or set FDI_FMU_SRC to its "
+                       "fmu_src folder")
+
+#: Prefix of the library's files and symbols inside the FMU (the wrapper is written against it).
+FMU_PREFIX = "fdi_diag"
+
+#: The Table I parameters, in the order of :class:`fdi.model.RobotParams`.
+PARAM_NAMES = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
+
+
+class CodegenError(FDIError, RuntimeError):
+    """Generating or compiling the native code failed."""
+
+
+@dataclass
+class NativeSpec:
+    """Everything the native code is generated from.
+
+    Attributes
+    ----------
+    generators : list of fdi.design.DiscreteGenerator
+        The discretised bank (one sample time).
+    window : float
+        Moving-average window [s].
+    threshold : float
+        Threshold on ``||rbar_i||`` (the default of the generated code).
+    x0 : ndarray
+        Initial state estimate; the filters start at ``w_i = P_i x0``.
+    point : dict or None
+        Operating point (``phi``, ``vx``, ``vy``, ``tau``: None for equilibrium torques).
+    u0 : list or None
+        Torques at the operating point.
+    params : dict or None
+        Robot parameters the design was made with (Table I names).
+    poles : list of list
+        Requested poles of each generator.
+    B : ndarray or None
+        Input matrix of the linear model; its columns are the fault signatures
+        (checked for isolability).
+    source : str
+        Where the design came from (for the comment block).
+    """
+
+    generators: list
+    window: float
+    threshold: float
+    x0: np.ndarray
+    point: dict = None
+    u0: list = None
+    params: dict = None
+    poles: list = field(default_factory=list)
+    B: np.ndarray = None
+    source: str = "fdi.design.design_bank"
+
+    @property
+    def h(self):
+        return self.generators[0].h
+
+    @property
+    def nw(self):
+        return window_samples(self.window, self.h)
+
+    @property
+    def ng(self):
+        return len(self.generators)
+
+    @property
+    def ny(self):
+        return self.generators[0].H.shape[1]
+
+    @property
+    def nx(self):
+        return self.generators[0].P.shape[1]
+
+    @property
+    def nu(self):
+        return self.generators[0].Bd.shape[1] - self.ny - 1
+
+    def input_names(self):
+        """Names of ``[y; u]``: the state names when every state is measured, else ``y1..``."""
+        ys = list(STATE_NAMES) if self.ny == len(STATE_NAMES) and self.nx == len(STATE_NAMES) else \
+            [f"y{j + 1}" for j in range(self.ny)]
+        us = list(INPUT_NAMES) if self.nu == 3 else [f"u{j + 1}" for j in range(self.nu)]
+        return ys + us
+
+    def diagnoser(self):
+        """The reference :class:`fdi.evaluation.OnlineDiagnoser` for this spec."""
+        return OnlineDiagnoser(self.generators, self.window, self.threshold, self.x0)
+
+
+# --------------------------------------------------------------------------- checks
+
+def _finite_matrix(where, name, a, shape):
+    a = np.asarray(a, dtype=float)
+    if a.ndim != 2 or a.shape != shape:
+        raise DimensionError(f"{where}: {name} has shape {a.shape}; expected {shape}")
+    bad = np.argwhere(~np.isfinite(a))
+    if bad.size:
+        i, j = bad[0]
+        raise DesignError(f"{where}: {name}[{i}, {j}] = {a[i, j]} is not finite; expected finite numbers "
+                          f"({len(bad)} non-finite entries)", condition="finite")
+    return a
+
+
+def check_spec(spec):
+    """Refuse a spec the native code cannot be generated from, naming the reason.
+
+    Checks every matrix's shape and finiteness, one sample time, ``x0``, the
+    window and threshold, the stability of each filter (``max |eig Ad| < 1``)
+    and, when ``B`` is known, isolability: generator ``i`` must see fault ``i``
+    (``||P_i L_i|| > 0``) and be blind to every other (``P_i L_j = 0``).
+
+    Raises
+    ------
+    DimensionError, DesignError, IsolabilityError
+    """
+    gens = list(spec.generators)
+    if not gens:
+        raise DimensionError("the design has no generators; expected one per fault")
+    g0 = gens[0]
+    h = float(g0.h)
+    if not (np.isfinite(h) and h > 0):
+        raise DesignError(f"sample time h = {h} must be positive and finite", condition="finite")
+    ny = np.asarray(g0.H).shape[1] if np.ndim(g0.H) == 2 else -1
+    nx = np.asarray(g0.P).shape[1] if np.ndim(g0.P) == 2 else -1
+    nz = np.asarray(g0.Bd).shape[1] if np.ndim(g0.Bd) == 2 else -1
+    if ny < 1 or nx < 1 or nz < ny + 2:
+        raise DimensionError(f"generator 1: H, P and Bd must be matrices with at least one output, one state "
+                             f"and one input; got H {np.shape(g0.H)}, P {np.shape(g0.P)}, Bd {np.shape(g0.Bd)}")
+    for i, g in enumerate(gens):
+        where = f"generator {i + 1}"
+        if abs(float(g.h) - h) > 1e-12 * h:
+            raise DimensionError(f"{where}: sample time {g.h} differs from generator 1's {h}; expected one")
+        q = np.shape(g.Ad)[0] if np.ndim(g.Ad) == 2 else 0
+        if q < 1:
+            raise DimensionError(f"{where}: Ad has shape {np.shape(g.Ad)}; expected a square matrix")
+        r = np.shape(g.M)[0] if np.ndim(g.M) == 2 else 0
+        g.Ad = _finite_matrix(where, "Ad", g.Ad, (q, q))
+        g.Bd = _finite_matrix(where, "Bd", g.Bd, (q, nz))
+        g.M = _finite_matrix(where, "M", g.M, (r, q))
+        g.H = _finite_matrix(where, "H", g.H, (r, ny))
+        g.P = _finite_matrix(where, "P", g.P, (q, nx))
+        if r < 1:
+            raise DimensionError(f"{where}: M has no rows; expected a residual of at least one component")
+        rho = float(np.max(np.abs(np.linalg.eigvals(g.Ad))))
+        if not rho < 1.0:
+            raise DesignError(f"{where}: the discrete filter is unstable (spectral radius of Ad {rho:.6g}, "
+                              "expected < 1); the poles must have negative real parts", condition="stability")
+    x0 = np.asarray(spec.x0, dtype=float).ravel()
+    if x0.size != nx:
+        raise DimensionError(f"x0 has the wrong length; expected {nx} (the columns of P) instead of {x0.size}")
+    if not np.all(np.isfinite(x0)):
+        raise DesignError(f"x0 has non-finite entries: {x0.tolist()}", condition="finite")
+    spec.x0 = x0
+    thr = float(spec.threshold)
+    if not (np.isfinite(thr) and thr > 0):
+        raise DesignError(f"threshold must be a positive finite number; got {spec.threshold}", condition="threshold")
+    window_samples(spec.window, h)
+    if spec.B is not None:
+        B = np.asarray(spec.B, dtype=float)
+        if B.ndim != 2 or B.shape[0] != nx:
+            raise DimensionError(f"B has shape {B.shape}; expected {nx} rows (the columns of P)")
+        if not np.all(np.isfinite(B)):
+            raise DesignError("B has non-finite entries; expected finite numbers", condition="finite")
+        if B.shape[1] < len(gens):
+            raise DimensionError(f"B has {B.shape[1]} columns; expected at least one fault signature per "
+                                 f"generator ({len(gens)})")
+        S = np.array([[np.linalg.norm(g.P @ B[:, j]) for j in range(B.shape[1])] for g in gens])
+        tol = DECOUPLING_RTOL * max(1.0, float(S.max()))
+        for i in range(len(gens)):
+            if S[i, i] <= tol:
+                raise IsolabilityError(f"unisolable design: generator {i + 1} is blind to its own fault "
+                                       f"(||P_{i + 1} L_{i + 1}|| = {S[i, i]:.3g}, expected > {tol:.3g})",
+                                       i + 1, "isolability")
+            for j in range(B.shape[1]):
+                if j != i and S[i, j] > tol:
+                    raise IsolabilityError(f"unisolable design: generator {i + 1} responds to fault {j + 1} "
+                                           f"(||P_{i + 1} L_{j + 1}|| = {S[i, j]:.3g}, expected 0, below "
+                                           f"{tol:.3g}); it cannot tell fault {i + 1} from fault {j + 1}",
+                                           i + 1, "isolability")
+    return spec
+
+
+# ------------------------------------------------------------------- constructors
+
+def spec_from_design(design, h=1e-3, window=0.1, threshold=8e-4, x0=None, source="fdi.design.design_bank"):
+    """A checked :class:`NativeSpec` from a :class:`fdi.design.DiagnoserDesign`.
+
+    Parameters
+    ----------
+    design : DiagnoserDesign
+    h : float
+        Sample time [s] the filters are discretised at.
+    window : float
+        Moving-average window [s].
+    threshold : float
+        Threshold on ``||rbar_i||``.
+    x0 : array_like, optional
+        Initial state estimate (default: the operating point's state).
+
+    Examples
+    --------
+    >>> from fdi.design import design
+    >>> spec = spec_from_design(design(), h=1e-3)
+    >>> spec.nw, spec.ng
+    (100, 3)
+    """
+    m = design.model
+    x0 = m.x0 if x0 is None else x0
+    if x0 is None:
+        x0 = np.zeros(m.n)
+    spec = NativeSpec(generators=design.discretize(h), window=window, threshold=threshold, x0=np.asarray(x0),
+                      point=None if m.point is None else m.point.as_dict(),
+                      u0=None if m.u0 is None else [float(v) for v in m.u0],
+                      params=None if m.params is None else m.params.as_dict(),
+                      poles=[np.asarray(g.poles).tolist() for g in design.generators], B=m.B, source=source)
+    return check_spec(spec)
+
+
+def spec_from_options(phi=None, vx=None, vy=None, poles=None, h=1e-3, window=0.1, threshold=8e-4, params=None,
+                      C=None):
+    """A checked :class:`NativeSpec` for the robot at an operating point.
+
+    Without ``phi``, ``vx`` and ``vy`` the point is the paper's (torques
+    ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium torques there
+    (the convention of ``fdi simulate``).  ``C`` selects the measured outputs
+    (every state by default).
+
+    Raises
+    ------
+    IsolabilityError
+        No generator bank exists for these measurements (the reason is in the message).
+    """
+    if phi is None and vx is None and vy is None:
+        point = OperatingPoint.paper()
+    else:
+        point = OperatingPoint(phi or 0.0, 0.02 if vx is None else vx, vy or 0.0)
+    d = design_bank(linearize(point, params or RobotParams(), C), poles=poles)
+    return spec_from_design(d, h, window, threshold, source="fdi codegen design options")
+
+
+def _poles_from_json(p):
+    out = []
+    for v in p:
+        out.append(complex(v[0], v[1]) if isinstance(v, (list, tuple)) else float(v))
+    return out
+
+
+def load_design(path, h=None, window=0.1, threshold=8e-4):
+    """A checked :class:`NativeSpec` from a design export (``fdi design --json FILE [--step h]``).
+
+    The discretised matrices come from the file's ``discrete`` section when it
+    has one at the requested sample time (or ``h`` is None); otherwise the
+    continuous generators (``F, E, G, Pc``) are discretised at ``h``.
+
+    Raises
+    ------
+    DesignError, DimensionError, IsolabilityError
+        The file is not a design export, or its design cannot be used (see :func:`check_spec`).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise DesignError(f"design file {path}: cannot be read as JSON ({exc}); expected the export of "
+                          "`fdi design --json`") from None
+    if not isinstance(data, dict) or not isinstance(data.get("generators"), list) or not data["generators"]:
+        raise DesignError(f"design file {path}: no 'generators' list; expected the export of `fdi design --json`")
+    if "B" not in data:
+        raise DesignError(f"design file {path}: no 'B' (the fault signatures); expected the export of "
+                          "`fdi design --json`")
+    gens = data["generators"]
+    disc = {int(d.get("actuator", k + 1)): d for k, d in enumerate(data.get("discrete") or [])}
+    use_disc = bool(disc) and (h is None or all(abs(float(d["h"]) - float(h)) <= 1e-12 * float(h)
+                                                for d in disc.values()))
+    if not use_disc and h is None:
+        raise DesignError(f"design file {path}: no 'discrete' section; give the sample time (--step) or export "
+                          "with `fdi design --json FILE --step h`")
+    out = []
+    try:
+        for k, g in enumerate(gens):
+            act = int(g.get("actuator", k + 1))
+            where = f"design file {path}: generator {act}"
+            mats = {n: np.array(g[n], dtype=float) for n in ("M", "H", "P")}
+            if use_disc:
+                if act not in disc:
+                    raise DesignError(f"{where}: no entry in 'discrete'")
+                d = disc[act]
+                out.append(DiscreteGenerator(act, float(d["h"]), np.array(d["Ad"], dtype=float),
+                                             np.array(d["Bd"], dtype=float), mats["M"], mats["H"], mats["P"]))
+            else:
+                F, E, G = (np.array(g[n], dtype=float) for n in ("F", "E", "G"))
+                Pc = np.array(g.get("Pc", np.zeros(F.shape[0])), dtype=float).ravel()
+                for n, a in (("F", F), ("E", E), ("G", G), ("Pc", Pc)):
+                    if not np.all(np.isfinite(a)):
+                        raise DesignError(f"{where}: {n} has non-finite entries; expected finite numbers",
+                                          act, "finite")
+                rg = ResidualGenerator(act, F, E, G, mats["M"], mats["H"], mats["P"], Pc, np.zeros((0, 0)),
+                                       np.array(_poles_from_json(g.get("poles", []))), np.zeros((0, 0)))
+                out.append(discretize(rg, float(h)))
+    except KeyError as exc:
+        raise DesignError(f"design file {path}: missing {exc} in a generator; expected the export of "
+                          "`fdi design --json`") from None
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, FDIError):
+            raise
+        raise DimensionError(f"design file {path}: a matrix is not a rectangular list of numbers ({exc})") from None
+    x0 = data.get("x0")
+    nx = np.shape(out[0].P)[1] if np.ndim(out[0].P) == 2 else 0
+    spec = NativeSpec(generators=out, window=window, threshold=threshold,
+                      x0=np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float),
+                      point=data.get("operating_point"), u0=data.get("u0"), params=data.get("params"),
+                      poles=[_poles_from_json(g.get("poles", [])) for g in gens],
+                      B=np.array(data["B"], dtype=float), source=f"design file {path.name}")
+    return check_spec(spec)
+
+
+def escape(s):
+    """XML-escape text for an attribute value."""
+    return _escape(str(s), {'"': "&quot;"})
+
+
+# ------------------------------------------------------------------ C library
+
+def c_literal(v):
+    """A double as a C literal with 17 significant digits (round-trips exactly)."""
+    s = format(float(v), ".17g")
+    if not any(ch in s for ch in ".en"):
+        s += ".0"
+    return s
+
+
+def _c_array(a, indent="    "):
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1:
+        return "{" + ", ".join(c_literal(v) for v in a) + "}"
+    inner = (",\n" + indent).join(_c_array(x, indent + "    ") for x in a)
+    return "{\n" + indent + inner + "\n" + indent[:-4] + "}"
+
+
+def _padded(mats, shape):
+    out = np.zeros((len(mats),) + shape)
+    for i, m in enumerate(mats):
+        out[i, :m.shape[0], :m.shape[1]] = m
+    return out
+
+
+def _fmt_poles(p):
+    return "(" + ", ".join(_r(complex(v).real) if complex(v).imag == 0 else str(complex(v)) for v in p) + ")"
+
+
+def _r(v):
+    return repr(float(v))
+
+
+def design_comment(spec, prefix=" * "):
+    """The comment block naming the design the code is generated from (shortest round-trip numbers)."""
+    lines = [f"Design: {spec.source}."]
+    if spec.point is not None:
+        pt = spec.point
+        tau = spec.u0 if spec.u0 is not None else pt.get("tau")
+        how = "given" if pt.get("tau") is not None else "equilibrium"
+        lines.append(f"Operating point: phi = {_r(pt['phi'])} rad, VX = {_r(pt['vx'])} m/s, VY = {_r(pt['vy'])} m/s,")
+        if tau is not None:
+            lines.append(f"  torques tau* = ({', '.join(_r(v) for v in tau)}) N m ({how}).")
+    if spec.params:
+        lines.append("Robot parameters: " + ", ".join(f"{k} = {_r(v)}" for k, v in spec.params.items()) + ".")
+    for i, p in enumerate(spec.poles):
+        g = spec.generators[i]
+        lines.append(f"Generator {i + 1} (actuator {g.fault}): order {g.order}, residual size {g.M.shape[0]}, "
+                     f"poles {_fmt_poles(p)} 1/s.")
+    lines += [f"Sample time h = {_r(spec.h)} s (exact zero-order-hold discretisation).",
+              f"Moving-average window {_r(spec.window)} s = {spec.nw} samples; threshold {_r(spec.threshold)} "
+              "on ||rbar_i||.",
+              f"Initial state estimate x0 = ({', '.join(_r(v) for v in spec.x0)}).",
+              f"Inputs [y; u] = [{', '.join(spec.input_names())}]."]
+    return "\n".join((prefix + ln).rstrip() for ln in lines)
+
+
+def _template(name):
+    return Template((template_dir() / name).read_text())
+
+
+def generate_library(spec, prefix="fdi_diag"):
+    """The C library for ``spec`` as ``{file name: text}`` (``PREFIX.h``, ``PREFIX.c``).
+
+    Parameters
+    ----------
+    spec : NativeSpec
+    prefix : str
+        Prefix of the file names and every exported symbol (a C identifier).
+    """
+    if not prefix.isidentifier() or not prefix.isascii():
+        raise CodegenError(f"prefix {prefix!r} is not a C identifier; expected letters, digits and underscores")
+    check_spec(spec)
+    gens = spec.generators
+    qmax = max(g.order for g in gens)
+    rmax = max(g.M.shape[0] for g in gens)
+    ny, nu, nx = spec.ny, spec.nu, spec.nx
+    names = "{" + ", ".join(json.dumps(n) for n in spec.input_names()) + "}"
+    sub = dict(prefix=prefix, PREFIX=prefix.upper(), version=__version__, design_comment=design_comment(spec),
+               ng=spec.ng, ny=ny, nu=nu, nx=nx, qmax=qmax, rmax=rmax, nw=spec.nw, h=c_literal(spec.h),
+               window=c_literal(spec.window), threshold=c_literal(spec.threshold),
+               Ad=_c_array(_padded([g.Ad for g in gens], (qmax, qmax))),
+               Bd=_c_array(_padded([g.Bd for g in gens], (qmax, ny + nu + 1))),
+               M=_c_array(_padded([g.M for g in gens], (rmax, qmax))),
+               H=_c_array(_padded([g.H for g in gens], (rmax, ny))),
+               P=_c_array(_padded([g.P for g in gens], (qmax, nx))),
+               x0=_c_array(spec.x0), order="{" + ", ".join(str(g.order) for g in gens) + "}",
+               nres="{" + ", ".join(str(g.M.shape[0]) for g in gens) + "}", names=names)
+    return {f"{prefix}.h": _template("diagnoser.h.in").substitute(sub),
+            f"{prefix}.c": _template("diagnoser.c.in").substitute(sub)}
+
+
+def write_library(spec, out, prefix="fdi_diag"):
+    """Write the C library into folder ``out``; returns the written paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, text in generate_library(spec, prefix).items():
+        (out / name).write_text(text)
+        paths.append(out / name)
+    return paths
+
+
+
+def spec_from_scenario(scenario):
+    """The :class:`NativeSpec` of the diagnoser of a :class:`fdi.simulation.Scenario`: its design point,
+    design parameters, measured outputs, poles, sample time, window, threshold and initial state."""
+    design = bank_arrays(scenario)[0]
+    return spec_from_design(design, scenario.h, scenario.window, scenario.threshold, scenario.initial_state(),
+                            source="fdi.simulation.Scenario")
+
+

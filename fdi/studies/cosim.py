@@ -1,0 +1,227 @@
+"""The robot's scenarios by co-simulation: the bridge from :class:`fdi.simulation.Scenario` to the FMUs.
+
+:func:`scenario_parameters` turns a scenario into the FMUs' parameters,
+:func:`cosim_scenario` runs it through the generic master
+(:class:`fdi.fmi.master.CoSimulation`) on the SSP system of :mod:`fdi.fmi.ssp`
+and realigns the record into a :class:`fdi.simulation.SimulationResult` with
+the same columns and summary as ``fdi simulate``; :func:`write_cosim_run`
+writes its files.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..design import default_poles
+from ..evaluation import fault_step
+from ..fmi.build import ensure_fmus
+from ..fmi.codegen import spec_from_scenario
+from ..fmi.master import CosimError, CosimResult, CoSimulation
+from ..fmi.native import native_fmu_for
+from ..fmi.ssp import COMPONENTS, SSP_DIR, robot_system
+from ..model import STATE_NAMES, linearize
+from ..simulation import SimulationResult, run_summary
+from .report import write_run
+
+__all__ = ["CosimScenarioResult", "cosim_scenario", "scenario_parameters", "native_diagnoser", "default_system",
+           "ensure_system_fmus", "write_cosim_run"]
+
+_STATES = STATE_NAMES
+_ROBOT_PARAMS = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
+
+
+def scenario_parameters(scenario):
+    """FMU parameters ``{"Component.name": value}`` that run ``scenario`` (the scenario options of docs/theory.md §6).
+
+    Faults go to FaultInjection (``fault_time1..3``, ``severity1..3``), seed and
+    variance to SensorNoise, the design point, robot parameters, poles, window,
+    threshold, ``h`` and initial estimate to the Diagnoser, the initial state
+    and robot parameters to RobotPlant, the operating-point torques and the stop
+    to the Supervisor.
+
+    Raises
+    ------
+    CosimError
+        For a scenario the FMUs cannot express (``C`` other than every state, poles
+        that are not four real numbers).
+    """
+    sc = scenario
+    if sc.C is not None:
+        raise CosimError("the Diagnoser FMU measures all six states; a scenario with its own C "
+                         f"({len(sc.C)} outputs) cannot be co-simulated")
+    p = {}
+    by = {f.actuator: f for f in sc.faults}
+    for i in (1, 2, 3):
+        f = by.get(i)
+        p[f"FaultInjection.fault_time{i}"] = float(f.time) if f else 1e9
+        p[f"FaultInjection.severity{i}"] = float(f.severity) if f else 0.0
+    p["SensorNoise.variance"] = float(sc.noise_variance)
+    p["SensorNoise.seed"] = int(sc.seed)
+    pt = sc.point
+    p.update({"Diagnoser.op_phi": pt.phi, "Diagnoser.op_VX": pt.vx, "Diagnoser.op_VY": pt.vy})
+    p["Diagnoser.op_equilibrium"] = pt.tau is None
+    if pt.tau is not None:
+        p.update({f"Diagnoser.op_tau{i + 1}": float(v) for i, v in enumerate(pt.tau)})
+    dp = sc.diagnoser_params
+    p.update({f"Diagnoser.{n}": float(getattr(dp, n)) for n in _ROBOT_PARAMS})
+    poles = sc.poles if sc.poles is not None else tuple(default_poles(linearize(pt, dp), 4))
+    if len(poles) != 4 or any(isinstance(v, complex) and v.imag != 0 for v in poles):
+        raise CosimError(f"the Diagnoser FMU takes four real poles (pole1..pole4); got {list(poles)}")
+    p.update({f"Diagnoser.pole{i + 1}": float(np.real(v)) for i, v in enumerate(poles)})
+    p.update({"Diagnoser.window": sc.window, "Diagnoser.threshold": sc.threshold, "Diagnoser.h": sc.h})
+    x0 = sc.initial_state()
+    for n, v in zip(_STATES, x0):
+        p[f"Diagnoser.{n}0"] = float(v)
+        p[f"RobotPlant.{n}0"] = float(v)
+    p.update({f"RobotPlant.{n}": float(getattr(sc.plant_params, n)) for n in _ROBOT_PARAMS})
+    p.update({f"Supervisor.tau{i + 1}_ref": float(v) for i, v in enumerate(sc.torques())})
+    p["Supervisor.stop"] = bool(sc.stop)
+    p["Supervisor.stop_delay"] = float(sc.stop_delay)
+    return p
+
+
+def _record_names():
+    return ([f"RobotPlant.{n}" for n in _STATES] + [f"SensorNoise.{n}" for n in _STATES]
+            + [f"Supervisor.tau{i}" for i in (1, 2, 3)] + [f"FaultInjection.tau{i}" for i in (1, 2, 3)]
+            + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)])
+
+
+def default_system():
+    """The robot's SSP system: the committed ``ssp/`` folder if present, else one generated in memory."""
+    return SSP_DIR if (SSP_DIR / "SystemStructure.ssd").is_file() else robot_system()
+
+
+def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
+                   diagnoser="python", parameters=None):
+    """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
+
+    Parameters
+    ----------
+    scenario : fdi.simulation.Scenario
+    fmu_dir : str or Path, optional
+        Folder with the five FMUs (default: those of ``ssp`` when it is a ``.ssp`` archive, else ``fmus/``).
+    plant : str or Path, optional
+        Another plant FMU to run as RobotPlant.
+    ssp : str or Path, optional
+        The system: ``.ssd``, its folder or ``.ssp`` (default: the repository's ``ssp/``).
+    order : str or sequence
+        Step order, see :meth:`CoSimulation.run`.
+    mapping : dict, optional
+        ``{contract name: FMU name}`` for the swapped plant.
+    cosim : CoSimulation, optional
+        Reuse an open co-simulation (FMUs extracted once) instead of building one.
+    diagnoser : {"python", "native"}
+        Run the pythonfmu Diagnoser or the native one (:func:`native_diagnoser`) as ``Diagnoser``.
+    parameters : dict, optional
+        Further ``{"Component.name": value}`` set after the scenario's (e.g. a swapped
+        plant's own parameters).
+
+    Returns
+    -------
+    CosimScenarioResult
+        A :class:`fdi.simulation.SimulationResult` (same traces, columns and
+        summary as ``fdi simulate``), with the raw :class:`CosimResult` as ``cosim``.
+
+    Notes
+    -----
+    Rows are realigned to samples ``k = 0 .. N-1``: the plant's state ``x_k`` is its
+    output before macro step ``k``, every other signal the output of the FMU's
+    ``do_step(t_k, h)`` (see the module docstring).  Latch times are the first
+    samples at which the recorded flags are true.
+    """
+    own = cosim is None
+    if diagnoser not in ("python", "native"):
+        raise CosimError(f"diagnoser must be 'python' or 'native'; got {diagnoser!r}")
+    if not own and diagnoser != "python":
+        raise CosimError("diagnoser= applies when cosim_scenario opens the co-simulation; for an open one, "
+                         "give CoSimulation replace={'Diagnoser': native_diagnoser(scenario)}")
+    if own:
+        system = ssp if ssp is not None else default_system()
+        is_archive = ssp is not None and Path(ssp).suffix.lower() == ".ssp"
+        fmus = fmu_dir if fmu_dir is not None else (None if is_archive else Path("fmus"))
+        replace = {"RobotPlant": plant} if plant is not None else {}
+        if diagnoser == "native":
+            replace["Diagnoser"] = native_diagnoser(scenario, fmus)
+        cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
+                             mapping={"RobotPlant": mapping} if mapping else None)
+    try:
+        params = scenario_parameters(scenario)
+        for n in _ROBOT_PARAMS:  # a plant from elsewhere need not expose the Table I parameters
+            if not cosim.has_variable("RobotPlant", n):
+                default = getattr(type(scenario.plant_params)(), n)
+                if getattr(scenario.plant_params, n) != default:
+                    raise CosimError(f"the RobotPlant FMU has no parameter {n!r}, so the scenario's plant "
+                                     f"parameter {n} = {getattr(scenario.plant_params, n)} cannot be set", "RobotPlant")
+                params.pop(f"RobotPlant.{n}")
+        params.update(parameters or {})
+        res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order)
+    finally:
+        if own:
+            cosim.close()
+    return _scenario_result(scenario, res)
+
+
+def native_diagnoser(scenario, fmu_dir=None):
+    """The native (C) diagnoser FMU for ``scenario``'s design, in ``fmu_dir`` (default ``fmus/``).
+
+    The design parameters of that FMU are fixed when it is generated (not the threshold and the initial
+    estimate, which it takes as parameters), so each design has its own:
+    ``DiagnoserNative.fmu`` (what ``fdi build`` makes, the default design) or a
+    ``DiagnoserNative-<id>.fmu`` built earlier for the same design is reused, else one is built there.
+    """
+    folder = Path(fmu_dir if fmu_dir is not None else "fmus")
+    folder.mkdir(parents=True, exist_ok=True)
+    # threshold (tunable) and initial estimate X0..Vphi0 are parameters of the FMU: they need no FMU of their own
+    design_only = scenario.with_(threshold=type(scenario)().threshold, x0=None)
+    return native_fmu_for(spec_from_scenario(design_only), folder)
+
+
+@dataclass
+class CosimScenarioResult(SimulationResult):
+    """A :class:`fdi.simulation.SimulationResult` from co-simulation; ``cosim`` is the raw record."""
+
+    cosim: CosimResult = None
+
+
+def _scenario_result(scenario, res):
+    d = res.data
+    N = len(d) - 1
+    h = scenario.h
+    col = lambda names, rows: np.column_stack([d[n][rows] for n in names]).astype(float)  # noqa: E731
+    now, after = slice(0, N), slice(1, N + 1)
+    x = col([f"RobotPlant.{n}" for n in _STATES], now)
+    y = col([f"SensorNoise.{n}" for n in _STATES], after)
+    u = col([f"Supervisor.tau{i}" for i in (1, 2, 3)], after)
+    ua = col([f"FaultInjection.tau{i}" for i in (1, 2, 3)], after)
+    rn = col([f"Diagnoser.r{i}" for i in (1, 2, 3)], after)
+    flags = np.column_stack([d[f"Diagnoser.fault{i}"][after] for i in (1, 2, 3)]).astype(bool)
+    latch = [int(np.argmax(flags[:, i])) if flags[:, i].any() else None for i in range(3)]
+    tau = scenario.torques()
+    stopped_rows = np.flatnonzero(np.all(u == 0.0, axis=1)) if scenario.stop and np.any(tau != 0) else []
+    stop_step = int(stopped_rows[0]) if len(stopped_rows) else None
+    kf = min((fault_step(f.time, h) for f in scenario.faults), default=N)
+    summary = run_summary(scenario, {"latch": latch, "stop_step": stop_step,
+                                     "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),
+                                     "peak_post": rn[kf:].max(axis=0) if kf < N else np.zeros(3)})
+    t = np.arange(N) * h + (d["time"][0])
+    return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, cosim=res)
+
+
+def ensure_system_fmus(fmu_dir):
+    """Build the robot system's FMUs into ``fmu_dir`` where missing or stale (:func:`fdi.fmi.build.ensure_fmus`)."""
+    ensure_fmus(fmu_dir, names=list(COMPONENTS))
+
+
+def write_cosim_run(res, outdir, title=None, extra=None, plot=True):
+    """Write summary.json, run.csv and (if ``plot``) residuals.png of a :class:`CosimScenarioResult`
+    (the files and columns of ``fdi simulate``)."""
+    names, data = res.columns()
+    c = res.cosim
+    summary = dict(res.summary, scenario=res.scenario.as_dict(), engine="cosim",
+                   order=c.order if isinstance(c.order, str) else list(c.order),
+                   cosim={"macro_steps": c.steps, "step": c.step, "wall_time": c.wall_time,
+                          "init_time": c.init_time, "do_step_time": c.step_times, "overhead": c.overhead})
+    summary.update(extra or {})
+    return write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
+                     stop_time=res.summary.get("stop_time"), plot=plot)
