@@ -34,8 +34,12 @@ from .evaluation import (
 from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
+from .trajectory import STOP_MODES, check_feasible, make_trajectory
 
-__all__ = ["Scenario", "SimulationResult", "simulate", "bank_arrays", "parse_faults", "paper_scenarios",
+#: The diagnoser schemes (see :class:`Scenario`).
+SCHEMES = ("decoupled", "fixed")
+
+__all__ = ["SCHEMES", "Scenario", "SimulationResult", "simulate", "bank_arrays", "parse_faults", "paper_scenarios",
            "run_kernel", "run_summary"]
 
 
@@ -98,7 +102,27 @@ class Scenario:
     C : tuple of tuples, optional
         Measured outputs ``y = C x`` (default: every state).
     x0 : tuple, optional
-        Initial plant state (default: ``point.state()``).
+        Initial plant state (default: the trajectory's initial state, else ``point.state()``).
+    trajectory : trajectory of :mod:`fdi.trajectory`, optional
+        Reference path (a ``Line``, ``Circle``, ``FigureEight``, ``Spin``,
+        ``Waypoints`` or ``Recorded``, or its ``as_dict()``).  The torques then
+        come from a :class:`fdi.trajectory.TrackingController` acting on the
+        measured state; without it they are the operating-point torques.  Refused
+        before anything runs if the torque limit cannot deliver it.
+    scheme : {"decoupled", "fixed"}, optional
+        The diagnoser: ``"decoupled"``, the body-frame generators of
+        :mod:`fdi.decoupling` (exact at every heading and speed, needs phi, VX, VY
+        and Vphi measured), or ``"fixed"``, the generators designed at ``point``.
+        Default: ``"decoupled"`` with a trajectory, ``"fixed"`` without.
+    stop_mode : {"hold", "zero-torque"}, optional
+        What the stop after isolation does: ``"hold"`` brings the robot to rest
+        under control at the pose measured when the stop began, ``"zero-torque"``
+        commands zero torques.  Default: ``"hold"`` with a trajectory, else
+        ``"zero-torque"`` (the paper's stop).
+    tau_max : float
+        Torque limit of the tracking controller per wheel [N m] (0.5).
+    control_wn, control_zeta : float
+        Natural frequency [rad/s] and damping of the tracking error dynamics (4, 1).
     """
 
     point: OperatingPoint = field(default_factory=OperatingPoint.paper)
@@ -116,9 +140,35 @@ class Scenario:
     design_params: RobotParams = None
     C: tuple = None
     x0: tuple = None
+    trajectory: object = None
+    scheme: str = None
+    stop_mode: str = None
+    tau_max: float = 0.5
+    control_wn: float = 4.0
+    control_zeta: float = 1.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("tau_max", finite_scalar("torque limit tau_max", self.tau_max, low=0.0, low_open=True))
+        set_("control_wn", finite_scalar("controller natural frequency", self.control_wn, low=0.0, low_open=True))
+        set_("control_zeta", finite_scalar("controller damping", self.control_zeta, low=0.0, low_open=True))
+        traj = self.trajectory
+        if isinstance(traj, dict):
+            traj = make_trajectory(**traj)
+        elif traj is not None and not hasattr(traj, "sample"):
+            raise ScenarioError(f"trajectory must be a trajectory of fdi.trajectory or its as_dict(); got {traj!r}")
+        set_("trajectory", traj)
+        scheme = self.scheme if self.scheme is not None else ("decoupled" if traj is not None else "fixed")
+        if scheme not in SCHEMES:
+            raise ScenarioError(f"diagnoser scheme must be one of {', '.join(SCHEMES)}; got {scheme!r}")
+        set_("scheme", scheme)
+        mode = self.stop_mode if self.stop_mode is not None else ("hold" if traj is not None else "zero-torque")
+        if mode not in STOP_MODES:
+            raise ScenarioError(f"stop mode must be one of {', '.join(STOP_MODES)}; got {mode!r}")
+        if mode == "hold" and traj is None:
+            raise ScenarioError("stop mode 'hold' needs the tracking controller, i.e. a trajectory; without one the "
+                                "stop is 'zero-torque'")
+        set_("stop_mode", mode)
         set_("duration", finite_scalar("duration", self.duration, low=0.0, low_open=True))
         set_("h", finite_scalar("step h", self.h, low=0.0, low_open=True, high=self.duration))
         set_("noise_variance", finite_scalar("noise variance", self.noise_variance, low=0.0))
@@ -147,6 +197,8 @@ class Scenario:
             set_("x0", tuple(float(v) for v in np.asarray(self.x0, float).ravel()))
             if len(self.x0) != 6 or not np.all(np.isfinite(self.x0)):
                 raise ScenarioError(f"x0 must be 6 finite numbers; got {self.x0}")
+        if traj is not None:
+            check_feasible(traj, self.duration, self.tau_max, self.plant_params)
 
     @property
     def steps(self):
@@ -157,7 +209,9 @@ class Scenario:
         return self.design_params or self.plant_params
 
     def initial_state(self):
-        return np.array(self.x0) if self.x0 is not None else self.point.state()
+        if self.x0 is not None:
+            return np.array(self.x0)
+        return self.trajectory.initial_state() if self.trajectory is not None else self.point.state()
 
     def torques(self):
         """The supervisor's operating-point torques (from the diagnoser's model)."""
@@ -192,7 +246,10 @@ class Scenario:
                 "plant_params": self.plant_params.as_dict(),
                 "design_params": self.diagnoser_params.as_dict(),
                 "C": None if self.C is None else [list(r) for r in self.C],
-                "x0": self.initial_state().tolist()}
+                "x0": self.initial_state().tolist(),
+                "trajectory": None if self.trajectory is None else self.trajectory.as_dict(),
+                "scheme": self.scheme, "stop_mode": self.stop_mode, "tau_max": self.tau_max,
+                "control_wn": self.control_wn, "control_zeta": self.control_zeta}
 
 
 def paper_scenarios(**kw):
