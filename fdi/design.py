@@ -307,6 +307,8 @@ def design_generator(model, fault, signatures=None, poles=None, atol=None, analy
         raise DesignError(f"fault {fault}: (M, A0) is not observable: unobservable subspace of dimension "
                           f"{unobs.shape[1]} of {q}; the poles cannot all be placed", fault, "observability")
     poles = default_poles(model, q) if poles is None else np.asarray(poles).ravel()
+    if not np.iscomplexobj(poles):
+        poles = poles.astype(float)
     if poles.size != q:
         raise DesignError(f"fault {fault}: {poles.size} poles given, expected {q} (the order of X/S*)",
                           fault, "placement")
@@ -318,6 +320,11 @@ def design_generator(model, fault, signatures=None, poles=None, atol=None, analy
                               fault, "placement")
         if np.all(poles.imag == 0):
             poles = poles.real
+    unstable = [v for v in poles.tolist() if np.real(v) >= 0]
+    if unstable:
+        raise DesignError(f"fault {fault}: poles {unstable} are not in the open left half-plane; the residual "
+                          "generator must be stable (its error obeys edot = F e), so every pole needs a negative "
+                          "real part", fault, "placement")
     D1 = _place(A0, Mm, poles, fault) if Mm.shape[0] else np.zeros((q, 0))
     D = D0 + Pr @ D1 @ H
     F = P @ (A + D @ C) @ Pr

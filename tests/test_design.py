@@ -100,6 +100,13 @@ def test_placement_failure_is_reported():
         fdi.design_bank(lm, poles=[-5.0, -5.0])
 
 
+@pytest.mark.parametrize("poles,bad", [([1, 2, 3, 4], r"\[1\.0, 2\.0, 3\.0, 4\.0\]"), ([-1, -2, 0, -4], r"\[0\.0\]"),
+                                       ([0.5 + 1j, 0.5 - 1j, -3, -4], r"\[\(0\.5\+1j\), \(0\.5-1j\)\]")])
+def test_unstable_poles_are_refused(poles, bad):
+    with pytest.raises(fdi.DesignError, match=rf"fault 1: poles {bad} are not in the open left half-plane"):
+        fdi.design(poles=poles)
+
+
 def test_nonconjugate_poles():
     with pytest.raises(fdi.DesignError, match="conjugate pairs"):
         fdi.design(poles=[-1 + 1j, -1 + 1j, -3, -4])

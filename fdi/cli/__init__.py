@@ -30,14 +30,33 @@ def build_parser():
     return p
 
 
+def _os_error(exc):
+    """One line for a file-system error: what failed, on which path, and why."""
+    what = exc.strerror or type(exc).__name__
+    where = exc.filename if exc.filename is not None else ""
+    other = f" -> {exc.filename2}" if getattr(exc, "filename2", None) else ""
+    return f"{where}{other}: {what}" if where else str(exc)
+
+
 def main(argv=None):
+    """Run ``fdi`` with ``argv``; returns the exit status (0 success, 1 a failed check, 2 bad input, 130 Ctrl-C)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (FDIError, ValueError, FileNotFoundError) as exc:
+    except (FDIError, ValueError) as exc:
         print(f"fdi: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # an --out that is a file, a folder that cannot be written, a missing input file
+        print(f"fdi: error: {_os_error(exc)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"fdi: error: {args.command}: out of memory; shorten the run (--duration) or the window (--window)",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"fdi: {args.command} interrupted; what was written so far is kept", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
