@@ -7,13 +7,30 @@ from .exceptions import DimensionError, ScenarioError
 __all__ = []
 
 
+def _floats(name, value, what):
+    """``value`` as a float array, or a :class:`DimensionError` in the field's own words (not numpy's)."""
+    if isinstance(value, (str, bytes)):
+        raise DimensionError(f"{name} must be {what}; got the text {value!r}")
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        reason = "rows of different lengths" if "inhomogeneous" in str(exc) or "sequence" in str(exc) else \
+            "entries that are not numbers"
+        raise DimensionError(f"{name} must be {what}; got {reason}: {_short(value)}") from None
+
+
+def _short(value, most=80):
+    text = repr(value)
+    return text if len(text) <= most else text[:most - 3] + "..."
+
+
 def as_matrix(name, value, rows=None, cols=None):
     """Return ``value`` as a finite 2-D float array, checking its shape.
 
     The message names the matrix and the expected size, e.g.
     ``"B has the wrong number of rows; expected 6 instead of 5"``.
     """
-    arr = np.array(value, dtype=float)
+    arr = _floats(name, value, "a matrix of numbers")
     if arr.ndim == 1:
         arr = arr.reshape(-1, 1) if cols in (None, 1) else arr.reshape(1, -1)
     if arr.ndim != 2:
@@ -29,7 +46,7 @@ def as_matrix(name, value, rows=None, cols=None):
 
 def as_vector(name, value, size=None):
     """Return ``value`` as a finite 1-D float array of length ``size``."""
-    arr = np.array(value, dtype=float).reshape(-1)
+    arr = _floats(name, value, "a vector of numbers").reshape(-1)
     if size is not None and arr.size != size:
         raise DimensionError(f"{name} has the wrong length; expected {size} instead of {arr.size}")
     if not np.all(np.isfinite(arr)):

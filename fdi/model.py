@@ -22,7 +22,7 @@ from math import cos, sin, sqrt
 import numpy as np
 
 from ._checks import as_matrix, as_vector, finite_scalar
-from .exceptions import ScenarioError
+from .exceptions import DimensionError, ScenarioError
 
 __all__ = ["RobotParams", "Coefficients", "OperatingPoint", "LinearModel", "Robot",
            "STATE_NAMES", "INPUT_NAMES", "T_U", "torques_to_U", "U_to_torques",
@@ -260,6 +260,17 @@ class LinearModel:
     u0: np.ndarray = None
     point: OperatingPoint = None
     params: RobotParams = field(default=None)
+
+    def __post_init__(self):
+        A = as_matrix("A", self.A)
+        n = A.shape[0]
+        if A.shape[1] != n:
+            raise DimensionError(f"A must be square; got {A.shape[0]} x {A.shape[1]}")
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("A", A)
+        set_("B", as_matrix("B", self.B, rows=n))
+        set_("C", as_matrix("C", self.C, cols=n))
+        set_("c", as_vector("c", self.c, n))
 
     @property
     def n(self):
