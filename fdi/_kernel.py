@@ -4,10 +4,31 @@ One function runs a whole scenario with the step semantics documented in
 :mod:`fdi.evaluation`; :func:`fdi.simulation._reference` is the same loop in
 plain Python, and the tests hold the two equal.  Small matrix products are
 written as loops: for 4x6 matrices that is faster than BLAS calls.
+
+Two switches select what the loop runs (one compiled function serves all):
+
+``mode``
+    0: the fixed-point generators, ``r = M w - H y``, ``w+ = Ad w + Bd [y; u; 1]``;
+    1: the body-frame generators of :mod:`fdi.decoupling`:
+    :func:`fdi.decoupling.body_signals` maps ``y`` to ``z`` and the known
+    input ``n`` once per sample, ``r = M w - H z``, ``w+ = Ad w + Bd [z; u; n]``.
+``track``
+    False: the operating-point torques ``tau`` (zero after the stop);
+    True: :func:`fdi.trajectory.track_command` on ``y`` and the reference row
+    ``k``, and after the stop either zero (``hold`` False) or
+    :func:`fdi.trajectory.hold_command` toward the pose ``y[:3]`` measured at
+    the stop sample.
+
+Numba's on-disk cache of this function does not notice edits to the compiled
+functions it calls in other modules (``body_signals``, ``track_command``,
+``hold_command``): after changing those, delete ``fdi/__pycache__/*.nbi``.
 """
 
 import numpy as np
 from numba import njit
+
+from .decoupling import body_signals
+from .trajectory import hold_command, track_command
 
 SQRT3 = np.sqrt(3.0)
 
@@ -47,18 +68,28 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
 
 @njit(cache=True)
 def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, w0, nw, threshold, stop,
-                stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross):
-    """Run one scenario; fills the output arrays, returns the stop step (-1: never)."""
+                stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
+                hold, rpos, rvel, racc, kp, kd, tau_max):
+    """Run one scenario; fills the output arrays, returns the stop step (-1: never).
+
+    ``coef`` are the plant's coefficients, ``coefd`` the diagnoser's and
+    controller's (``(a1, a2, a4, b1, b2)``); ``sig`` the signal map of the
+    measurement (mode 1); ``rpos, rvel, racc`` the reference ``(N, 3)`` (when
+    ``track``), ``kp, kd`` (3,) the controller's gains, ``tau_max`` its limit.
+    """
     N, p = noise.shape
-    ng, q, _ = Ad.shape
+    ng, q, nin = Bd.shape
     r = Mm.shape[1]
     x = x0.copy()
     w = w0.copy()
     wn = np.zeros(q)
     y = np.zeros(p)
-    z = np.zeros(p + 4)
+    yo = np.zeros(p)
+    nb = np.zeros(6)
+    z = np.zeros(nin)
     u = np.zeros(3)
     ua = np.zeros(3)
+    hold_pos = np.zeros(3)
     buf = np.zeros((ng, nw, r))
     ssum = np.zeros((ng, r))
     k1 = np.zeros(6)
@@ -78,6 +109,12 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, 
             for b in range(6):
                 acc += C[a, b] * x[b]
             y[a] = acc
+        # what H multiplies: y, or z and the known input n
+        if mode == 1:
+            body_signals(y, sig, coefd, yo, nb)
+        else:
+            for a in range(p):
+                yo[a] = y[a]
         # evaluation and latches
         anyflag = False
         for i in range(ng):
@@ -87,7 +124,7 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, 
                 for b in range(q):
                     acc += Mm[i, a, b] * w[i, b]
                 for b in range(p):
-                    acc -= H[i, a, b] * y[b]
+                    acc -= H[i, a, b] * yo[b]
                 ssum[i, a] += acc - buf[i, idx, a]
                 buf[i, idx, a] = acc
                 m = ssum[i, a] / nw
@@ -108,14 +145,26 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, 
         idx += 1
         if idx == nw:
             idx = 0
-        # supervisor
+        # supervisor (and controller)
         if anyflag and first_flag < 0:
             first_flag = k
         stopped = stop and first_flag >= 0 and k >= first_flag + stop_delay_steps
         if stopped and stop_step < 0:
             stop_step = k
+            for j in range(3):
+                hold_pos[j] = y[j]
+        if track:
+            if not stopped:
+                track_command(coefd, y, rpos[k], rvel[k], racc[k], kp, kd, tau_max, u)
+            elif hold:
+                hold_command(coefd, y, hold_pos, kp, kd, tau_max, u)
+            else:
+                for j in range(3):
+                    u[j] = 0.0
+        else:
+            for j in range(3):
+                u[j] = 0.0 if stopped else tau[j]
         for j in range(3):
-            u[j] = 0.0 if stopped else tau[j]
             ua[j] = u[j] * fault_gain[j] if k >= fault_k[j] else u[j]
         if record:
             for j in range(6):
@@ -123,18 +172,22 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, 
             for j in range(3):
                 U[k, j] = u[j]
                 UA[k, j] = ua[j]
-        # filters advance with (y_k, u_k)
+        # filters advance with (y_k, u_k): [y; u; 1] or [z; u; n]
         for a in range(p):
-            z[a] = y[a]
+            z[a] = yo[a]
         for j in range(3):
             z[p + j] = u[j]
-        z[p + 3] = 1.0
+        if mode == 1:
+            for j in range(6):
+                z[p + 3 + j] = nb[j]
+        else:
+            z[p + 3] = 1.0
         for i in range(ng):
             for a in range(q):
                 acc = 0.0
                 for b in range(q):
                     acc += Ad[i, a, b] * w[i, b]
-                for b in range(p + 4):
+                for b in range(nin):
                     acc += Bd[i, a, b] * z[b]
                 wn[a] = acc
             for a in range(q):

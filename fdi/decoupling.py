@@ -43,7 +43,7 @@ The transform and ``n`` need ``phi``, ``VX``, ``VY`` and ``Vphi``; ``X`` and
 ``Y`` need not be measured (they are unobservable then, ``S*`` contains them and
 ``P`` ignores them).  A measurement without one of the four is refused with a
 :class:`fdi.exceptions.DesignError` (condition ``"measurement"``) that points to
-the fixed-point diagnoser.
+the fixed-point diagnoser (``scheme="fixed"`` of :class:`fdi.simulation.Scenario`).
 
 Signal maps
 -----------
@@ -143,7 +143,7 @@ def measured_names(C):
         if nz.size != 1 or row[nz[0]] != 1.0:
             raise DesignError(f"C row {r + 1} is {row.tolist()}, not a row of the identity; the body-frame "
                               "diagnoser needs y to measure states one by one (use the fixed-point diagnoser, "
-                              "diagnoser=\"fixed\", for other outputs)", None, "measurement")
+                              "scheme=\"fixed\", for other outputs)", None, "measurement")
         name = STATE_NAMES[nz[0]]
         if name in names:
             raise DesignError(f"C measures {name} twice (rows {names.index(name) + 1} and {r + 1}); expected each "
@@ -191,7 +191,7 @@ def signal_map(measured):
         raise DesignError(
             f"the body-frame (moving) diagnoser needs {', '.join(REQUIRED)} measured, but {', '.join(missing)} "
             f"{'is' if len(missing) == 1 else 'are'} not: the heading-dependent terms Rot(-phi) [VX, VY] and the "
-            "velocity products Vphi vb must be known signals; use the fixed-point diagnoser (diagnoser=\"fixed\")",
+            "velocity products Vphi vb must be known signals; use the fixed-point diagnoser (scheme=\"fixed\")",
             None, "measurement")
     return np.array([names.index(s) if s in names else -1 for s in SIGNAL_ORDER], dtype=np.int64)
 
@@ -484,8 +484,10 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
 
     Same interface and step semantics (``evaluate(y)``, ``advance(y, u)``,
     ``step``, ``reset(x0)``, latched flags, moving average); ``y`` is the
-    measured output in the original coordinates.  The residual is
-    ``r = M w - H z`` and the filters advance with ``[z; u; n]``.
+    measured output in the original coordinates.  Only the three hooks of the
+    base class change: the residual is ``r = M w - H z`` (:meth:`_output`), the
+    filters advance with ``[z; u; n]`` (:meth:`_filter_input`) and start at
+    ``P T(x0)`` (:meth:`_initial`).
 
     Parameters
     ----------
@@ -514,13 +516,6 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
         """Discretise a :class:`MovingDesign` at ``h`` and wrap it."""
         return cls(design.discretize(h), window, threshold, x0)
 
-    def reset(self, x0=None):
-        """Restart: filters at ``P_i T(x0)``, averages at zero, flags cleared."""
-        super().reset(x0)
-        if self.x0 is not None:
-            z0 = body_state(self.x0)
-            self.w = [g.P @ z0 for g in self.generators]
-
     def body(self, y):
         """``(z, n)`` of one sample ``y``: the arithmetic of :func:`to_body` and :func:`known_input` on
         Python floats (a few microseconds instead of the vectorised maps' overhead)."""
@@ -538,17 +533,15 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
         k = self._k
         return z, np.array([vx - bx, vy - by, 0.0, -(k * (vp * by)), k * (vp * bx), 0.0])
 
-    def evaluate(self, y):
-        """Residual norms ``||rbar_i||`` at the current sample (``r = M w - H z``); latches flags."""
-        return super().evaluate(self.body(y)[0])
+    def _output(self, y):
+        """``z``: the measurement with ``VX, VY`` replaced by the body velocities."""
+        return self.body(y)[0]
 
-    def advance(self, y, u):
-        """Advance every filter one sample with ``(z_k, u_k, n_k)``."""
-        u = np.asarray(u, dtype=float)
-        if not np.all(np.isfinite(u)):
-            raise ScenarioError(f"commanded input u at sample {self.k} is not finite: {u.tolist()}")
+    def _filter_input(self, y, u):
+        """``[z; u; n]``."""
         z, n = self.body(y)
-        v = np.concatenate([z, u, n])
-        for i, g in enumerate(self.generators):
-            self.w[i] = g.Ad @ self.w[i] + g.Bd @ v
-        self.k += 1
+        return np.concatenate([z, u, n])
+
+    def _initial(self, x0):
+        """``T(x0)``, the body-frame state."""
+        return body_state(x0)

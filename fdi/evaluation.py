@@ -1,10 +1,10 @@
 """Residual evaluation: moving average, thresholds, latched flags, supervisor, bookkeeping.
 
 The online objects here (:class:`MovingAverage`, :class:`OnlineDiagnoser`,
-:class:`Supervisor`, :class:`FaultInjector`, :class:`SensorNoise`) step one
-sample at a time.  They are the reference implementation of the simulation
-engine's inner loop and the code the FMUs wrap; the fast engine in
-:mod:`fdi.simulation` is tested against them.
+:class:`Supervisor`, :class:`TrackingSupervisor`, :class:`FaultInjector`,
+:class:`SensorNoise`) step one sample at a time.  They are the reference
+implementation of the simulation engine's inner loop and the code the FMUs
+wrap; the fast engine in :mod:`fdi.simulation` is tested against them.
 
 Step semantics at sample ``k`` (time ``t_k = k h``), shared by every engine:
 
@@ -15,6 +15,23 @@ Step semantics at sample ``k`` (time ``t_k = k h``), shared by every engine:
 3. the diagnoser's state advances with ``(y_k, u_k)``; the fault injector
    applies ``u_k`` scaled by ``1 - rho_i`` for actuators whose fault time has
    come, and the plant integrates one step with the applied torques.
+
+A robot that moves (a scenario with a trajectory, docs/moving.md) keeps these
+three steps with two substitutions:
+
+* step 1 with the body-frame ("decoupled") generators of
+  :mod:`fdi.decoupling`: ``y_k`` is first mapped to ``z_k`` (``VX, VY``
+  replaced by the body velocities ``Rot(-phi) [VX, VY]``) and the known input
+  ``n_k``; ``r_k = M w_k - H z_k``, and in step 3 the filters advance with
+  ``[z_k; u_k; n_k]`` instead of ``[y_k; u_k; 1]``.  The three hooks of
+  :class:`OnlineDiagnoser` (``_output``, ``_filter_input``, ``_initial``) are
+  where the subclass :class:`fdi.decoupling.MovingOnlineDiagnoser` does that;
+* step 2 with :class:`TrackingSupervisor`: ``u_k`` is the tracking
+  controller's command computed from ``y_k`` and the reference at ``t_k``
+  (:func:`fdi.trajectory.track_command`); from the stop sample ``k_s`` on it
+  is either zero (``"zero-torque"``) or the controller's command toward rest at
+  the pose measured at ``k_s``, ``y_{k_s}[X, Y, phi]`` (``"hold"``,
+  :func:`fdi.trajectory.hold_command`).
 """
 
 from dataclasses import dataclass
@@ -24,8 +41,9 @@ import numpy as np
 
 from ._checks import as_vector, finite_scalar
 from .exceptions import ScenarioError
+from .trajectory import STOP_MODES
 
-__all__ = ["MovingAverage", "OnlineDiagnoser", "Supervisor", "FaultInjector", "SensorNoise",
+__all__ = ["MovingAverage", "OnlineDiagnoser", "Supervisor", "TrackingSupervisor", "FaultInjector", "SensorNoise",
            "Fault", "calibrate_threshold", "summarize", "window_samples", "fault_step"]
 
 #: Time comparisons ``t >= t_event`` are made on sample indices, with this much slack in samples.
@@ -82,6 +100,14 @@ class OnlineDiagnoser:
         Threshold on ``||rbar_i||``.
     x0 : array_like, optional
         Initial state estimate; the filters start at ``w_i = P_i x0`` (zero if not given).
+
+    Notes
+    -----
+    Three hooks say what the generators' matrices multiply, so that a bank in
+    other coordinates (:class:`fdi.decoupling.MovingOnlineDiagnoser`) changes
+    only them: :meth:`_output` (what ``H`` multiplies, default ``y``),
+    :meth:`_filter_input` (what ``Bd`` multiplies, default ``[y; u; 1]``) and
+    :meth:`_initial` (what ``P`` multiplies in :meth:`reset`, default ``x0``).
     """
 
     def __init__(self, generators, window=0.1, threshold=8e-4, x0=None):
@@ -98,11 +124,24 @@ class OnlineDiagnoser:
     def nfaults(self):
         return len(self.generators)
 
+    def _output(self, y):
+        """What ``H`` multiplies in the residual ``r = M w - H (.)``: the measurement ``y`` itself."""
+        return y
+
+    def _filter_input(self, y, u):
+        """What ``Bd`` multiplies in ``w[k+1] = Ad w[k] + Bd (.)``: ``[y; u; 1]``."""
+        return np.concatenate([y, u, [1.0]])
+
+    def _initial(self, x0):
+        """What ``P`` multiplies for the initial filter state ``w(0) = P (.)``: the state ``x0``."""
+        return x0
+
     def reset(self, x0=None):
         """Restart: filters at ``P_i x0``, averages at zero, flags cleared."""
         if x0 is not None:
             self.x0 = as_vector("x0", x0)
-        self.w = [g.P @ self.x0 if self.x0 is not None else np.zeros(g.order) for g in self.generators]
+        v0 = None if self.x0 is None else self._initial(self.x0)
+        self.w = [g.P @ v0 if v0 is not None else np.zeros(g.order) for g in self.generators]
         for ma in self.mas:
             ma.reset()
         self.flags = np.zeros(self.nfaults, dtype=bool)
@@ -121,8 +160,9 @@ class OnlineDiagnoser:
         y = np.asarray(y, dtype=float)
         if not np.all(np.isfinite(y)):
             raise ScenarioError(f"measured output y at sample {self.k} is not finite: {y.tolist()}")
+        yo = self._output(y)
         for i, (g, ma) in enumerate(zip(self.generators, self.mas)):
-            r = g.M @ self.w[i] - g.H @ y
+            r = g.M @ self.w[i] - g.H @ yo
             rbar = ma.update(r)
             self.rnorm[i] = np.sqrt(rbar @ rbar)
             if not self.flags[i] and self.rnorm[i] > self.threshold:
@@ -135,9 +175,9 @@ class OnlineDiagnoser:
         u = np.asarray(u, dtype=float)
         if not np.all(np.isfinite(u)):
             raise ScenarioError(f"commanded input u at sample {self.k} is not finite: {u.tolist()}")
-        z = np.concatenate([np.asarray(y, float), u, [1.0]])
+        v = self._filter_input(np.asarray(y, float), u)
         for i, g in enumerate(self.generators):
-            self.w[i] = g.Ad @ self.w[i] + g.Bd @ z
+            self.w[i] = g.Ad @ self.w[i] + g.Bd @ v
         self.k += 1
 
     def step(self, y, u):
@@ -166,15 +206,76 @@ class Supervisor:
         self.first_flag = None
         self.stopped_at = None
 
-    def command(self, k, any_flag):
-        """Torques commanded at sample ``k`` given whether any flag is latched now."""
+    def _stopped(self, k, any_flag):
+        """Bookkeeping of step 2: whether the robot is stopped at sample ``k``."""
         if any_flag and self.first_flag is None:
             self.first_flag = k
         if self.stop and self.first_flag is not None and k >= self.first_flag + self.delay_steps:
             if self.stopped_at is None:
                 self.stopped_at = k
+            return True
+        return False
+
+    def command(self, k, any_flag, y=None):
+        """Torques commanded at sample ``k`` given whether any flag is latched now (``y`` unused)."""
+        if self._stopped(k, any_flag):
             return np.zeros(3)
         return self.torques.copy()
+
+
+class TrackingSupervisor(Supervisor):
+    """The supervisor of a moving robot: the tracking controller's torques, and the stop after isolation.
+
+    Step 2 of the module's step semantics with a trajectory: at sample ``k`` the
+    command is ``controller.command(y_k, pos[k], vel[k], acc[k])``; the stop
+    comes as in :class:`Supervisor`, and at the stop sample the controller is
+    switched to ``stop_mode`` with the measurement of that sample
+    (:meth:`fdi.trajectory.TrackingController.stop`): ``"hold"`` drives it to
+    rest at the measured pose, ``"zero-torque"`` commands zero.
+
+    Parameters
+    ----------
+    controller : fdi.trajectory.TrackingController
+        Computes the torques from the measured state (it is reset here).
+    reference : tuple of ndarray
+        ``(pos, vel, acc)``, each ``(N, 3)``: the reference at ``t = k h``
+        (:func:`fdi.trajectory.sample_reference`).
+    h : float
+        Sample time [s].
+    stop : bool
+        Stop the robot after isolation.
+    delay : float
+        Seconds from the first flag to the stop.
+    stop_mode : {"hold", "zero-torque"}
+        What the stop does.
+    """
+
+    def __init__(self, controller, reference, h, stop=True, delay=0.2, stop_mode="hold"):
+        if stop_mode not in STOP_MODES:
+            raise ScenarioError(f"stop mode must be one of {', '.join(STOP_MODES)}; got {stop_mode!r}")
+        pos, vel, acc = (np.ascontiguousarray(a, dtype=float) for a in reference)
+        if pos.ndim != 2 or pos.shape[1] != 3 or vel.shape != pos.shape or acc.shape != pos.shape:
+            raise ScenarioError(f"reference must be three (N, 3) arrays (pos, vel, acc); got shapes "
+                                f"{pos.shape}, {vel.shape}, {acc.shape}")
+        self.controller = controller
+        self.reference = (pos, vel, acc)
+        self.stop_mode = stop_mode
+        super().__init__(np.zeros(3), h, stop, delay)
+
+    def reset(self):
+        super().reset()
+        self.controller.resume()
+
+    def command(self, k, any_flag, y=None):
+        """Torques commanded at sample ``k`` from the measurement ``y`` (6,) and the reference at ``t_k``."""
+        if y is None:
+            raise ScenarioError("TrackingSupervisor.command needs the measurement y of the sample")
+        pos, vel, acc = self.reference
+        if not 0 <= k < pos.shape[0]:
+            raise ScenarioError(f"sample {k} is outside the reference (samples 0 .. {pos.shape[0] - 1})")
+        if self._stopped(k, any_flag) and k == self.stopped_at:
+            self.controller.stop(y, self.stop_mode)
+        return self.controller.command(y, pos[k], vel[k], acc[k])
 
 
 @dataclass(frozen=True)

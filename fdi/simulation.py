@@ -4,10 +4,24 @@ Two engines run the same step semantics (see :mod:`fdi.evaluation`):
 
 ``"fast"`` (default)
     one compiled loop (Numba) over the whole run: RK4 plant, ZOH filters,
-    moving averages, latches and the supervisor, a few microseconds a step;
+    moving averages, latches, the supervisor and the tracking controller, a few
+    microseconds a step;
 ``"reference"``
-    the online objects of :mod:`fdi.evaluation` and :class:`fdi.model.Robot`
-    stepped from Python: slow, simple, and what the FMUs wrap.
+    the online objects of :mod:`fdi.evaluation`, :mod:`fdi.decoupling` and
+    :mod:`fdi.trajectory` and :class:`fdi.model.Robot` stepped from Python:
+    slow, simple, and what the FMUs wrap.
+
+A scenario chooses three things (:class:`Scenario`, docs/moving.md):
+
+* the diagnoser scheme: ``"fixed"``, the generators designed at the operating
+  point (:func:`fdi.design.design_bank`), or ``"decoupled"``, the body-frame
+  generators of :func:`fdi.decoupling.design_moving_bank` that hold at every
+  heading and speed;
+* the torque source: the operating-point torques (no trajectory), or the
+  tracking controller (:func:`fdi.trajectory.track_command`) on the measured
+  state, with the reference sampled up front (:func:`fdi.trajectory.sample_reference`);
+* the stop after isolation: ``"zero-torque"`` (the paper's), or ``"hold"``
+  (rest at the pose measured at the stop sample, :func:`fdi.trajectory.hold_command`).
 
 The noise is drawn up front with ``default_rng(seed).normal(0, sigma, (N, p))``,
 the same stream the sensor-noise object and FMU draw sample by sample, so every
@@ -20,6 +34,7 @@ from functools import lru_cache
 import numpy as np
 
 from ._checks import as_matrix, finite_scalar
+from .decoupling import MovingOnlineDiagnoser, body_state, design_moving_bank, measured_names, signal_map
 from .design import design_bank
 from .evaluation import (
     Fault,
@@ -27,6 +42,7 @@ from .evaluation import (
     OnlineDiagnoser,
     SensorNoise,
     Supervisor,
+    TrackingSupervisor,
     fault_step,
     summarize,
     window_samples,
@@ -34,7 +50,14 @@ from .evaluation import (
 from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
-from .trajectory import STOP_MODES, check_feasible, make_trajectory
+from .trajectory import (
+    STOP_MODES,
+    TrackingController,
+    check_feasible,
+    make_trajectory,
+    required_torques,
+    sample_reference,
+)
 
 #: The diagnoser schemes (see :class:`Scenario`).
 SCHEMES = ("decoupled", "fixed")
@@ -44,12 +67,15 @@ __all__ = ["SCHEMES", "Scenario", "SimulationResult", "simulate", "bank_arrays",
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
-    """Faults from a string such as ``"1,3"`` (``""``, ``"none"`` or None: fault-free)."""
+    """Faults from a string such as ``"1,3"`` (``""``, ``"none"`` or None: fault-free).
+
+    ``"0"`` is not fault-free: it is refused like any other actuator number outside 1, 2, 3.
+    """
     if spec is None:
         return ()
     if isinstance(spec, str):
         s = spec.strip().lower()
-        if s in ("", "none", "0", "-"):
+        if s in ("", "none", "-"):
             return ()
         parts = [p.strip() for p in s.replace("+", ",").split(",") if p.strip()]
         out = []
@@ -197,6 +223,12 @@ class Scenario:
             set_("x0", tuple(float(v) for v in np.asarray(self.x0, float).ravel()))
             if len(self.x0) != 6 or not np.all(np.isfinite(self.x0)):
                 raise ScenarioError(f"x0 must be 6 finite numbers; got {self.x0}")
+        if self.scheme == "decoupled":
+            signal_map(np.eye(6) if self.C is None else np.array(self.C))   # refuses what it cannot transform
+        if traj is not None and self.C is not None and measured_names(self.C) != STATE_NAMES:
+            raise ScenarioError(
+                f"the tracking controller needs every state measured in order ({', '.join(STATE_NAMES)}: C = I); "
+                f"C measures {', '.join(_measured(self.C))}: drop the trajectory (constant torques) or measure all six")
         if traj is not None:
             check_feasible(traj, self.duration, self.tau_max, self.plant_params)
 
@@ -227,9 +259,18 @@ class Scenario:
 
         Without ``phi``, ``vx`` or ``vy`` the point is the paper's (torques
         ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium torques at
-        ``(phi, vx, vy)`` (unset ones default to ``0, 0.02, 0``).
+        ``(phi, vx, vy)`` (unset ones default to ``0, 0.02, 0``).  With a
+        ``trajectory`` (in ``kw``) and none of them, the point is the
+        trajectory's start: its heading and velocity at ``t = 0`` (what the
+        fixed scheme is designed at).
         """
-        if phi is None and vx is None and vy is None:
+        traj = kw.get("trajectory")
+        if isinstance(traj, dict):
+            traj = kw["trajectory"] = make_trajectory(**traj)
+        if phi is None and vx is None and vy is None and traj is not None:
+            s0 = traj.initial_state()
+            point = OperatingPoint(float(s0[2]), float(s0[3]), float(s0[4]))
+        elif phi is None and vx is None and vy is None:
             point = OperatingPoint.paper()
         else:
             point = OperatingPoint(0.0 if phi is None else phi, 0.02 if vx is None else vx, 0.0 if vy is None else vy)
@@ -252,6 +293,15 @@ class Scenario:
                 "control_wn": self.control_wn, "control_zeta": self.control_zeta}
 
 
+def _measured(C):
+    """Names of what each row of ``C`` measures (a state name, or the row itself)."""
+    out = []
+    for row in np.asarray(C, dtype=float):
+        nz = np.flatnonzero(row)
+        out.append(STATE_NAMES[nz[0]] if nz.size == 1 and row[nz[0]] == 1.0 else str(row.tolist()))
+    return out
+
+
 def paper_scenarios(**kw):
     """The paper's seven scenarios: fault-free, each single and each pair of complete failures at 25 s."""
     sets = [(), (1,), (2,), (3,), (1, 2), (1, 3), (2, 3)]
@@ -267,24 +317,50 @@ def _design_cached(point, params, C, poles, h):
     return d, d.discretize(h)
 
 
+@lru_cache(maxsize=64)
+def _moving_cached(params, C, poles, h):
+    d = design_moving_bank(params, None if C is None else np.array(C), poles=None if poles is None else np.array(poles))
+    return d, d.discretize(h)
+
+
+#: Kernel codes of the schemes (``arrays["mode_code"]``).
+MODE_CODES = {"fixed": 0, "decoupled": 1}
+
+
 def bank_arrays(scenario):
-    """The diagnoser of a scenario: its design, discretisation, and padded arrays for the kernel.
+    """The diagnoser of a scenario's scheme: its design, discretisation, and padded arrays for the kernel.
 
     Returns
     -------
-    design : DiagnoserDesign
-    discrete : list of DiscreteGenerator
+    design : DiagnoserDesign or fdi.decoupling.MovingDesign
+        ``"fixed"``: the bank designed at ``scenario.point``; ``"decoupled"``:
+        the body-frame bank.
+    discrete : list of DiscreteGenerator (BodyFrameGenerator for ``"decoupled"``)
     arrays : dict
-        ``Ad (ng, q, q)``, ``Bd (ng, q, p + 4)``, ``M (ng, r, q)``, ``H (ng, r, p)``,
-        ``P (ng, q, 6)``, zero-padded to the largest order ``q`` and residual size ``r``.
+        ``Ad (ng, q, q)``, ``Bd (ng, q, p + 4)`` (fixed: multiplies ``[y; u; 1]``)
+        or ``(ng, q, p + 9)`` (decoupled: ``[z; u; n]``), ``M (ng, r, q)``,
+        ``H (ng, r, p)``, ``P (ng, q, 6)``, zero-padded to the largest order
+        ``q`` and residual size ``r``; ``mode`` (the scheme) and ``mode_code``
+        (its kernel code), ``signals`` (the signal map of the measurement,
+        :func:`fdi.decoupling.signal_map`; all -1 for the fixed scheme) and
+        ``coef`` (the diagnoser's ``(a1, a2, a4, b1, b2)``).  ``P`` multiplies
+        the state ``x0`` (fixed) or its body-frame transform ``T(x0)``
+        (decoupled) for the initial filter state.
     """
-    d, disc = _design_cached(scenario.point, scenario.diagnoser_params, scenario.C, scenario.poles, scenario.h)
+    params = scenario.diagnoser_params
+    if scenario.scheme == "decoupled":
+        d, disc = _moving_cached(params, scenario.C, scenario.poles, scenario.h)
+        signals = d.signals.copy()
+    else:
+        d, disc = _design_cached(scenario.point, params, scenario.C, scenario.poles, scenario.h)
+        signals = np.full(6, -1, dtype=np.int64)
     ng = len(disc)
     q = max(g.order for g in disc)
     r = max(g.M.shape[0] for g in disc)
     p = disc[0].H.shape[1]
+    nin = disc[0].Bd.shape[1]
     Ad = np.zeros((ng, q, q))
-    Bd = np.zeros((ng, q, p + 4))
+    Bd = np.zeros((ng, q, nin))
     M = np.zeros((ng, r, q))
     H = np.zeros((ng, r, p))
     P = np.zeros((ng, q, 6))
@@ -295,7 +371,9 @@ def bank_arrays(scenario):
         M[i, :ri, :qi] = g.M
         H[i, :ri] = g.H
         P[i, :qi] = g.P
-    return d, disc, {"Ad": Ad, "Bd": Bd, "M": M, "H": H, "P": P}
+    return d, disc, {"Ad": Ad, "Bd": Bd, "M": M, "H": H, "P": P, "mode": scenario.scheme,
+                     "mode_code": MODE_CODES[scenario.scheme], "signals": signals,
+                     "coef": params.coefficients().as_array()}
 
 
 @dataclass
@@ -307,7 +385,9 @@ class SimulationResult:
     applied torques, ``rnorm`` the evaluated residuals ``||rbar_i||``, ``flags``
     the latched flags.  ``summary`` is the dict of :func:`fdi.evaluation.summarize`
     plus peaks; ``peak_pre_fault`` is the largest ``||rbar_i||`` before the first
-    fault (the whole run when fault-free).
+    fault (the whole run when fault-free).  ``ref`` is the reference pose
+    ``(X, Y, phi)`` at every sample (N, 3) when the robot follows a trajectory,
+    else None.
     """
 
     scenario: Scenario
@@ -322,6 +402,7 @@ class SimulationResult:
     stop_step: int
     summary: dict
     design: object = None
+    ref: np.ndarray = None
 
     @property
     def latch_times(self):
@@ -349,8 +430,22 @@ def _scenario_inputs(scenario):
         fk[f.actuator - 1] = fault_step(f.time, scenario.h)
         fg[f.actuator - 1] = 1.0 - f.severity
     x0 = scenario.initial_state()
-    w0 = np.einsum("iqn,n->iq", arr["P"], x0)
+    w0 = np.einsum("iqn,n->iq", arr["P"], body_state(x0) if arr["mode"] == "decoupled" else x0)
     return d, disc, arr, C, noise, fk, fg, x0, w0
+
+
+def _controller(scenario):
+    """The tracking controller of a scenario (None without a trajectory), on the diagnoser's model."""
+    if scenario.trajectory is None:
+        return None
+    return TrackingController(scenario.diagnoser_params, scenario.control_wn, scenario.control_zeta, scenario.tau_max)
+
+
+def _reference_samples(scenario):
+    """The reference ``(pos, vel, acc)`` at every sample, each ``(N, 3)`` (empty ``(0, 3)`` without a trajectory)."""
+    if scenario.trajectory is None:
+        return tuple(np.zeros((0, 3)) for _ in range(3))
+    return sample_reference(scenario.trajectory, scenario.steps, scenario.h)
 
 
 def run_kernel(scenario, record=True, grid=None):
@@ -369,7 +464,8 @@ def run_kernel(scenario, record=True, grid=None):
     Returns
     -------
     dict with ``latch`` (3,), ``stop_step``, ``peak_pre`` (3,), ``peak_post`` (3,),
-    ``cross`` (3, G) and, if ``record``, ``x, u_cmd, u_applied, rnorm`` and ``noise``.
+    ``cross`` (3, G) and, if ``record``, ``x, u_cmd, u_applied, rnorm``, ``noise``
+    and ``ref`` (the reference pose (N, 3), or None without a trajectory).
     """
     from ._kernel import closed_loop  # lazy: loading the compiled kernel costs ~0.4 s
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
@@ -387,14 +483,20 @@ def run_kernel(scenario, record=True, grid=None):
     latch = np.full(3, -1, dtype=np.int64)
     peaks = np.zeros((2, 3))
     kf_min = int(fk.min())
+    ctl = _controller(scenario)
+    rpos, rvel, racc = _reference_samples(scenario)
+    kp = ctl.kp if ctl is not None else np.zeros(3)
+    kd = ctl.kd if ctl is not None else np.zeros(3)
     stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, noise, arr["Ad"], arr["Bd"], arr["M"],
                             arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
                             bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
-                            grid, X, U, UA, RN, latch, peaks, cross)
+                            grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
+                            ctl is not None, scenario.stop_mode == "hold", rpos, rvel, racc, kp, kd,
+                            float(scenario.tau_max))
     out = {"latch": [None if k < 0 else int(k) for k in latch], "stop_step": None if stop_step < 0 else int(stop_step),
            "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d}
     if record:
-        out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=noise, C=C)
+        out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=noise, C=C, ref=rpos if ctl is not None else None)
     return out
 
 
@@ -402,18 +504,26 @@ def _reference(scenario, plant=None):
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
     N = scenario.steps
     plant = NominalPlant(scenario.plant_params) if plant is None else plant
-    diag = OnlineDiagnoser(disc, scenario.window, scenario.threshold, x0)
-    sup = Supervisor(scenario.torques(), scenario.h, scenario.stop, scenario.stop_delay)
+    cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
+    diag = cls(disc, scenario.window, scenario.threshold, x0)
+    ctl = _controller(scenario)
+    if ctl is None:
+        sup = Supervisor(scenario.torques(), scenario.h, scenario.stop, scenario.stop_delay)
+        u0 = scenario.torques()
+    else:
+        ref = _reference_samples(scenario)
+        sup = TrackingSupervisor(ctl, ref, scenario.h, scenario.stop, scenario.stop_delay, scenario.stop_mode)
+        u0 = required_torques(scenario.trajectory, [0.0], scenario.diagnoser_params)[0]
     inj = FaultInjector(scenario.faults, scenario.h)
     X, U, UA, RN = (np.zeros((N, k)) for k in (6, 3, 3, 3))
-    s = plant.initial(x0, inj.apply(0, scenario.torques()))
+    s = plant.initial(x0, inj.apply(0, u0))
     kf_min = int(fk.min())
     peaks = np.zeros((2, 3))
     for k in range(N):
         x = plant.output(s)
         y = C @ x + noise[k]
         rn, flags = diag.evaluate(y)
-        u = sup.command(k, bool(flags.any()))
+        u = sup.command(k, bool(flags.any()), y)
         ua = inj.apply(k, u)
         diag.advance(y, u)
         X[k], U[k], UA[k], RN[k] = x, u, ua, rn
@@ -422,14 +532,15 @@ def _reference(scenario, plant=None):
         s = plant.step(s, ua, scenario.h)
     return {"latch": list(diag.latch_steps), "stop_step": sup.stopped_at, "peak_pre": peaks[0],
             "peak_post": peaks[1], "x": X, "u_cmd": U, "u_applied": UA, "rnorm": RN, "noise": noise, "C": C,
-            "design": d}
+            "design": d, "ref": None if ctl is None else sup.reference[0]}
 
 
 def run_summary(scenario, out):
     """The summary of one run from the kernel's output (:func:`run_kernel` or the reference loop).
 
     :func:`fdi.evaluation.summarize` (wrong flags within 1 s listed apart) plus
-    ``peak_pre_fault``, ``peak_post_fault`` and ``stop_time``.
+    ``peak_pre_fault``, ``peak_post_fault``, ``stop_time``, ``scheme``,
+    ``stop_mode`` and ``trajectory`` (its ``as_dict()``, or None).
     """
     h = scenario.h
     summary = summarize([None if k is None else k * h for k in out["latch"]], scenario.faults,
@@ -437,6 +548,9 @@ def run_summary(scenario, out):
     summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"]]
     summary["peak_post_fault"] = [float(v) for v in out["peak_post"]]
     summary["stop_time"] = None if out["stop_step"] is None else out["stop_step"] * h
+    summary["scheme"] = scenario.scheme
+    summary["stop_mode"] = scenario.stop_mode
+    summary["trajectory"] = None if scenario.trajectory is None else scenario.trajectory.as_dict()
     return summary
 
 
@@ -478,4 +592,4 @@ def simulate(scenario, engine="fast", plant=None):
     x = out["x"]
     y = x @ out["C"].T + out["noise"]
     return SimulationResult(scenario, t, x, y, out["u_cmd"], out["u_applied"], out["rnorm"], flags,
-                            latch, out["stop_step"], summary, out["design"])
+                            latch, out["stop_step"], summary, out["design"], out.get("ref"))

@@ -383,7 +383,7 @@ def test_partial_measurement_discrete_run():
                                                 (("X", "Y", "phi", "Vphi"), "VX, VY are not"),
                                                 (("X", "Y", "VX", "VY", "Vphi"), "phi is not")])
 def test_missing_measurements_are_refused(measured, missing):
-    with pytest.raises(DesignError, match=missing + r".*must be known signals.*diagnoser=\"fixed\"") as ei:
+    with pytest.raises(DesignError, match=missing + r".*must be known signals.*scheme=\"fixed\"") as ei:
         dc.design_moving_bank(PARAMS, _C(measured))
     assert ei.value.condition == "measurement" and "\n" not in str(ei.value)
     if "phi" in measured:
@@ -461,5 +461,5 @@ def test_online_semantics_reset_and_initial_state():
     for k in range(400):
         low.step(Y[k], U[k])
     assert low.latch_steps[0] == int(np.argmax(first[:, 0] > first[:, 0].max() / 2)) and low.flags[0]
-    with pytest.raises(fdi.ScenarioError, match="is not a finite vector"):
+    with pytest.raises(fdi.ScenarioError, match="is not finite"):
         low.evaluate(np.full(6, np.nan))
