@@ -87,6 +87,10 @@ def parse_faults(spec, time=25.0, severity=1.0):
             out.append(a)
         spec = out
     acts = list(spec)
+    for a in acts:
+        if isinstance(a, bool) or not isinstance(a, (int, np.integer)) or not 1 <= a <= 3:
+            raise ScenarioError(f"--faults: {a!r} is not an actuator; expected actuators among 1, 2, 3 "
+                                "(or none for fault-free)")
     if len(set(acts)) != len(acts):
         raise ScenarioError(f"--faults lists an actuator twice: {acts}")
     return tuple(Fault(a, time, severity) for a in acts)
@@ -98,9 +102,12 @@ class Scenario:
 
     Parameters
     ----------
-    point : OperatingPoint
-        Design point of the diagnoser, initial state of the plant, and the
-        torques the supervisor commands.  The paper's point by default.
+    point : OperatingPoint, optional
+        Design point of the fixed-point diagnoser, and without a trajectory the
+        initial state of the plant and the torques the supervisor commands.
+        Default: the paper's point; with a trajectory, the trajectory's start
+        (its heading and velocity at ``t = 0``, equilibrium torques), so that
+        the fixed scheme is designed where the robot starts.
     faults : tuple of Fault
         Actuator faults (empty: fault-free).
     duration : float
@@ -151,7 +158,7 @@ class Scenario:
         Natural frequency [rad/s] and damping of the tracking error dynamics (4, 1).
     """
 
-    point: OperatingPoint = field(default_factory=OperatingPoint.paper)
+    point: OperatingPoint = None
     faults: tuple = ()
     duration: float = 35.0
     h: float = 1e-3
@@ -184,6 +191,14 @@ class Scenario:
         elif traj is not None and not hasattr(traj, "sample"):
             raise ScenarioError(f"trajectory must be a trajectory of fdi.trajectory or its as_dict(); got {traj!r}")
         set_("trajectory", traj)
+        if self.point is None:
+            if traj is None:
+                set_("point", OperatingPoint.paper())
+            else:
+                s0 = traj.initial_state()
+                set_("point", OperatingPoint(float(s0[2]), float(s0[3]), float(s0[4])))
+        elif not isinstance(self.point, OperatingPoint):
+            raise ScenarioError(f"point must be an fdi.model.OperatingPoint; got {self.point!r}")
         scheme = self.scheme if self.scheme is not None else ("decoupled" if traj is not None else "fixed")
         if scheme not in SCHEMES:
             raise ScenarioError(f"diagnoser scheme must be one of {', '.join(SCHEMES)}; got {scheme!r}")
@@ -261,17 +276,10 @@ class Scenario:
         ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium torques at
         ``(phi, vx, vy)`` (unset ones default to ``0, 0.02, 0``).  With a
         ``trajectory`` (in ``kw``) and none of them, the point is the
-        trajectory's start: its heading and velocity at ``t = 0`` (what the
-        fixed scheme is designed at).
+        trajectory's start (see :class:`Scenario`).
         """
-        traj = kw.get("trajectory")
-        if isinstance(traj, dict):
-            traj = kw["trajectory"] = make_trajectory(**traj)
-        if phi is None and vx is None and vy is None and traj is not None:
-            s0 = traj.initial_state()
-            point = OperatingPoint(float(s0[2]), float(s0[3]), float(s0[4]))
-        elif phi is None and vx is None and vy is None:
-            point = OperatingPoint.paper()
+        if phi is None and vx is None and vy is None:
+            point = None
         else:
             point = OperatingPoint(0.0 if phi is None else phi, 0.02 if vx is None else vx, 0.0 if vy is None else vy)
         fault_time = finite_scalar("fault time", fault_time, low=0.0)

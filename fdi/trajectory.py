@@ -587,7 +587,8 @@ class Waypoints(_Trajectory):
         names = ["X", "Y"] + (["phi"] if "phi" in cols else [])
         P = np.column_stack([cols[n] for n in names]) if lines.size else np.zeros((0, len(names)))
         if P.shape[0] < 2:
-            raise ScenarioError(f"waypoints file {str(path)!r} has {P.shape[0]} points; expected at least two")
+            raise ScenarioError(f"waypoints file {str(path)!r} has {P.shape[0]} point{'' if P.shape[0] == 1 else 's'}; "
+                                "expected at least two")
         for i in range(1, P.shape[0]):
             if np.array_equal(P[i], P[i - 1]):
                 raise ScenarioError(f"waypoints file {str(path)!r} line {lines[i]} repeats the point of line "

@@ -47,7 +47,8 @@ def test_simulate_writes_outputs(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,msg", [
-    (["--faults", "4"], "fault actuator must be 1, 2 or 3; got 4"),
+    (["--faults", "4"], "--faults: 4 is not an actuator; expected actuators among 1, 2, 3 (or none for fault-free)"),
+    (["--faults", "0"], "--faults: 0 is not an actuator"),
     (["--faults", "1", "--severity", "0"], r"--severity must be in (0, 1]; got 0.0"),
     (["--window", "-0.5"], "--window must be positive; got -0.5"),
     (["--faults", "2", "--fault-time", "50"], "--fault-time 50.0 s is beyond --duration 35.0 s"),
@@ -72,3 +73,65 @@ def test_paper_command_short(tmp_path, capsys):
     assert (tmp_path / "report.md").exists() and (tmp_path / "fault_2-3" / "summary.json").exists()
     s = json.loads((tmp_path / "fault_2-3" / "summary.json").read_text())
     assert s["faulty"] == [2, 3] and s["isolated"]
+
+
+def test_simulate_moving_robot_writes_the_path_plot(tmp_path, capsys):
+    out = tmp_path / "fig8"
+    assert main(["simulate", "--trajectory", "figure8", "--size", "0.5", "--speed", "0.05", "--faults", "1",
+                 "--fault-time", "2", "--duration", "3", "--out", str(out)]) == 0
+    assert "path.png" in capsys.readouterr().out
+    s = json.loads((out / "summary.json").read_text())
+    assert s["isolated"] and s["scheme"] == "decoupled" and s["stop_mode"] == "hold"
+    assert s["trajectory"] == {"name": "figure8", "size": 0.5, "speed": 0.05, "heading": "tangent", "spin": 0.0,
+                               "axis": 0.0, "origin": [0.0, 0.0]}
+    assert s["scenario"]["trajectory"] == s["trajectory"] and s["scenario"]["tau_max"] == 0.5
+    assert (out / "path.png").stat().st_size > 20_000 and (out / "residuals.png").exists()
+    # without a trajectory no path plot
+    assert main(["simulate", "--duration", "1", "--out", str(tmp_path / "still")]) == 0
+    assert not (tmp_path / "still" / "path.png").exists()
+
+
+def test_trajectory_options_reach_the_scenario(tmp_path, capsys):
+    csv = tmp_path / "w.csv"
+    csv.write_text("X,Y\n0,0\n0.2,0\n0.2,0.1\n")
+    out = tmp_path / "wp"
+    assert main(["simulate", "--trajectory", "waypoints", "--path", str(csv), "--speed", "0.04", "--rate", "0.2",
+                 "--heading", "tangent", "--scheme", "fixed", "--stop-mode", "zero-torque", "--tau-max", "0.4",
+                 "--duration", "2", "--out", str(out)]) == 0
+    sc = json.loads((out / "summary.json").read_text())["scenario"]
+    assert sc["trajectory"] == {"name": "waypoints", "path": str(csv), "speed": 0.04, "heading": "tangent",
+                                "turn_rate": 0.2, "ramp": 1.0}
+    assert (sc["scheme"], sc["stop_mode"], sc["tau_max"]) == ("fixed", "zero-torque", 0.4)
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--trajectory", "zigzag"], "--trajectory 'zigzag' is unknown; expected one of line, circle, figure8, spin, "
+                                 "waypoints, recorded"),
+    (["--trajectory", "waypoints", "--path", "{nan}"], "line 3 column X is nan; expected a finite number"),
+    (["--trajectory", "waypoints", "--path", "{one}"], "has 1 point; expected at least two"),
+    (["--trajectory", "line", "--speed", "0.5"], "needs 2.48 N·m on wheel 3 at t = 0 s; the torque limit is 0.5 N·m "
+                                                 "(80 % usable for tracking): lower the speed"),
+    (["--trajectory", "spin", "--rate", "2"], "lower the rate"),
+    (["--trajectory", "circle", "--size", "1"], "--size does not apply to --trajectory circle; expected its options"),
+    (["--speed", "0.05"], "--speed is a trajectory option; expected --trajectory NAME with it"),
+    (["--trajectory", "waypoints"], "--trajectory waypoints needs --path FILE"),
+    (["--trajectory", "line", "--heading", "north"], "--heading must be a number [rad] or 'tangent'; got 'north'"),
+    (["--stop-mode", "hold"], "--stop-mode hold needs --trajectory"),
+    (["--measure", "X,Y,phi", "--scheme", "decoupled"], "needs phi, VX, VY, Vphi measured, but VX, VY, Vphi are not"),
+    (["--trajectory", "circle", "--measure", "phi,VX,VY,Vphi"], "the tracking controller needs every state measured"),
+])
+def test_simulate_refuses_bad_trajectories_in_one_line(args, msg, tmp_path, capsys):
+    (tmp_path / "nan.csv").write_text("X,Y\n0,0\nnan,1\n")
+    (tmp_path / "one.csv").write_text("X,Y\n0,0\n")
+    args = [a.format(nan=tmp_path / "nan.csv", one=tmp_path / "one.csv") for a in args]
+    assert main(["simulate", *args, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fdi: error: ") and msg in err[0], err
+    assert not (tmp_path / "x").exists()                 # refused before anything ran
+
+
+def test_unknown_trajectory_through_the_command_line():
+    p = subprocess.run([sys.executable, "-m", "fdi", "simulate", "--trajectory", "zigzag"], capture_output=True,
+                       text=True)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1
+    assert "--trajectory 'zigzag' is unknown" in p.stderr

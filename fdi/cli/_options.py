@@ -5,17 +5,37 @@ Every error from bad input is a :class:`CLIError` (or another :class:`fdi.FDIErr
 """
 
 import argparse
+from dataclasses import fields
 
 import numpy as np
 
 from ..exceptions import FDIError
 from ..fmi.master import ORDERS
 from ..model import STATE_NAMES, OperatingPoint
-from ..simulation import Scenario
+from ..simulation import SCHEMES, Scenario
+from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory
 
 __all__ = ["CLIError", "finite", "positive_int", "parse_float_list", "add_point_options", "add_scenario_options",
-           "add_diagnoser_options", "scenario_from_args", "measure_matrix", "order_arg", "point_from_args",
-           "poles_from_args"]
+           "add_diagnoser_options", "add_trajectory_options", "scenario_from_args", "trajectory_from_args",
+           "measure_matrix", "order_arg", "point_from_args", "poles_from_args", "TRAJECTORY_OPTIONS",
+           "TRAJECTORY_DEFAULTS"]
+
+#: Trajectory options and, per trajectory kind, the parameter each sets (docs/moving.md).
+TRAJECTORY_OPTIONS = {
+    "speed": {"line": "speed", "circle": "speed", "figure8": "speed", "waypoints": "speed"},
+    "radius": {"circle": "radius"},
+    "size": {"figure8": "size"},
+    "rate": {"spin": "rate", "waypoints": "turn_rate"},
+    "direction": {"line": "direction", "circle": "direction", "figure8": "axis"},
+    "heading": {"line": "heading", "circle": "heading", "figure8": "heading", "spin": "heading",
+                "waypoints": "heading"},
+    "spin": {"line": "spin", "circle": "spin", "figure8": "spin"},
+    "clockwise": {"circle": "clockwise"},
+    "path": {"waypoints": "path", "recorded": "path"},
+}
+#: Parameters a trajectory kind gets when its option is not given.
+TRAJECTORY_DEFAULTS = {"line": {"speed": 0.05}, "circle": {"radius": 0.3, "speed": 0.05},
+                       "figure8": {"size": 0.5, "speed": 0.05}, "spin": {"rate": 0.3}, "waypoints": {"speed": 0.05}}
 
 
 class CLIError(FDIError, ValueError):
@@ -71,7 +91,85 @@ def add_scenario_options(p, duration=35.0):
     p.add_argument("--duration", type=finite("--duration"), default=duration, help=f"run length [s] ({duration})")
     p.add_argument("--seed", type=int, default=0, help="noise seed (0)")
     add_diagnoser_options(p)
+    add_trajectory_options(p)
     p.add_argument("--out", default=None, help="output folder")
+
+
+def add_trajectory_options(p):
+    """The moving robot's options (part of :func:`add_scenario_options`): trajectory, scheme, stop mode, limit."""
+    g = p.add_argument_group("moving robot (docs/moving.md): a reference trajectory followed by the tracking "
+                             "controller")
+    g.add_argument("--trajectory", help=f"reference path: {', '.join(TRAJECTORIES)} (default: none, constant "
+                                        "operating-point torques)")
+    g.add_argument("--speed", type=finite("--speed"), help="path speed [m/s] (line, circle, waypoints; figure8: "
+                                                           "peak speed); default 0.05")
+    g.add_argument("--radius", type=finite("--radius"), help="circle radius [m] (0.3)")
+    g.add_argument("--size", type=finite("--size"), help="figure8 half-length [m] (0.5)")
+    g.add_argument("--rate", type=finite("--rate"), help="spin: heading rate [rad/s] (0.3); waypoints: peak turn "
+                                                         "rate (0.3)")
+    g.add_argument("--direction", type=finite("--direction"),
+                   help="direction of travel [rad] (line, circle; figure8: its axis)")
+    g.add_argument("--heading", help="heading [rad], or 'tangent' to face the direction of travel")
+    g.add_argument("--spin", type=finite("--spin"), help="heading rate added to line, circle, figure8 [rad/s]")
+    g.add_argument("--clockwise", action="store_true", help="circle: turn clockwise")
+    g.add_argument("--path", help="CSV file: waypoints (X, Y[, phi]) or a recording (t, X, Y, phi)")
+    g.add_argument("--scheme", choices=SCHEMES, help="diagnoser: decoupled (body frame; default with a "
+                                                     "trajectory) or fixed (designed at the operating point)")
+    g.add_argument("--stop-mode", choices=STOP_MODES, help="after isolation: hold (rest under control; default "
+                                                           "with a trajectory) or zero-torque")
+    g.add_argument("--tau-max", type=finite("--tau-max"), default=0.5, help="torque limit per wheel [N m] (0.5)")
+
+
+def trajectory_from_args(a):
+    """The trajectory of ``--trajectory`` and its options (None without ``--trajectory``).
+
+    Raises
+    ------
+    CLIError
+        An option that the trajectory kind does not take, or a trajectory option without ``--trajectory``.
+    ScenarioError
+        From :func:`fdi.trajectory.make_trajectory`: unknown name, missing or invalid parameter, bad file.
+    """
+    given = {o: getattr(a, o, None) for o in TRAJECTORY_OPTIONS}
+    given = {o: v for o, v in given.items() if v is not None and v is not False}
+    name = getattr(a, "trajectory", None)
+    if name is None or str(name).strip().lower() == "none":
+        if given:
+            opts = ", ".join(f"--{o}" for o in given)
+            raise CLIError(f"{opts} {'is a' if len(given) == 1 else 'are'} trajectory option"
+                           f"{'' if len(given) == 1 else 's'}; expected --trajectory NAME with "
+                           f"{'it' if len(given) == 1 else 'them'}")
+        return None
+    key = str(name).strip().lower().replace("-", "").replace("_", "")
+    key = {"figureeight": "figure8", "eight": "figure8"}.get(key, key)
+    if key not in TRAJECTORIES:
+        raise CLIError(f"--trajectory {name!r} is unknown; expected one of {', '.join(TRAJECTORIES)}")
+    params = dict(TRAJECTORY_DEFAULTS.get(key, {}))
+    for opt, value in given.items():
+        target = TRAJECTORY_OPTIONS[opt].get(key)
+        if target is None:
+            takes = [f"--{o}" for o, kinds in TRAJECTORY_OPTIONS.items() if key in kinds]
+            raise CLIError(f"--{opt} does not apply to --trajectory {key}; expected its options: {', '.join(takes)}")
+        if opt == "heading":
+            value = _heading_arg(value)
+        params[target] = value
+    if key in ("waypoints", "recorded") and "path" not in params:
+        raise CLIError(f"--trajectory {key} needs --path FILE (a CSV of "
+                       f"{'X, Y[, phi] points' if key == 'waypoints' else 't, X, Y, phi samples'})")
+    known = {f.name for f in fields(TRAJECTORIES[key]) if f.init}
+    return make_trajectory(key, **{k: v for k, v in params.items() if k in known})
+
+
+def _heading_arg(s):
+    if str(s).strip().lower() == "tangent":
+        return "tangent"
+    try:
+        v = float(s)
+    except ValueError:
+        raise CLIError(f"--heading must be a number [rad] or 'tangent'; got {s!r}") from None
+    if not np.isfinite(v):
+        raise CLIError(f"--heading must be a finite number or 'tangent'; got {s!r}")
+    return v
 
 
 def add_diagnoser_options(p):
@@ -85,7 +183,13 @@ def add_diagnoser_options(p):
 
 
 def scenario_from_args(a):
-    """A :class:`fdi.simulation.Scenario` from parsed scenario options."""
+    """A :class:`fdi.simulation.Scenario` from parsed scenario options.
+
+    Every refusal (a bad option, an unknown trajectory, a waypoint file with a
+    NaN or one point, a speed the torque limit cannot deliver, a measurement
+    the scheme cannot work with) comes here, before anything runs, as one
+    :class:`fdi.FDIError` line.
+    """
     if a.window is not None and a.window <= 0:
         raise CLIError(f"--window must be positive; got {a.window}")
     if not 0 < a.severity <= 1:
@@ -95,10 +199,18 @@ def scenario_from_args(a):
     if a.faults and a.faults.strip().lower() not in ("", "none") and a.fault_time >= a.duration:
         raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
     poles = poles_from_args(a)
+    traj = trajectory_from_args(a)
+    if traj is None and getattr(a, "stop_mode", None) == "hold":
+        raise CLIError("--stop-mode hold needs --trajectory (the tracking controller holds the pose); without "
+                       "one the stop is zero-torque")
+    measure = getattr(a, "measure", None)
     return Scenario.from_options(faults=a.faults, fault_time=a.fault_time, severity=a.severity,
                                  duration=a.duration, seed=a.seed, phi=a.phi, vx=a.vx, vy=a.vy,
                                  window=a.window, threshold=a.threshold, stop=not a.no_stop, poles=poles,
-                                 noise_variance=a.noise_variance, h=a.step)
+                                 noise_variance=a.noise_variance, h=a.step, trajectory=traj,
+                                 scheme=getattr(a, "scheme", None), stop_mode=getattr(a, "stop_mode", None),
+                                 tau_max=getattr(a, "tau_max", 0.5),
+                                 C=None if measure is None else measure_matrix(measure))
 
 
 def measure_matrix(measure):

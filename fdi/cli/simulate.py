@@ -10,19 +10,29 @@ from ._options import add_scenario_options, scenario_from_args
 __all__ = ["register"]
 
 
+def _title(a, sc):
+    faults = f"faults {a.faults or 'none'}"
+    if sc.trajectory is None:
+        return faults
+    return f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, {faults}"
+
+
 def run(a):
     sc = scenario_from_args(a)
     res = simulate(sc, engine=a.engine)
     out = Path(a.out or "out/simulate")
-    write_simulation(res, out, title=f"faults {a.faults or 'none'}")
+    write_simulation(res, out, title=_title(a, sc))
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
-    print(f"written to {out}/ (summary.json, run.csv, residuals.png)")
+    files = "summary.json, run.csv, residuals.png" + (", path.png" if sc.trajectory is not None else "")
+    print(f"written to {out}/ ({files})")
     return 0
 
 
 def register(sub):
     s = sub.add_parser("simulate", help="run one scenario on the nonlinear plant")
     add_scenario_options(s)
+    s.add_argument("--measure", help="measured states, e.g. phi,VX,VY,Vphi (default: all six; a trajectory needs "
+                                     "all six, the decoupled scheme at least phi, VX, VY, Vphi)")
     s.add_argument("--engine", choices=("fast", "reference"), default="fast")
     s.set_defaults(func=run)
     return s
