@@ -271,12 +271,10 @@ def test_gauss_seidel_reproduces_fdi_simulate(robot):
     np.testing.assert_allclose(co.y, ref.y, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(co.u_cmd, ref.u_cmd)
     np.testing.assert_array_equal(co.u_applied, ref.u_applied)
-    k = ref.stop_step
-    np.testing.assert_allclose(co.rnorm[:k + 1], ref.rnorm[:k + 1], rtol=0, atol=1e-12)
-    # From the stop on, the FMU diagnoser advances its filters with the command of the previous macro step
-    # (the Supervisor runs after it), so at the stop instant one step sees the old torques: a small kick
-    # that the filters forget.  Measured 8 % of the threshold; bounded at 15 %.
-    assert np.max(np.abs(co.rnorm[k:] - ref.rnorm[k:])) < 0.15 * sc.threshold
+    # The Diagnoser, stepped before the Supervisor, reads the command of the previous macro step and completes
+    # that sample with it before evaluating the new measurement: the filters see each measurement with its own
+    # command, so the residuals agree through the stop as well (to the compiled engine's rounding)
+    np.testing.assert_allclose(co.rnorm, ref.rnorm, rtol=0, atol=1e-12)
 
 
 def test_paper_scenarios_by_cosimulation(robot):

@@ -16,6 +16,7 @@ from fdi.design import design_bank
 from fdi.evaluation import OnlineDiagnoser
 from fdi.fmi.build import discover
 from fdi.fmi.log import logging_callbacks, release_callbacks
+from fdi.fmi.replay import diagnoser_inputs
 from fdi.fmi.slave import unit_of
 from fdi.model import (
     INPUT_NAMES,
@@ -34,11 +35,13 @@ TABLE = {  # the shared interface table of HELPERS.md: inputs, outputs, paramete
     "Diagnoser": (STATE_NAMES + INPUT_NAMES, ("r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"),
                   ("op_phi", "op_VX", "op_VY", "op_tau1", "op_tau2", "op_tau3", "op_equilibrium", "Rw", "M", "R",
                    "Io", "IQ", "beta", "K", "pole1", "pole2", "pole3", "pole4", "window", "threshold", "h",
-                   "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0")),
+                   "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "decoupled")),
     "FaultInjection": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), INPUT_NAMES,
                        ("fault_time1", "fault_time2", "fault_time3", "severity1", "severity2", "severity3")),
     "SensorNoise": (tuple(n + "_true" for n in STATE_NAMES), STATE_NAMES, ("variance", "seed")),
-    "Supervisor": (("fault_detected",), INPUT_NAMES, ("tau1_ref", "tau2_ref", "tau3_ref", "stop", "stop_delay")),
+    "Supervisor": (("fault_detected",) + STATE_NAMES, INPUT_NAMES,
+                   ("tau1_ref", "tau2_ref", "tau3_ref", "stop", "stop_delay", "trajectory", "stop_mode", "tau_max",
+                    "wn", "zeta", "Rw", "M", "R", "Io", "IQ", "beta", "K")),
 }
 H = 1e-3
 
@@ -248,9 +251,11 @@ def _reference_diagnoser(res, **kw):
 
 
 def _run_diagnoser(unit, res):
+    """The recorded run through a diagnoser FMU: y_k with u_{k-1}, as in the closed loop (fdi.fmi.replay)."""
     R, F = np.zeros((len(res.t), 3)), np.zeros((len(res.t), 4), dtype=bool)
+    inputs = diagnoser_inputs(res.y, res.u_cmd)
     for k in range(len(res.t)):
-        unit.set_reals(STATE_NAMES + INPUT_NAMES, np.concatenate([res.y[k], res.u_cmd[k]]))
+        unit.set_reals(STATE_NAMES + INPUT_NAMES, inputs[k])
         unit.fmu.doStep(k * H, H)
         R[k] = unit.reals(("r1", "r2", "r3"))
         F[k] = unit.booleans(("fault1", "fault2", "fault3", "fault_detected"))
@@ -295,9 +300,10 @@ def test_same_fmu_twice_in_one_process_reset_and_reinstantiate(fmus, recorded):
         b.init()
         Ra, Fa = np.zeros((len(res.t), 3)), np.zeros((len(res.t), 4), dtype=bool)
         Rb, Fb = Ra.copy(), Fa.copy()
+        inputs = diagnoser_inputs(res.y, res.u_cmd)
         for k in range(len(res.t)):  # interleaved: the two instances share nothing
             for u, R, F in ((a, Ra, Fa), (b, Rb, Fb)):
-                u.set_reals(STATE_NAMES + INPUT_NAMES, np.concatenate([res.y[k], res.u_cmd[k]]))
+                u.set_reals(STATE_NAMES + INPUT_NAMES, inputs[k])
                 u.fmu.doStep(k * H, H)
                 R[k], F[k] = u.reals(("r1", "r2", "r3")), u.booleans(("fault1", "fault2", "fault3",
                                                                        "fault_detected"))
@@ -528,9 +534,9 @@ def test_all_five_fmus_in_one_process_reproduce_fdi_simulate(fmus, recorded):
     # same RK4 code and noise stream; the compiled engine's arithmetic differs in the last bits
     np.testing.assert_allclose(X, res.x, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(Y, res.y, rtol=1e-12, atol=1e-15)
-    # the diagnoser advances with u of step k-1: identical until the stop instant
-    before = slice(0, res.stop_step + 1)
-    np.testing.assert_allclose(R[before], res.rnorm[before], rtol=1e-9, atol=1e-15)
+    # the diagnoser reads u of step k-1 and completes sample k-1 with it before evaluating y_k: the filters see
+    # each measurement with its own command, through the stop too
+    np.testing.assert_allclose(R, res.rnorm, rtol=1e-9, atol=1e-15)
 
 
 @pytest.mark.parametrize("name", sorted(TABLE))

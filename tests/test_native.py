@@ -31,7 +31,7 @@ from fdi.fmi.codegen import (
     write_library,
 )
 from fdi.fmi.native import native_fmu_for, native_guid
-from fdi.fmi.replay import replay_fmu
+from fdi.fmi.replay import diagnoser_inputs, replay_fmu
 from fdi.simulation import Scenario, parse_faults, simulate
 
 HERE = Path(__file__).resolve().parent
@@ -51,7 +51,7 @@ INTERFACE = {  # the Diagnoser row of the shared FMU interface table
     "output": {"r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"},
     "parameter": {"op_phi", "op_VX", "op_VY", "op_tau1", "op_tau2", "op_tau3", "op_equilibrium", "Rw", "M", "R",
                   "Io", "IQ", "beta", "K", "pole1", "pole2", "pole3", "pole4", "window", "threshold", "h",
-                  "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0"},
+                  "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "decoupled"},
 }
 
 
@@ -316,9 +316,9 @@ class Live:
         self.k = 0
 
     def run(self, n):
-        y, u = self.recorded.y, self.recorded.u_cmd
+        z = diagnoser_inputs(self.recorded.y, self.recorded.u_cmd)   # y_k with u_{k-1}, as in the loop
         for k in range(self.k, self.k + n):
-            self.slave.setReal(self.ins, list(y[k]) + list(u[k]))
+            self.slave.setReal(self.ins, z[k].tolist())
             self.slave.doStep(k * 1e-3, 1e-3)
         self.k += n
         return self.slave.getReal(self.outs), self.slave.getBoolean(self.flags)

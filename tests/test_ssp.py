@@ -37,7 +37,12 @@ def test_system_structure_read_back():
     s = read_ssd(SSP_DIR, validate=True)
     assert list(s.components) == list(COMPONENTS)
     assert [(c.start_element, c.start_connector, c.end_element, c.end_connector) for c in s.connections] == CONNECTIONS
-    assert len(s.connections) == 22
+    assert len(s.connections) == 28
+    # the tracking controller in the Supervisor measures what the Diagnoser measures
+    for n in ("X", "Y", "phi", "VX", "VY", "Vphi"):
+        assert ("SensorNoise", n, "Supervisor", n) in CONNECTIONS
+    # Gauss-Seidel order along the signal flow, the plant last (fdi.fmi.master)
+    assert list(COMPONENTS) == ["SensorNoise", "Diagnoser", "Supervisor", "FaultInjection", "RobotPlant"]
     # every input of every component is connected exactly once
     for name, cons in COMPONENTS.items():
         for n, kind, _ in cons:
@@ -77,7 +82,7 @@ def test_packed_ssp_validates_with_fmpy(tmp_path):
     ssd = fmpy_read_ssd(str(ssp), validate=True)  # raises on a schema violation (also of the bound .ssv)
     names = [e.name for e in ssd.system.elements]
     assert names == list(COMPONENTS)
-    assert len(ssd.system.connections) == 22
+    assert len(ssd.system.connections) == 28
     with zipfile.ZipFile(ssp) as zf:
         members = set(zf.namelist())
     assert {f"resources/{n}.fmu" for n in COMPONENTS} <= members
@@ -129,15 +134,15 @@ MALFORMED = [
                                                       r"\.tau1 -> Robot\.tau1\): endElement 'Robot' is not a "
                                                       r"component of system 'RobotFDI'"),
     ('startConnector="fault_detected"', 'startConnector="fault_any"',
-     r"<ssd:Connection> #22 \(Diagnoser\.fault_any -> Supervisor\.fault_detected\): component 'Diagnoser' has no "
+     r"<ssd:Connection> #28 \(Diagnoser\.fault_any -> Supervisor\.fault_detected\): component 'Diagnoser' has no "
      r"connector 'fault_any'"),
-    ('startElement="Diagnoser" ', '', r"<ssd:Connection> #22 \(RobotFDI\.fault_detected -> Supervisor\."
+    ('startElement="Diagnoser" ', '', r"<ssd:Connection> #28 \(RobotFDI\.fault_detected -> Supervisor\."
                                       r"fault_detected\) uses a system-level connector"),
     ('<ssd:Connector name="tau1" kind="input">', '<ssd:Connector name="tau1" kind="sideways">',
      r"<ssd:Connector name='tau1'> of <ssd:Component name='Diagnoser'> has kind 'sideways'; expected one of input"),
     ('<ssd:Connector name="fault_detected" kind="input">\n            <ssc:Boolean/>',
      '<ssd:Connector name="fault_detected" kind="input">\n            <ssc:Real/>',
-     r"<ssd:Connection> #22 \(Diagnoser\.fault_detected -> Supervisor\.fault_detected\) connects a Boolean to a "
+     r"<ssd:Connection> #28 \(Diagnoser\.fault_detected -> Supervisor\.fault_detected\) connects a Boolean to a "
      r"Real; types must match"),
     ('endConnector="tau1_cmd"', 'endConnector="tau2_cmd"',
      r"<ssd:Connection> #2 \(Supervisor\.tau2 -> FaultInjection\.tau2_cmd\): input FaultInjection\.tau2_cmd is "

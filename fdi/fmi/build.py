@@ -48,11 +48,14 @@ STEP_CONVENTION = (
     "In do_step(t, dt) every FMU reads its inputs, the values at t. RobotPlant integrates one RK4 step and "
     "outputs the state at t + dt (before the first step its outputs are the initial state). The other FMUs "
     "are memoryless or discrete-time blocks that compute their outputs at t from their inputs at t inside "
-    "do_step: SensorNoise y = x_true + v_k with one draw of 6 per step; Diagnoser "
-    "OnlineDiagnoser.evaluate(y) then advance(y, u); Supervisor the command at t; FaultInjection the applied "
+    "do_step: SensorNoise y = x_true + v_k with one draw of 6 per step; Diagnoser first completes the previous "
+    "sample, OnlineDiagnoser.advance(y(t - dt), u read now: the command computed from y(t - dt) when it steps "
+    "before the Supervisor), then evaluate(y(t)); Supervisor the command at t (the operating-point torques, or "
+    "the tracking controller's from the measured state and the reference at t); FaultInjection the applied "
     "torques at t, a fault being active when t >= fault_time (within 1e-9 steps). A Gauss-Seidel master "
     "stepping, per macro step k, RobotPlant outputs x_k -> SensorNoise -> Diagnoser (u from the previous macro "
-    "step) -> Supervisor -> FaultInjection -> RobotPlant reproduces fdi simulate's latch times exactly.")
+    "step) -> Supervisor -> FaultInjection -> RobotPlant reproduces fdi simulate's latch times, commands, states "
+    "and residuals.")
 
 RUNTIME_NEEDS = (
     "pythonfmu FMUs embed no Python interpreter: the FMU's binary runs the Python of the process that loads "

@@ -9,6 +9,15 @@ precision, so the two agree to rounding (residual norms to about 1e-12
 relative, flags at the same samples).  It allocates nothing and calls nothing
 but ``sqrt``.
 
+Either scheme of :class:`fdi.simulation.Scenario` can be generated
+(:attr:`NativeSpec.kind`): ``"fixed"``, the bank designed at an operating point
+(above), or ``"body-frame"``, the decoupled bank of :mod:`fdi.decoupling`
+(:class:`fdi.decoupling.MovingOnlineDiagnoser`): every sample the code maps
+``y`` to ``z`` (``VX, VY`` replaced by ``Rot(-phi) [VX, VY]``, with ``cos`` and
+``sin`` of libm) and the known input ``n``, then ``r = M w - H z`` and
+``w <- Ad w + Bd [z; u; n]``; the filters start at ``P T(x0)``.  That code
+calls ``sqrt``, ``cos`` and ``sin``, and still allocates nothing.
+
 The native FMU around it is :mod:`fdi.fmi.native`; :mod:`fdi.fmi.replay` steps a
 diagnoser FMU on recorded data.
 
@@ -26,8 +35,10 @@ from string import Template
 from xml.sax.saxutils import escape as _escape
 
 import numpy as np
+import scipy.linalg as la
 
 from .. import __version__
+from ..decoupling import SIGNAL_ORDER, BodyFrameGenerator, MovingDesign, MovingOnlineDiagnoser, design_moving_bank
 from ..design import DECOUPLING_RTOL, DiscreteGenerator, ResidualGenerator, design_bank, discretize
 from ..evaluation import OnlineDiagnoser, window_samples
 from ..exceptions import DesignError, DimensionError, FDIError, IsolabilityError
@@ -36,7 +47,7 @@ from ..simulation import bank_arrays
 
 __all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
            "load_design", "check_spec", "generate_library", "write_library", "design_comment", "NATIVE_MODEL_NAME",
-           "TEMPLATE_DIR", "template_dir", "FMU_PREFIX", "PARAM_NAMES", "c_literal", "escape"]
+           "TEMPLATE_DIR", "template_dir", "FMU_PREFIX", "PARAM_NAMES", "KINDS", "c_literal", "escape"]
 
 #: Model name (and model identifier) of the native diagnoser FMU.
 NATIVE_MODEL_NAME = "DiagnoserNative"
@@ -67,6 +78,10 @@ FMU_PREFIX = "fdi_diag"
 
 #: The Table I parameters, in the order of :class:`fdi.model.RobotParams`.
 PARAM_NAMES = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
+
+#: The kinds of bank the code is generated for: the scheme ``"fixed"`` and the scheme ``"decoupled"``
+#: (``"body-frame"``, the ``kind`` of :meth:`fdi.decoupling.MovingDesign.as_dict`).
+KINDS = {"fixed": "fixed", "body-frame": "decoupled"}
 
 
 class CodegenError(FDIError, RuntimeError):
@@ -100,6 +115,16 @@ class NativeSpec:
         (checked for isolability).
     source : str
         Where the design came from (for the comment block).
+    kind : {"fixed", "body-frame"}
+        ``"fixed"``: ``Bd`` multiplies ``[y; u; 1]``; ``"body-frame"`` (the
+        decoupled scheme): ``Bd`` multiplies ``[z; u; n]`` and ``H`` multiplies
+        ``z``, computed from ``y`` with ``signals`` and ``coef``.
+    signals : ndarray of int64 or None
+        Body-frame only: the signal map (positions in ``y`` of
+        :data:`fdi.decoupling.SIGNAL_ORDER`, -1 for X or Y not measured).
+    coef : ndarray or None
+        Body-frame only: ``(a1, a2, a4, b1, b2)`` of the design model (the code
+        uses ``a4 - 1``).
     """
 
     generators: list
@@ -112,6 +137,24 @@ class NativeSpec:
     poles: list = field(default_factory=list)
     B: np.ndarray = None
     source: str = "fdi.design.design_bank"
+    kind: str = "fixed"
+    signals: np.ndarray = None
+    coef: np.ndarray = None
+
+    @property
+    def body_frame(self):
+        """True for the decoupled (body-frame) bank."""
+        return self.kind == "body-frame"
+
+    @property
+    def scheme(self):
+        """The scheme of :class:`fdi.simulation.Scenario`: ``"fixed"`` or ``"decoupled"``."""
+        return KINDS[self.kind]
+
+    @property
+    def nk(self):
+        """Entries of the known input after ``u`` in the filters' input: 1 (fixed) or 6 (``n``, body-frame)."""
+        return 6 if self.body_frame else 1
 
     @property
     def h(self):
@@ -135,7 +178,7 @@ class NativeSpec:
 
     @property
     def nu(self):
-        return self.generators[0].Bd.shape[1] - self.ny - 1
+        return self.generators[0].Bd.shape[1] - self.ny - self.nk
 
     def input_names(self):
         """Names of ``[y; u]``: the state names when every state is measured, else ``y1..``."""
@@ -145,7 +188,13 @@ class NativeSpec:
         return ys + us
 
     def diagnoser(self):
-        """The reference :class:`fdi.evaluation.OnlineDiagnoser` for this spec."""
+        """The reference :class:`fdi.evaluation.OnlineDiagnoser` for this spec
+        (:class:`fdi.decoupling.MovingOnlineDiagnoser` for the body-frame bank)."""
+        if self.body_frame:
+            gens = [g if isinstance(g, BodyFrameGenerator) else
+                    BodyFrameGenerator(g.fault, g.h, g.Ad, g.Bd, g.M, g.H, g.P, self.signals.copy(), self.coef.copy())
+                    for g in self.generators]
+            return MovingOnlineDiagnoser(gens, self.window, self.threshold, self.x0)
         return OnlineDiagnoser(self.generators, self.window, self.threshold, self.x0)
 
 
@@ -178,6 +227,9 @@ def check_spec(spec):
     gens = list(spec.generators)
     if not gens:
         raise DimensionError("the design has no generators; expected one per fault")
+    if spec.kind not in KINDS:
+        raise DesignError(f"design kind {spec.kind!r} is not known; expected one of {', '.join(KINDS)}",
+                          condition="kind")
     g0 = gens[0]
     h = float(g0.h)
     if not (np.isfinite(h) and h > 0):
@@ -185,9 +237,11 @@ def check_spec(spec):
     ny = np.asarray(g0.H).shape[1] if np.ndim(g0.H) == 2 else -1
     nx = np.asarray(g0.P).shape[1] if np.ndim(g0.P) == 2 else -1
     nz = np.asarray(g0.Bd).shape[1] if np.ndim(g0.Bd) == 2 else -1
-    if ny < 1 or nx < 1 or nz < ny + 2:
+    if ny < 1 or nx < 1 or nz < ny + 1 + spec.nk:
         raise DimensionError(f"generator 1: H, P and Bd must be matrices with at least one output, one state "
                              f"and one input; got H {np.shape(g0.H)}, P {np.shape(g0.P)}, Bd {np.shape(g0.Bd)}")
+    if spec.body_frame:
+        _check_body_frame(spec, ny, nx, nz)
     for i, g in enumerate(gens):
         where = f"generator {i + 1}"
         if abs(float(g.h) - h) > 1e-12 * h:
@@ -244,12 +298,38 @@ def check_spec(spec):
 
 # ------------------------------------------------------------------- constructors
 
+def _check_body_frame(spec, ny, nx, nz):
+    """The body-frame parts of a spec: the signal map, the coefficients, the sizes they imply."""
+    where = "body-frame design"
+    given = None if spec.signals is None else np.asarray(spec.signals).tolist()
+    sig = np.asarray(spec.signals if spec.signals is not None else [], dtype=float).ravel()
+    if sig.size != len(SIGNAL_ORDER) or not np.all(np.isfinite(sig)) or np.any(sig != np.round(sig)):
+        raise DimensionError(f"{where}: signal map {given} must be the {len(SIGNAL_ORDER)} positions in y of "
+                             f"{', '.join(SIGNAL_ORDER)}")
+    sig = sig.astype(np.int64)
+    used = sig[sig >= 0]
+    if np.any(sig[:4] < 0) or np.any(sig < -1) or np.any(sig >= ny) or np.unique(used).size != used.size:
+        raise DimensionError(f"{where}: signal map {sig.tolist()} must give distinct positions 0..{ny - 1} in y of "
+                             f"{', '.join(SIGNAL_ORDER)} (-1 for X or Y when not measured)")
+    spec.signals = sig
+    coef = np.asarray(spec.coef if spec.coef is not None else [], dtype=float).ravel()
+    if coef.size != 5 or not np.all(np.isfinite(coef)):
+        raise DesignError(f"{where}: coef must be the five finite coefficients (a1, a2, a4, b1, b2); got "
+                          f"{coef.tolist()}", condition="finite")
+    spec.coef = coef
+    if nx != 6:
+        raise DimensionError(f"{where}: P has {nx} columns; expected 6 (the body-frame state z = T(x))")
+    if nz != ny + 3 + 6:
+        raise DimensionError(f"{where}: Bd has {nz} columns; expected {ny + 9} ([z (p); u (3); n (6)])")
+
+
 def spec_from_design(design, h=1e-3, window=0.1, threshold=8e-4, x0=None, source="fdi.design.design_bank"):
-    """A checked :class:`NativeSpec` from a :class:`fdi.design.DiagnoserDesign`.
+    """A checked :class:`NativeSpec` from a :class:`fdi.design.DiagnoserDesign` or a body-frame
+    :class:`fdi.decoupling.MovingDesign` (the decoupled scheme).
 
     Parameters
     ----------
-    design : DiagnoserDesign
+    design : DiagnoserDesign or MovingDesign
     h : float
         Sample time [s] the filters are discretised at.
     window : float
@@ -257,7 +337,8 @@ def spec_from_design(design, h=1e-3, window=0.1, threshold=8e-4, x0=None, source
     threshold : float
         Threshold on ``||rbar_i||``.
     x0 : array_like, optional
-        Initial state estimate (default: the operating point's state).
+        Initial state estimate (default: the operating point's state; for a
+        body-frame design, which has none, the paper's initial state).
 
     Examples
     --------
@@ -267,31 +348,51 @@ def spec_from_design(design, h=1e-3, window=0.1, threshold=8e-4, x0=None, source
     (100, 3)
     """
     m = design.model
-    x0 = m.x0 if x0 is None else x0
+    body = isinstance(design, MovingDesign)
+    x0 = (OperatingPoint.paper().state() if body else m.x0) if x0 is None else x0
     if x0 is None:
         x0 = np.zeros(m.n)
     spec = NativeSpec(generators=design.discretize(h), window=window, threshold=threshold, x0=np.asarray(x0),
                       point=None if m.point is None else m.point.as_dict(),
                       u0=None if m.u0 is None else [float(v) for v in m.u0],
                       params=None if m.params is None else m.params.as_dict(),
-                      poles=[np.asarray(g.poles).tolist() for g in design.generators], B=m.B, source=source)
+                      poles=[np.asarray(g.poles).tolist() for g in design.generators], B=m.B, source=source,
+                      kind="body-frame" if body else "fixed",
+                      signals=design.signals.copy() if body else None, coef=design.coef.copy() if body else None)
     return check_spec(spec)
 
 
 def spec_from_options(phi=None, vx=None, vy=None, poles=None, h=1e-3, window=0.1, threshold=8e-4, params=None,
-                      C=None):
-    """A checked :class:`NativeSpec` for the robot at an operating point.
+                      C=None, scheme="fixed"):
+    """A checked :class:`NativeSpec` for the robot at an operating point, or for the body-frame bank.
 
-    Without ``phi``, ``vx`` and ``vy`` the point is the paper's (torques
-    ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium torques there
-    (the convention of ``fdi simulate``).  ``C`` selects the measured outputs
-    (every state by default).
+    ``scheme="fixed"``: without ``phi``, ``vx`` and ``vy`` the point is the
+    paper's (torques ``(-0.05, -0.05, 0.1)``); with any of them, the equilibrium
+    torques there (the convention of ``fdi simulate``).  ``scheme="decoupled"``:
+    the body-frame bank of :func:`fdi.decoupling.design_moving_bank`, which has no
+    operating point (``phi``, ``vx``, ``vy`` are refused), with the paper's
+    initial state as ``x0``.  ``C`` selects the measured outputs (every state by
+    default).
 
     Raises
     ------
     IsolabilityError
         No generator bank exists for these measurements (the reason is in the message).
+    DesignError
+        An unknown scheme, a design point for the decoupled scheme, or (decoupled)
+        a measurement without ``phi, VX, VY, Vphi``.
     """
+    if scheme not in ("fixed", "decoupled"):
+        raise DesignError(f"scheme must be fixed or decoupled; got {scheme!r}", condition="scheme")
+    if scheme == "decoupled":
+        given = [n for n, v in (("phi", phi), ("vx", vx), ("vy", vy)) if v is not None]
+        if given:
+            raise DesignError(f"the decoupled (body-frame) scheme holds at every heading and speed and has no design "
+                              f"point; {', '.join(given)} = "
+                              f"{', '.join(str(v) for v in (phi, vx, vy) if v is not None)} applies to the fixed "
+                              "scheme only", condition="scheme")
+        d = design_moving_bank(params or RobotParams(), C, poles=poles)
+        return spec_from_design(d, h, window, threshold, source="fdi codegen --scheme decoupled")
     if phi is None and vx is None and vy is None:
         point = OperatingPoint.paper()
     else:
@@ -307,12 +408,53 @@ def _poles_from_json(p):
     return out
 
 
+def _body_zoh(F, E, G, P, h):
+    """Exact ZOH of a body-frame generator: ``Ad``, ``Bd`` of ``[F | -E, G, P]`` (as
+    :meth:`fdi.decoupling.MovingDesign.discretize`)."""
+    Bw = np.hstack([-E, G, P])
+    q, k = F.shape[0], Bw.shape[1]
+    Z = np.zeros((q + k, q + k))
+    Z[:q, :q] = F
+    Z[:q, q:] = Bw
+    Phi = la.expm(Z * h)
+    return Phi[:q, :q].copy(), Phi[:q, q:].copy()
+
+
+def _body_frame_parts(data, path):
+    """Signal map and coefficients of a body-frame design export (:meth:`fdi.decoupling.MovingDesign.as_dict`)."""
+    where = f"design file {path}"
+    smap = data.get("signal_map")
+    if not isinstance(smap, dict) or any(n not in smap for n in SIGNAL_ORDER):
+        raise DesignError(f"{where}: kind 'body-frame' without a 'signal_map' naming {', '.join(SIGNAL_ORDER)}; "
+                          "expected the export of fdi.decoupling.MovingDesign.as_dict()")
+    try:
+        signals = np.array([int(smap[n]) for n in SIGNAL_ORDER], dtype=np.int64)
+    except (TypeError, ValueError):
+        raise DimensionError(f"{where}: signal_map {smap} must give integer positions in y") from None
+    params = data.get("params")
+    if not isinstance(params, dict):
+        raise DesignError(f"{where}: kind 'body-frame' without 'params' (the robot parameters of the design); "
+                          "expected the export of fdi.decoupling.MovingDesign.as_dict()")
+    try:
+        coef = RobotParams(**{n: float(params[n]) for n in PARAM_NAMES}).coefficients().as_array()
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DesignError(f"{where}: 'params' {params} are not the robot parameters {', '.join(PARAM_NAMES)} ({exc})") \
+            from None
+    a4m1 = data.get("a4_minus_1")
+    if a4m1 is not None and abs(float(a4m1) - (coef[2] - 1.0)) > 1e-12 * max(1.0, abs(coef[2] - 1.0)):
+        raise DesignError(f"{where}: a4_minus_1 = {a4m1} does not match its params (a4 - 1 = {coef[2] - 1.0!r}); "
+                          "expected one design")
+    return signals, coef
+
+
 def load_design(path, h=None, window=0.1, threshold=8e-4):
-    """A checked :class:`NativeSpec` from a design export (``fdi design --json FILE [--step h]``).
+    """A checked :class:`NativeSpec` from a design export (``fdi design --json FILE [--step h]``), or from the
+    export of a body-frame bank (:meth:`fdi.decoupling.MovingDesign.as_dict`, ``"kind": "body-frame"``).
 
     The discretised matrices come from the file's ``discrete`` section when it
     has one at the requested sample time (or ``h`` is None); otherwise the
-    continuous generators (``F, E, G, Pc``) are discretised at ``h``.
+    continuous generators (``F, E, G, Pc``; body-frame: ``F, E, G, P``) are
+    discretised at ``h``.
 
     Raises
     ------
@@ -332,6 +474,13 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
     if "B" not in data:
         raise DesignError(f"design file {path}: no 'B' (the fault signatures); expected the export of "
                           "`fdi design --json`")
+    kind = data.get("kind", "fixed")
+    if kind not in KINDS:
+        raise DesignError(f"design file {path}: kind {kind!r} is not known; expected one of {', '.join(KINDS)} "
+                          "(the export of `fdi design --json` or of fdi.decoupling.MovingDesign.as_dict())",
+                          condition="kind")
+    body = kind == "body-frame"
+    signals, coef = _body_frame_parts(data, path) if body else (None, None)
     gens = data["generators"]
     disc = {int(d.get("actuator", k + 1)): d for k, d in enumerate(data.get("discrete") or [])}
     use_disc = bool(disc) and (h is None or all(abs(float(d["h"]) - float(h)) <= 1e-12 * float(h)
@@ -354,10 +503,18 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
             else:
                 F, E, G = (np.array(g[n], dtype=float) for n in ("F", "E", "G"))
                 Pc = np.array(g.get("Pc", np.zeros(F.shape[0])), dtype=float).ravel()
-                for n, a in (("F", F), ("E", E), ("G", G), ("Pc", Pc)):
+                for n, a in (("F", F), ("E", E), ("G", G), ("Pc", Pc), ("P", mats["P"])):
                     if not np.all(np.isfinite(a)):
                         raise DesignError(f"{where}: {n} has non-finite entries; expected finite numbers",
                                           act, "finite")
+                if body:
+                    q = F.shape[0]
+                    for n, a, cols in (("E", E, mats["H"].shape[1]), ("G", G, 3), ("P", mats["P"], 6)):
+                        if a.ndim != 2 or a.shape != (q, cols):
+                            raise DimensionError(f"{where}: {n} has shape {a.shape}; expected {(q, cols)}")
+                    Ad, Bd = _body_zoh(F, E, G, mats["P"], float(h))
+                    out.append(DiscreteGenerator(act, float(h), Ad, Bd, mats["M"], mats["H"], mats["P"]))
+                    continue
                 rg = ResidualGenerator(act, F, E, G, mats["M"], mats["H"], mats["P"], Pc, np.zeros((0, 0)),
                                        np.array(_poles_from_json(g.get("poles", []))), np.zeros((0, 0)))
                 out.append(discretize(rg, float(h)))
@@ -370,11 +527,13 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
         raise DimensionError(f"design file {path}: a matrix is not a rectangular list of numbers ({exc})") from None
     x0 = data.get("x0")
     nx = np.shape(out[0].P)[1] if np.ndim(out[0].P) == 2 else 0
-    spec = NativeSpec(generators=out, window=window, threshold=threshold,
-                      x0=np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float),
+    if x0 is None:
+        x0 = OperatingPoint.paper().state() if body and nx == 6 else np.zeros(nx)
+    spec = NativeSpec(generators=out, window=window, threshold=threshold, x0=np.asarray(x0, dtype=float),
                       point=data.get("operating_point"), u0=data.get("u0"), params=data.get("params"),
                       poles=[_poles_from_json(g.get("poles", [])) for g in gens],
-                      B=np.array(data["B"], dtype=float), source=f"design file {path.name}")
+                      B=np.array(data["B"], dtype=float), source=f"design file {path.name}", kind=kind,
+                      signals=signals, coef=coef)
     return check_spec(spec)
 
 
@@ -419,6 +578,17 @@ def _r(v):
 def design_comment(spec, prefix=" * "):
     """The comment block naming the design the code is generated from (shortest round-trip numbers)."""
     lines = [f"Design: {spec.source}."]
+    if spec.body_frame:
+        smap = ", ".join(f"{n} = y[{int(i)}]" if i >= 0 else f"{n} not measured"
+                         for n, i in zip(SIGNAL_ORDER, spec.signals))
+        lines += ["Scheme: decoupled (body-frame bank of fdi.decoupling; holds at every heading and speed).",
+                  "  z = y with VX, VY replaced by vb = Rot(-phi) [VX, VY];",
+                  "  n = [VX - vb_x, VY - vb_y, 0, -(a4 - 1) Vphi vb_y, (a4 - 1) Vphi vb_x, 0],"
+                  f" a4 - 1 = {_r(spec.coef[2] - 1.0)};",
+                  f"  signal map: {smap}.",
+                  "  r = M w - H z, w <- Ad w + Bd [z; u; n], w(0) = P T(x0)."]
+    else:
+        lines.append("Scheme: fixed (generators designed at the operating point).")
     if spec.point is not None:
         pt = spec.point
         tau = spec.u0 if spec.u0 is not None else pt.get("tau")
@@ -437,11 +607,74 @@ def design_comment(spec, prefix=" * "):
               "on ||rbar_i||.",
               f"Initial state estimate x0 = ({', '.join(_r(v) for v in spec.x0)}).",
               f"Inputs [y; u] = [{', '.join(spec.input_names())}]."]
+    if spec.body_frame:
+        lines.append("Calls sqrt, cos and sin of libm (link with -lm).")
     return "\n".join((prefix + ln).rstrip() for ln in lines)
 
 
 def _template(name):
     return Template((template_dir() / name).read_text())
+
+
+def _coordinates_c(spec, prefix):
+    """C of ``coordinates(y, yo, n)`` (what ``H`` and ``Bd`` multiply) and ``initial(x0, v)`` (what ``P``
+    multiplies), for the spec's scheme; the arithmetic of :class:`fdi.decoupling.MovingOnlineDiagnoser`
+    and :func:`fdi.decoupling.body_state` in the same order."""
+    if not spec.body_frame:
+        return """/* Fixed scheme: H multiplies y itself, Bd [y; u; 1], P the state x0. */
+static void coordinates(const double *y, double *yo, double *n)
+{
+    int j;
+    for (j = 0; j < NY; ++j) {
+        yo[j] = y[j];
+    }
+    n[0] = 1.0;
+}
+
+static void initial(const double *x0, double *v)
+{
+    int j;
+    for (j = 0; j < NX; ++j) {
+        v[j] = x0[j];
+    }
+}"""
+    i = [int(v) for v in spec.signals]
+    return f"""/* Body-frame scheme (fdi.decoupling): z = y with VX, VY replaced by vb = Rot(-phi) [VX, VY], and the
+   known input n = [VX - vb_x, VY - vb_y, 0, -(a4 - 1) Vphi vb_y, (a4 - 1) Vphi vb_x, 0].
+   Signal map: phi = y[{i[0]}], VX = y[{i[1]}], VY = y[{i[2]}], Vphi = y[{i[3]}]. */
+static const double A4M1 = {c_literal(spec.coef[2] - 1.0)};  /* a4 - 1 */
+
+static void coordinates(const double *y, double *yo, double *n)
+{{
+    int j;
+    const double phi = y[{i[0]}], vx = y[{i[1]}], vy = y[{i[2]}], vp = y[{i[3]}];
+    const double c = cos(phi), s = sin(phi);
+    const double bx = c * vx + s * vy;
+    const double by = c * vy - s * vx;
+    for (j = 0; j < NY; ++j) {{
+        yo[j] = y[j];
+    }}
+    yo[{i[1]}] = bx;
+    yo[{i[2]}] = by;
+    n[0] = vx - bx;
+    n[1] = vy - by;
+    n[2] = 0.0;
+    n[3] = -(A4M1 * (vp * by));
+    n[4] = A4M1 * (vp * bx);
+    n[5] = 0.0;
+}}
+
+/* T(x0) = [X, Y, phi, Rot(-phi) [VX, VY], Vphi] of the full initial state. */
+static void initial(const double *x0, double *v)
+{{
+    int j;
+    const double c = cos(x0[2]), s = sin(x0[2]);
+    for (j = 0; j < NX; ++j) {{
+        v[j] = x0[j];
+    }}
+    v[3] = c * x0[3] + s * x0[4];
+    v[4] = c * x0[4] - s * x0[3];
+}}"""
 
 
 def generate_library(spec, prefix="fdi_diag"):
@@ -461,11 +694,17 @@ def generate_library(spec, prefix="fdi_diag"):
     rmax = max(g.M.shape[0] for g in gens)
     ny, nu, nx = spec.ny, spec.nu, spec.nx
     names = "{" + ", ".join(json.dumps(n) for n in spec.input_names()) + "}"
+    nk = spec.nk
+    body = spec.body_frame
     sub = dict(prefix=prefix, PREFIX=prefix.upper(), version=__version__, design_comment=design_comment(spec),
-               ng=spec.ng, ny=ny, nu=nu, nx=nx, qmax=qmax, rmax=rmax, nw=spec.nw, h=c_literal(spec.h),
+               ng=spec.ng, ny=ny, nu=nu, nx=nx, nk=nk, qmax=qmax, rmax=rmax, nw=spec.nw, h=c_literal(spec.h),
                window=c_literal(spec.window), threshold=c_literal(spec.threshold),
+               body_frame=int(body), coordinates=_coordinates_c(spec, prefix),
+               scheme="body-frame (decoupled)" if body else "fixed",
+               filter_input="[z; u; n]" if body else "[y; u; 1]", h_input="z" if body else "y",
+               libm="sqrt, cos and sin" if body else "sqrt",
                Ad=_c_array(_padded([g.Ad for g in gens], (qmax, qmax))),
-               Bd=_c_array(_padded([g.Bd for g in gens], (qmax, ny + nu + 1))),
+               Bd=_c_array(_padded([g.Bd for g in gens], (qmax, ny + nu + nk))),
                M=_c_array(_padded([g.M for g in gens], (rmax, qmax))),
                H=_c_array(_padded([g.H for g in gens], (rmax, ny))),
                P=_c_array(_padded([g.P for g in gens], (qmax, nx))),

@@ -22,7 +22,7 @@ import fmpy
 import numpy as np
 
 from .. import __version__
-from ..model import INPUT_NAMES, STATE_NAMES
+from ..model import INPUT_NAMES, STATE_NAMES, OperatingPoint
 from .codegen import (
     FMU_PREFIX,
     NATIVE_MODEL_NAME,
@@ -48,7 +48,8 @@ def _fmu_variables(spec):
         raise CodegenError(f"the native FMU has the Diagnoser interface (3 generators, 6 measured states, 3 "
                            f"torques); this design has {spec.ng} generators, {spec.ny} outputs, {spec.nu} inputs "
                            f"and {spec.nx} states: use the C library (fdi codegen) instead")
-    if spec.point is None or spec.params is None or spec.u0 is None:
+    body = spec.body_frame
+    if spec.params is None or (not body and (spec.point is None or spec.u0 is None)):
         raise CodegenError("the native FMU exposes the operating point and robot parameters; this design does "
                            "not record them (a design file without 'operating_point', 'u0' or 'params')")
     poles = [np.asarray(p, dtype=complex) for p in spec.poles]
@@ -56,18 +57,23 @@ def _fmu_variables(spec):
             any(not np.allclose(np.sort(p.real), np.sort(poles[0].real), rtol=1e-12, atol=0) for p in poles):
         raise CodegenError("the native FMU exposes one set of four real poles pole1..pole4 shared by the three "
                            f"generators; this design has {[np.round(p, 6).tolist() for p in poles]}")
-    pt = spec.point
-    equilibrium = pt.get("tau") is None
+    if body:  # no design point: op_* are unused, with the pythonfmu Diagnoser's defaults (the paper's point)
+        paper = OperatingPoint.paper()
+        pt, u0, equilibrium, op_kind = paper.as_dict(), list(paper.tau), False, "free"
+    else:
+        pt, u0 = spec.point, spec.u0
+        equilibrium = pt.get("tau") is None
+        op_kind = "design"
     x0 = dict(zip(STATE_NAMES, spec.x0))
     v = [(n, "Real", "input", x0[n], f"measured {STATE_DESCRIPTIONS[n]}") for n in STATE_NAMES]
-    v += [(n, "Real", "input", spec.u0[j], f"torque commanded to wheel {j + 1} [N.m]")
+    v += [(n, "Real", "input", u0[j], f"torque commanded to wheel {j + 1} [N.m]")
           for j, n in enumerate(INPUT_NAMES)]
     v += [(f"r{i}", "Real", "output", 0.0, f"norm ||rbar_{i}|| of the moving-averaged residual of generator {i} "
            "(mixed units of the measured outputs) [-]") for i in (1, 2, 3)]
-    v += [("op_phi", "Real", "design", pt["phi"], "design point: heading [rad]"),
-          ("op_VX", "Real", "design", pt["vx"], "design point: velocity along X [m/s]"),
-          ("op_VY", "Real", "design", pt["vy"], "design point: velocity along Y [m/s]")]
-    v += [(f"op_tau{j + 1}", "Real", "free" if equilibrium else "design", spec.u0[j],
+    v += [("op_phi", "Real", op_kind, pt["phi"], "design point: heading [rad]"),
+          ("op_VX", "Real", op_kind, pt["vx"], "design point: velocity along X [m/s]"),
+          ("op_VY", "Real", op_kind, pt["vy"], "design point: velocity along Y [m/s]")]
+    v += [(f"op_tau{j + 1}", "Real", "free" if equilibrium or body else "design", u0[j],
            f"design point: torque of wheel {j + 1} (unused if op_equilibrium) [N.m]") for j in range(3)]
     v += [(n, "Real", "design", spec.params[n], f"design model: {ROBOT_PARAMETERS[n]}") for n in PARAM_NAMES]
     v += [(f"pole{j + 1}", "Real", "design", float(p), f"eigenvalue {j + 1} of every generator's F [1/s]")
@@ -78,11 +84,14 @@ def _fmu_variables(spec):
            "communication step [s]")]
     v += [(f"{n}0", "Real", "free", x0[n], f"initial estimate of the {STATE_DESCRIPTIONS[n]}") for n in STATE_NAMES]
     reals = v
-    bools = [("op_equilibrium", "Boolean", "design", equilibrium,
+    bools = [("op_equilibrium", "Boolean", op_kind, equilibrium,
               "true: design torques from the equilibrium at op_phi, op_VX, op_VY instead of op_tau1..3 [-]")]
     bools += [(f"fault{i}", "Boolean", "output", False, f"actuator {i} fault isolated: ||rbar_{i}|| exceeded the "
                "threshold (latched) [-]") for i in (1, 2, 3)]
     bools.append(("fault_detected", "Boolean", "output", False, "any of fault1..fault3 [-]"))
+    # last, so that the value references of the others stay those of the first native FMUs
+    bools.append(("decoupled", "Boolean", "design", body, "true: the body-frame bank of fdi.decoupling, exact at "
+                  "every heading and speed (op_* unused); false: the bank designed at the design point op_* [-]"))
     return reals, bools
 
 
@@ -125,6 +134,7 @@ def _model_description(spec, guid, reals, bools, source_files):
              "free": 'causality="parameter" variability="fixed" initial="exact"',
              "tunable": 'causality="parameter" variability="tunable" initial="exact"'}
     battrs = {"design": 'causality="parameter" variability="fixed" initial="exact"',
+              "free": 'causality="parameter" variability="fixed" initial="exact"',
               "output": 'causality="output" variability="discrete" initial="calculated"'}
     sv, outputs, units = [], [], []
     rows = [(vr, v, attrs, c_literal(v[3])) for vr, v in enumerate(reals)] + \
@@ -139,8 +149,8 @@ def _model_description(spec, guid, reals, bools, source_files):
                   f'{table[kind]}>\n      <{typ}{st}/>\n    </ScalarVariable>')
         if kind == "output":
             outputs.append(len(sv))
-    desc = (f"Native (C, no Python) residual-generator bank: {spec.source}; h = {spec.h:g} s, window "
-            f"{spec.window:g} s, threshold {spec.threshold:g}. Design parameters are fixed at generation time.")
+    desc = (f"Native (C, no Python) residual-generator bank ({spec.scheme} scheme): {spec.source}; h = {spec.h:g} s, "
+            f"window {spec.window:g} s, threshold {spec.threshold:g}. Design parameters are fixed at generation time.")
     files = "\n".join(f'      <File name="{f}"/>' for f in source_files)
     unit_defs = "\n".join(f'    <Unit name="{u}"><BaseUnit' + "".join(f' {k}="{e}"' for k, e in UNITS[u].items())
                           + "/></Unit>" for u in units)

@@ -12,7 +12,7 @@ from ..model import INPUT_NAMES, STATE_NAMES
 from .codegen import CodegenError
 from .log import logging_callbacks, release_callbacks
 
-__all__ = ["replay_fmu", "DIAGNOSER_INPUTS", "DIAGNOSER_OUTPUTS", "DIAGNOSER_FLAGS"]
+__all__ = ["replay_fmu", "diagnoser_inputs", "DIAGNOSER_INPUTS", "DIAGNOSER_OUTPUTS", "DIAGNOSER_FLAGS"]
 
 #: Inputs and outputs of a diagnoser FMU (docs/theory.md §6), in the order :func:`replay_fmu` uses.
 DIAGNOSER_INPUTS = tuple(STATE_NAMES) + INPUT_NAMES
@@ -20,12 +20,40 @@ DIAGNOSER_OUTPUTS = ("r1", "r2", "r3")
 DIAGNOSER_FLAGS = ("fault1", "fault2", "fault3", "fault_detected")
 
 
+def diagnoser_inputs(y, u):
+    """The inputs a diagnoser FMU reads at each communication point for a recorded run: ``[y_k; u_{k-1}]``.
+
+    A diagnoser FMU's ``doStep(t_k, h)`` evaluates ``y_k`` and first completes
+    sample ``k - 1`` with the torque input it reads then, which in the robot's
+    loop (the Diagnoser stepped before the Supervisor) is ``u_{k-1}``, the
+    command computed from ``y_{k-1}``.  Row 0 takes ``u_0`` (it is not used).
+
+    Parameters
+    ----------
+    y, u : array_like, shape (N, 6) and (N, 3)
+        Measured outputs and commanded torques, sample by sample.
+
+    Returns
+    -------
+    ndarray, shape (N, 9)
+    """
+    y = np.asarray(y, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if y.ndim != 2 or u.ndim != 2 or len(y) != len(u):
+        raise CodegenError(f"recorded y and u must be (N, p) and (N, 3) arrays of the same length; got shapes "
+                           f"{y.shape} and {u.shape}")
+    held = np.vstack([u[:1], u[:-1]]) if len(u) else u
+    return np.column_stack([y, held])
+
+
 def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnoser"):
     """Step a diagnoser FMU (native or pythonfmu) through FMPy on recorded inputs.
 
-    Sample ``k``: set ``y_k, u_k``, ``doStep(k h, h)``, read ``r1..r3`` and the
-    flags, i.e. the outputs at ``t_k`` (the FMUs' step convention), which is
-    what :meth:`fdi.evaluation.OnlineDiagnoser.step` returns for ``(y_k, u_k)``.
+    Sample ``k``: set ``y_k`` and ``u_{k-1}`` (:func:`diagnoser_inputs`: the FMU
+    completes sample ``k - 1`` with the command of that sample before it
+    evaluates ``y_k``), ``doStep(k h, h)``, read ``r1..r3`` and the flags, i.e.
+    the outputs at ``t_k`` (the FMUs' step convention), which is what
+    :meth:`fdi.evaluation.OnlineDiagnoser.step` returns for ``(y_k, u_k)``.
 
     Parameters
     ----------
@@ -82,7 +110,7 @@ def replay_fmu(fmu, y, u, h, start_values=None, log=None, instance_name="diagnos
         zin = (fmi2Real * 9)()
         rout = (fmi2Real * 3)()
         fout = (fmi2Boolean * 4)()
-        z = np.column_stack([y, u])
+        z = diagnoser_inputs(y, u)
         R = np.zeros((n, 3))
         F = np.zeros((n, 4), dtype=bool)
         c = slave.component

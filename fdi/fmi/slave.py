@@ -21,8 +21,10 @@ Errors at the FMI boundary (measured with pythonfmu 0.7.0 under FMPy 0.3.32):
 
 import ctypes
 import functools
+import json
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 from pythonfmu import (
@@ -32,13 +34,17 @@ from pythonfmu import (
     Fmi2Variability,
     Integer,
     Real,
+    String,
 )
 from pythonfmu.enums import Fmi2Status
 
-from ..exceptions import FDIError
+from ..exceptions import FDIError, ScenarioError
+from ..trajectory import make_trajectory
 
-__all__ = ["StepError", "fmi_boundary", "reals", "boolean", "integer", "finite_inputs", "unit_of",
-           "check_step", "log_warnings", "torque_descriptions", "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS", "ROBOT_PARAM_NAMES"]
+__all__ = ["StepError", "fmi_boundary", "reals", "boolean", "integer", "string", "finite_inputs", "unit_of",
+           "check_step", "log_warnings", "torque_descriptions", "trajectory_parameter", "parse_trajectory_parameter",
+           "ReferenceSampler", "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS",
+           "ROBOT_PARAM_NAMES"]
 
 #: Units that may appear in a description ``"text [unit]"``, with their SI base-unit exponents.
 #: ``"-"`` marks a variable without a single physical unit (Booleans, integers, mixed residuals).
@@ -233,6 +239,11 @@ def integer(slave, name, description, causality, start=0, variability=Fmi2Variab
     _attribute(slave, Integer, int, name, description, causality, start, variability)
 
 
+def string(slave, name, description, causality, start="", variability=Fmi2Variability.fixed):
+    """Register a String attribute ``slave.<name>`` (a parameter: fixed or tunable)."""
+    _attribute(slave, String, str, name, description, causality, start, variability)
+
+
 def torque_descriptions(what):
     """``["torque <what> wheel 1 [N.m]", ...]`` for the three wheels."""
     return [f"torque {what} wheel {i} [N.m]" for i in (1, 2, 3)]
@@ -262,3 +273,109 @@ def log_warnings(slave, records):
     """Forward ``warnings.catch_warnings(record=True)`` records to the FMU log (status warning)."""
     for w in records:
         slave.log(f"{slave.modelName} '{slave.instance_name}': {w.message}", Fmi2Status.warning)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the trajectory parameter of the Supervisor FMU
+
+def trajectory_parameter(traj):
+    """The text of the Supervisor FMU's String parameter ``trajectory`` for ``traj`` (``""`` for None).
+
+    The JSON of ``traj.as_dict()``, self-contained: a :class:`fdi.trajectory.Waypoints`
+    or :class:`fdi.trajectory.Recorded` read from a CSV file carries its points
+    (``points``, or ``t, X, Y, phi``) instead of the file's ``path``, so the FMU
+    needs no file.  Numbers are written with 17 significant digits (JSON's
+    ``repr``), so :func:`parse_trajectory_parameter` rebuilds the same trajectory
+    bit for bit.
+
+    Examples
+    --------
+    >>> from fdi.trajectory import Circle
+    >>> trajectory_parameter(Circle(0.2, 0.05))
+    '{"name": "circle", "radius": 0.2, "speed": 0.05, "heading": "tangent", "spin": 0.0, "direction": 0.0, \
+"clockwise": false, "origin": [0.0, 0.0]}'
+    """
+    if traj is None:
+        return ""
+    d = traj.as_dict()
+    if d.get("path") is not None:
+        d.pop("path")
+        if traj.name == "waypoints":
+            d = {"name": d.pop("name"), "points": traj.points.tolist(), **d}
+        elif traj.name == "recorded":
+            d = {"name": d.pop("name"), "t": traj.t.tolist(), "X": traj.X.tolist(), "Y": traj.Y.tolist(),
+                 "phi": traj.phi.tolist(), **d}
+    return json.dumps(d, allow_nan=False)
+
+
+_TRAJECTORY_EXAMPLE = '{"name": "circle", "radius": 0.2, "speed": 0.05}'
+
+
+def parse_trajectory_parameter(text, resources=None):
+    """The trajectory of the Supervisor FMU's ``trajectory`` parameter, or None for ``""`` (constant torques).
+
+    Parameters
+    ----------
+    text : str
+        JSON of a trajectory's ``as_dict()`` (:func:`trajectory_parameter`), or empty.
+    resources : str or Path, optional
+        The FMU's resources folder: a relative ``path`` (a CSV file of waypoints or of
+        a recording) is looked for there first, then in the working directory.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the problem: not JSON, not an object with a ``name``, an
+        unknown trajectory, an unknown, missing or invalid parameter, a file that
+        cannot be read.
+    """
+    s = (text or "").strip()
+    if not s:
+        return None
+    short = s if len(s) <= 60 else s[:57] + "..."
+    try:
+        data = json.loads(s)
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(f"trajectory = {short!r} is not valid JSON ({exc}); expected the JSON object of a "
+                            f"trajectory's as_dict(), e.g. {_TRAJECTORY_EXAMPLE}, or \"\" for constant torques") \
+            from None
+    if not isinstance(data, dict) or not isinstance(data.get("name"), str):
+        raise ScenarioError(f"trajectory = {short!r} is not a JSON object with a \"name\"; expected the JSON "
+                            f"object of a trajectory's as_dict(), e.g. {_TRAJECTORY_EXAMPLE}")
+    path = data.get("path")
+    if isinstance(path, str) and resources is not None and not Path(path).is_absolute() \
+            and (Path(resources) / path).is_file():
+        data["path"] = str(Path(resources) / path)
+    params = {k: v for k, v in data.items() if k != "name"}
+    return make_trajectory(data["name"], **params)
+
+
+class ReferenceSampler:
+    """The reference of a trajectory at communication points, with the arithmetic of ``fdi simulate``.
+
+    ``at(t, h)`` returns ``(pos, vel, acc)`` at ``t``.  When ``t = k h`` exactly (a
+    master stepping ``t_k = t0 + k h`` from ``t0 = 0``) the samples come from
+    ``traj.sample(np.arange(k0, k0 + chunk) * h)``, computed one chunk at a time:
+    element for element what :func:`fdi.trajectory.sample_reference` gives the
+    engine (``traj.sample(np.arange(N) * h)``), so the controller sees the same
+    numbers.  Any other time is sampled on its own.
+    """
+
+    def __init__(self, traj, chunk=1000):
+        self.traj = traj
+        self.chunk = int(chunk)
+        self.k0 = None
+        self.h = None
+        self.block = None
+
+    def at(self, t, h):
+        """Reference pose, velocity and acceleration (three arrays of 3) at time ``t`` [s] from the start."""
+        k = int(round(t / h)) if h > 0 else -1
+        if k < 0 or k * h != t:
+            pos, vel, acc = self.traj.sample([t])
+            return pos[0], vel[0], acc[0]
+        if self.h != h or self.k0 is None or not self.k0 <= k < self.k0 + self.chunk:
+            self.k0, self.h = k, h
+            self.block = self.traj.sample(np.arange(k, k + self.chunk) * h)
+        j = k - self.k0
+        return self.block[0][j], self.block[1][j], self.block[2][j]

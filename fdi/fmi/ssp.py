@@ -6,7 +6,7 @@ interface table as components and connects them components to components::
     Supervisor.tau*      -> FaultInjection.tau*_cmd, Diagnoser.tau*
     FaultInjection.tau*  -> RobotPlant.tau*
     RobotPlant.X..Vphi   -> SensorNoise.X_true..Vphi_true
-    SensorNoise.X..Vphi  -> Diagnoser.X..Vphi
+    SensorNoise.X..Vphi  -> Diagnoser.X..Vphi, Supervisor.X..Vphi (the tracking controller's measurement)
     Diagnoser.fault_detected -> Supervisor.fault_detected
 
 Conventions chosen so that FMPy's ``read_ssd``/``simulate_ssp``, libcosim and
@@ -73,7 +73,8 @@ COMPONENTS = {
     "Diagnoser": ([(n, "input", "Real") for n in _STATES] + [(n, "input", "Real") for n in _TAUS]
                   + [(f"r{i}", "output", "Real") for i in (1, 2, 3)]
                   + [(f"fault{i}", "output", "Boolean") for i in (1, 2, 3)] + [("fault_detected", "output", "Boolean")]),
-    "Supervisor": [("fault_detected", "input", "Boolean")] + [(n, "output", "Real") for n in _TAUS],
+    "Supervisor": ([("fault_detected", "input", "Boolean")] + [(n, "input", "Real") for n in _STATES]
+                   + [(n, "output", "Real") for n in _TAUS]),
     "FaultInjection": [(n + "_cmd", "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _TAUS],
     "RobotPlant": [(n, "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _STATES],
 }
@@ -84,6 +85,7 @@ CONNECTIONS = ([("Supervisor", n, "FaultInjection", n + "_cmd") for n in _TAUS]
                + [("FaultInjection", n, "RobotPlant", n) for n in _TAUS]
                + [("RobotPlant", n, "SensorNoise", n + "_true") for n in _STATES]
                + [("SensorNoise", n, "Diagnoser", n) for n in _STATES]
+               + [("SensorNoise", n, "Supervisor", n) for n in _STATES]
                + [("Diagnoser", "fault_detected", "Supervisor", "fault_detected")])
 
 
@@ -697,7 +699,7 @@ def robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step
     return SystemStructure("fdi-robot", "RobotFDI", comps, [Connection(*c) for c in CONNECTIONS], 0.0,
                            float(stop_time), float(step_size),
                            description="Three-wheel omnidirectional robot with fault injection, sensor noise, "
-                                       "Massoumnia diagnoser and supervisor (fdi)",
+                                       "Massoumnia diagnoser and supervisor / tracking controller (fdi)",
                            ssv_files=ssv)
 
 

@@ -19,13 +19,14 @@ from ..fmi.build import ensure_fmus
 from ..fmi.codegen import spec_from_scenario
 from ..fmi.master import CosimError, CosimResult, CoSimulation
 from ..fmi.native import native_fmu_for
+from ..fmi.slave import trajectory_parameter
 from ..fmi.ssp import COMPONENTS, SSP_DIR, robot_system
 from ..model import STATE_NAMES, linearize
 from ..simulation import SimulationResult, run_summary
 from .report import write_run
 
-__all__ = ["CosimScenarioResult", "cosim_scenario", "scenario_parameters", "native_diagnoser", "default_system",
-           "ensure_system_fmus", "write_cosim_run"]
+__all__ = ["CosimScenarioResult", "cosim_scenario", "scenario_parameters", "controller_params", "native_diagnoser",
+           "default_system", "ensure_system_fmus", "write_cosim_run"]
 
 _STATES = STATE_NAMES
 _ROBOT_PARAMS = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
@@ -35,10 +36,13 @@ def scenario_parameters(scenario):
     """FMU parameters ``{"Component.name": value}`` that run ``scenario`` (the scenario options of docs/theory.md §6).
 
     Faults go to FaultInjection (``fault_time1..3``, ``severity1..3``), seed and
-    variance to SensorNoise, the design point, robot parameters, poles, window,
-    threshold, ``h`` and initial estimate to the Diagnoser, the initial state
-    and robot parameters to RobotPlant, the operating-point torques and the stop
-    to the Supervisor.
+    variance to SensorNoise, the scheme (``decoupled``), design point, robot
+    parameters, poles, window, threshold, ``h`` and initial estimate to the
+    Diagnoser, the initial state (the trajectory's start when there is one) and
+    robot parameters to RobotPlant, and to the Supervisor the operating-point
+    torques, the stop, and for a moving robot the trajectory (its JSON,
+    :func:`fdi.fmi.slave.trajectory_parameter`), ``stop_mode``, ``tau_max``, ``wn``,
+    ``zeta`` and the model the controller inverts.
 
     Raises
     ------
@@ -78,13 +82,27 @@ def scenario_parameters(scenario):
     p.update({f"Supervisor.tau{i + 1}_ref": float(v) for i, v in enumerate(sc.torques())})
     p["Supervisor.stop"] = bool(sc.stop)
     p["Supervisor.stop_delay"] = float(sc.stop_delay)
+    p["Diagnoser.decoupled"] = sc.scheme == "decoupled"
+    p["Supervisor.trajectory"] = trajectory_parameter(sc.trajectory)
+    p["Supervisor.stop_mode"] = str(sc.stop_mode)
+    p.update({"Supervisor.tau_max": float(sc.tau_max), "Supervisor.wn": float(sc.control_wn),
+              "Supervisor.zeta": float(sc.control_zeta)})
+    cp = controller_params(sc)
+    p.update({f"Supervisor.{n}": float(getattr(cp, n)) for n in _ROBOT_PARAMS})
     return p
+
+
+def controller_params(scenario):
+    """The robot parameters the tracking controller of ``scenario`` inverts: the diagnoser's model, as in
+    ``fdi simulate`` (:func:`fdi.simulation.simulate`)."""
+    return scenario.diagnoser_params
 
 
 def _record_names():
     return ([f"RobotPlant.{n}" for n in _STATES] + [f"SensorNoise.{n}" for n in _STATES]
             + [f"Supervisor.tau{i}" for i in (1, 2, 3)] + [f"FaultInjection.tau{i}" for i in (1, 2, 3)]
-            + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)])
+            + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)]
+            + ["Supervisor.stopped"])
 
 
 def default_system():
@@ -197,9 +215,8 @@ def _scenario_result(scenario, res):
     rn = col([f"Diagnoser.r{i}" for i in (1, 2, 3)], after)
     flags = np.column_stack([d[f"Diagnoser.fault{i}"][after] for i in (1, 2, 3)]).astype(bool)
     latch = [int(np.argmax(flags[:, i])) if flags[:, i].any() else None for i in range(3)]
-    tau = scenario.torques()
-    stopped_rows = np.flatnonzero(np.all(u == 0.0, axis=1)) if scenario.stop and np.any(tau != 0) else []
-    stop_step = int(stopped_rows[0]) if len(stopped_rows) else None
+    stopped = np.asarray(d["Supervisor.stopped"][after], dtype=bool)
+    stop_step = int(np.argmax(stopped)) if stopped.any() else None
     kf = min((fault_step(f.time, h) for f in scenario.faults), default=N)
     summary = run_summary(scenario, {"latch": latch, "stop_step": stop_step,
                                      "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),

@@ -1,20 +1,33 @@
 """Diagnoser: the bank of Massoumnia residual generators with residual evaluation and latched flags.
 
 At initialisation (exit_initialization_mode) it designs its generators from its parameters,
-exactly as fdi does: the robot (Rw..K) is linearised at the design point (op_phi, op_VX, op_VY
-with the torques op_tau1..3, or the equilibrium torques there when op_equilibrium is true) with
-fdi.model.linearize, one generator per actuator is synthesised with fdi.design.design_bank and
-the poles pole1..pole4, and the filters are discretised exactly (zero-order hold) at the sample
-time h.  The filters start at w_i(0) = P_i x0 with x0 = (X0..Vphi0).  A design that is impossible
-(unisolable faults, poles that cannot be placed, h not positive, invalid robot parameters) makes
-initialisation fail with the reason in the FMU log.
+exactly as fdi does, with one of two schemes chosen by the Boolean parameter `decoupled`:
 
-Each do_step(t, dt) reads the measured state y and the commanded torques u at t, evaluates
-fdi.evaluation.OnlineDiagnoser (residuals r_i = M_i w_i - H_i y, moving average over `window`
-seconds, norm, flag i latched the first time the norm exceeds `threshold`), outputs the result
-*at t*, then advances the filters with (y, u).  Before the first step r1..r3 are 0 and the flags
-false.  The step size must equal h (the filters are discretised at h): another step size is an
-error, not a silent re-discretisation.
+* false (the default): the fixed-point bank.  The robot (Rw..K) is linearised at the design point
+  (op_phi, op_VX, op_VY with the torques op_tau1..3, or the equilibrium torques there when
+  op_equilibrium is true) with fdi.model.linearize, one generator per actuator is synthesised with
+  fdi.design.design_bank and the poles pole1..pole4, and the filters are discretised exactly
+  (zero-order hold) at the sample time h; they start at w_i(0) = P_i x0 with x0 = (X0..Vphi0) and
+  step as fdi.evaluation.OnlineDiagnoser.  Exact near the design point only.
+* true: the body-frame ("decoupled") bank of fdi.decoupling, which holds at every heading and
+  speed: fdi.decoupling.design_moving_bank on the body-frame model with the same parameters and
+  poles, discretised at h, stepped as fdi.decoupling.MovingOnlineDiagnoser (the measurement is
+  mapped to z = [X, Y, phi, Rot(-phi) [VX, VY], Vphi] and the known input n(y) every step);
+  w_i(0) = P_i T(x0).  The design point op_* is not used.
+
+A design that is impossible (unisolable faults, poles that cannot be placed, h not positive,
+invalid robot parameters) makes initialisation fail with the reason in the FMU log.
+
+Each do_step(t, dt) first completes the previous sample: it advances the filters with the
+measurement it evaluated at t - dt and the torque input read now, which a master stepping the
+Diagnoser before the Supervisor (Gauss-Seidel along the loop, or Jacobi) delivers as the command
+held over [t - dt, t).  It then evaluates the measured state y at t (residuals r_i = M_i w_i -
+H_i y, moving average over `window` seconds, norm, flag i latched the first time the norm
+exceeds `threshold`) and outputs the result *at t*.  So the filters see each measurement with
+the command computed from it, as in fdi simulate, even when the command changes every step (the
+tracking controller).  Before the first step r1..r3 are 0 and the flags false; the first step
+advances nothing.  The step size must equal h (the filters are discretised at h): another step
+size is an error, not a silent re-discretisation.
 """
 
 import sys
@@ -30,6 +43,7 @@ from typing import ClassVar  # noqa: E402
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
 from fdi._checks import finite_scalar  # noqa: E402
+from fdi.decoupling import MovingOnlineDiagnoser, design_moving_bank  # noqa: E402
 from fdi.design import default_poles, design_bank  # noqa: E402
 from fdi.evaluation import OnlineDiagnoser  # noqa: E402
 from fdi.fmi.slave import (  # noqa: E402
@@ -60,9 +74,9 @@ class Diagnoser(Fmi2Slave):
     """Residual-generator bank: measured state and commanded torques in, residual norms and flags out."""
 
     author = "fdi"
-    description = ("Massoumnia residual generators for the three actuators (fdi.design), designed at "
-                   "initialisation from the parameters, with moving-average evaluation and latched flags "
-                   "(fdi.evaluation.OnlineDiagnoser)")
+    description = ("Massoumnia residual generators for the three actuators (fdi.design, or the body-frame bank "
+                   "of fdi.decoupling with decoupled = true), designed at initialisation from the parameters, with "
+                   "moving-average evaluation and latched flags (fdi.evaluation.OnlineDiagnoser)")
     default_experiment = DEFAULT_EXPERIMENT
     #: the filters are discretised at h: the communication step must stay h
     fmu_options: ClassVar[dict] = {"canHandleVariableCommunicationStepSize": False}
@@ -101,10 +115,14 @@ class Diagnoser(Fmi2Slave):
                           PARAM, start=(0.1, 8e-4, 1e-3), variability=FIXED)
         self.x0 = reals(self, X0_NAMES, [f"initial estimate of the {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
                         PARAM, start=point.state(), variability=FIXED)
+        boolean(self, "decoupled", "true: the body-frame bank of fdi.decoupling, exact at every heading and "
+                "speed (op_* unused); false: the bank designed at the design point op_* [-]", PARAM, start=False,
+                variability=FIXED)
         #: ModelStructure/InitialUnknowns: before the first step the outputs are 0 / false.
         self.initial_dependencies = {n: [] for n in R_NAMES + FLAG_NAMES + ("fault_detected",)}
         self.diag = None
         self.h = None
+        self.y_prev = None
 
     def exit_initialization_mode(self):
         params = RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist())))
@@ -115,16 +133,23 @@ class Diagnoser(Fmi2Slave):
         finite_inputs(X0_NAMES, self.x0, 0.0, what="parameter")
         with warnings.catch_warnings(record=True) as records:
             warnings.simplefilter("always")
-            design = design_bank(linearize(point, params), poles=self.poles.copy())
-            self.diag = OnlineDiagnoser(design.discretize(self.h), window, threshold, self.x0.copy())
+            if self.decoupled:
+                design = design_moving_bank(params, poles=self.poles.copy())
+                self.diag = MovingOnlineDiagnoser(design.discretize(self.h), window, threshold, self.x0.copy())
+            else:
+                design = design_bank(linearize(point, params), poles=self.poles.copy())
+                self.diag = OnlineDiagnoser(design.discretize(self.h), window, threshold, self.x0.copy())
         log_warnings(self, records)
+        self.y_prev = None
 
     def do_step(self, current_time, step_size):
         check_step(current_time, step_size, self.h)
         finite_inputs(STATE_NAMES, self.y, current_time)
         finite_inputs(INPUT_NAMES, self.u, current_time)
+        if self.y_prev is not None:  # complete sample k-1 with the command computed from it
+            self.diag.advance(self.y_prev, self.u)
         rnorm, flags = self.diag.evaluate(self.y)
-        self.diag.advance(self.y, self.u)
+        self.y_prev = self.y.copy()
         self.r[:] = rnorm
         self.fault1, self.fault2, self.fault3 = flags.tolist()
         self.fault_detected = self.fault1 or self.fault2 or self.fault3

@@ -1,10 +1,29 @@
-"""Supervisor: commands the operating-point torques and stops the robot after isolation.
+"""Supervisor: the robot's controller, commanding the torques and stopping the robot after isolation.
 
-do_step(t, dt) outputs the command at t: tau_ref, or zero once stop is true and
-t >= t_flag + stop_delay (within 1e-9 communication steps), t_flag being the first time the input
-fault_detected was true (the rule of fdi.evaluation.Supervisor, on times instead of sample
-indices).  The stop is latched.  Before the first step the outputs are tau_ref.  The references,
-stop and stop_delay are tunable; the extra output `stopped` tells whether the stop is in force.
+Two modes, chosen by the String parameter `trajectory`:
+
+Empty (the default): the operating-point torques.  do_step(t, dt) outputs tau_ref, or zero once
+stop is true and t >= t_flag + stop_delay (within 1e-9 communication steps), t_flag being the
+first time the input fault_detected was true (the rule of fdi.evaluation.Supervisor, on times
+instead of sample indices).  The measured-state inputs X..Vphi are not used.
+
+A trajectory (the JSON of a trajectory's as_dict() from fdi.trajectory, e.g. {"name": "figure8",
+"size": 0.25, "speed": 0.03}; waypoints and recordings carry their points, or a "path" to a CSV
+file in the FMU's resources folder): the tracking controller fdi.trajectory.TrackingController
+(feedback linearisation through the torque map, error dynamics with natural frequency wn and
+damping zeta, the whole torque vector scaled down to tau_max) computes the command at t from the
+measured state X..Vphi (the SensorNoise outputs) and the reference at t - startTime, the
+arithmetic of fdi.evaluation.TrackingSupervisor and fdi simulate.  The stop comes at the same
+instant as above; from then on stop_mode "hold" drives the robot to rest at the pose measured at
+the stop instant (fdi.trajectory.hold_command), "zero-torque" commands zero.  The trajectory is
+refused at initialisation if it is malformed or if its feedforward torques exceed 80 % of
+tau_max over the experiment (startTime to stopTime, or one lap / the whole path when no stop
+time is given), with the reason in the log.
+
+The stop is latched; the extra output `stopped` tells whether it is in force.  Before the first
+step the outputs are tau_ref, or the reference's feedforward torques at the start with a
+trajectory.  tau_ref, stop and stop_delay are tunable; the trajectory and the controller's
+parameters (stop_mode, tau_max, wn, zeta, Rw..K: the model it inverts) are fixed.
 """
 
 import sys
@@ -14,58 +33,126 @@ _RESOURCES = str(Path(__file__).resolve().parent)
 if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
     sys.path.insert(0, _RESOURCES)
 
+import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
 
 from fdi._checks import finite_scalar  # noqa: E402
 from fdi.evaluation import STEP_SLACK  # noqa: E402
+from fdi.exceptions import ScenarioError  # noqa: E402
 from fdi.fmi.slave import (  # noqa: E402
     DEFAULT_EXPERIMENT,
+    ROBOT_PARAM_NAMES,
+    ROBOT_PARAMETERS,
+    STATE_DESCRIPTIONS,
+    ReferenceSampler,
     StepError,
     boolean,
     check_step,
     finite_inputs,
     fmi_boundary,
+    parse_trajectory_parameter,
     reals,
+    string,
     torque_descriptions,
 )
-from fdi.model import INPUT_NAMES, PAPER_TORQUES  # noqa: E402
+from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES, OperatingPoint, RobotParams  # noqa: E402
+from fdi.trajectory import STOP_MODES, TrackingController, check_feasible, required_torques  # noqa: E402
 
 REF_NAMES = tuple(n + "_ref" for n in INPUT_NAMES)
 TUNABLE = Fmi2Variability.tunable
+FIXED = Fmi2Variability.fixed
+PARAM = Fmi2Causality.parameter
+
+
+def _horizon(traj, start, stop):
+    """Seconds over which the trajectory's torques are checked: the experiment, else one lap or the path."""
+    if stop is not None and stop > start:
+        return stop - start
+    for attr in ("period", "duration"):
+        v = getattr(traj, attr, None)
+        if v is not None and np.isfinite(v) and v > 0:
+            return float(v)
+    return 1.0
 
 
 @fmi_boundary
 class Supervisor(Fmi2Slave):
-    """Operating-point command with a stop after isolation: fault_detected in, commanded torques out."""
+    """The robot's controller: fault_detected and the measured state in, commanded torques out."""
 
     author = "fdi"
-    description = ("Supervisor (fdi.evaluation.Supervisor semantics): commands tau_ref, zero from stop_delay "
-                   "after the first fault_detected")
+    description = ("Supervisor: operating-point torques (fdi.evaluation.Supervisor) or, with a trajectory, the "
+                   "tracking controller (fdi.trajectory.TrackingController, fdi.evaluation.TrackingSupervisor); "
+                   "stops the robot stop_delay after the first fault_detected")
     default_experiment = DEFAULT_EXPERIMENT
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        point = OperatingPoint.paper()
+        params = RobotParams()
         boolean(self, "fault_detected", "a fault has been isolated (the Diagnoser's fault_detected) [-]",
                 Fmi2Causality.input, start=False)
+        self.y = reals(self, STATE_NAMES, [f"tracking controller's measurement: {STATE_DESCRIPTIONS[n]}"
+                                           for n in STATE_NAMES], Fmi2Causality.input, start=point.state())
         self.tau = reals(self, INPUT_NAMES, torque_descriptions("commanded to"),
                          Fmi2Causality.output, start=PAPER_TORQUES, variability=Fmi2Variability.discrete)
-        boolean(self, "stopped", "the stop is in force (torques zero) [-]", Fmi2Causality.output)
-        self.ref = reals(self, REF_NAMES, [f"operating-point torque of wheel {i} [N.m]" for i in (1, 2, 3)],
-                         Fmi2Causality.parameter, start=PAPER_TORQUES, variability=TUNABLE)
-        boolean(self, "stop", "stop the robot after isolation [-]", Fmi2Causality.parameter, start=True,
-                variability=TUNABLE)
+        boolean(self, "stopped", "the stop is in force (torques zero, or holding the pose) [-]", Fmi2Causality.output)
+        self.ref = reals(self, REF_NAMES, [f"operating-point torque of wheel {i} (without a trajectory) [N.m]"
+                                           for i in (1, 2, 3)], PARAM, start=PAPER_TORQUES, variability=TUNABLE)
+        boolean(self, "stop", "stop the robot after isolation [-]", PARAM, start=True, variability=TUNABLE)
         self.delay = reals(self, ("stop_delay",), ["delay from the first fault_detected to the stop [s]"],
-                           Fmi2Causality.parameter, start=(0.2,), variability=TUNABLE)
-        #: ModelStructure/InitialUnknowns: tau_i starts at tau_i_ref, stopped at false.
-        self.initial_dependencies = dict(zip(INPUT_NAMES, ([r] for r in REF_NAMES)), stopped=[])
+                           PARAM, start=(0.2,), variability=TUNABLE)
+        string(self, "trajectory", "reference path: JSON of a trajectory's as_dict() (fdi.trajectory), e.g. "
+               '{"name": "figure8", "size": 0.25, "speed": 0.03}; empty: the operating-point torques tau_ref [-]',
+               PARAM, start="", variability=FIXED)
+        string(self, "stop_mode", "what the stop does: hold (rest at the pose measured at the stop, needs a "
+               "trajectory) or zero-torque; empty: hold with a trajectory, zero-torque without [-]",
+               PARAM, start="", variability=FIXED)
+        self.ctl_par = reals(self, ("tau_max", "wn", "zeta"),
+                             ["torque limit per wheel of the tracking controller [N.m]",
+                              "natural frequency of the tracking error dynamics [1/s]",
+                              "damping ratio of the tracking error dynamics [1]"],
+                             PARAM, start=(0.5, 4.0, 1.0), variability=FIXED)
+        self.p = reals(self, ROBOT_PARAM_NAMES, {n: f"controller model: {d}" for n, d in ROBOT_PARAMETERS.items()},
+                       PARAM, start=[params.as_dict()[n] for n in ROBOT_PARAM_NAMES], variability=FIXED)
+        #: ModelStructure/InitialUnknowns: tau_i starts at tau_i_ref (or the trajectory's feedforward), stopped false.
+        self.initial_dependencies = dict(zip(INPUT_NAMES, ([r, "trajectory"] + list(ROBOT_PARAM_NAMES)
+                                                           for r in REF_NAMES)), stopped=[])
         self.t_flag = None
+        self.t_start = 0.0
+        self.t_stop = None
+        self.ctl = None
+        self.reference = None
+        self.mode = "zero-torque"
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self.t_start = float(start_time or 0.0)
+        self.t_stop = None if stop_time is None else float(stop_time)
 
     def exit_initialization_mode(self):
         finite_inputs(REF_NAMES, self.ref, 0.0, what="parameter")
         finite_scalar("stop_delay", self.delay[0], low=0.0)
+        traj = parse_trajectory_parameter(self.trajectory, self.resources)
+        mode = self.stop_mode.strip() or ("hold" if traj is not None else "zero-torque")
+        if mode not in STOP_MODES:
+            raise ScenarioError(f"stop_mode = {self.stop_mode!r}; expected one of {', '.join(STOP_MODES)} "
+                                "(or empty for the default)")
+        if mode == "hold" and traj is None:
+            raise ScenarioError("stop_mode = 'hold' needs the tracking controller, i.e. a trajectory; without one "
+                                "the stop is 'zero-torque'")
+        self.mode = mode
         self.t_flag = None
         self.stopped = False
-        self.tau[:] = self.ref
+        self.ctl = self.reference = None
+        if traj is None:
+            self.tau[:] = self.ref
+            return
+        tau_max, wn, zeta = self.ctl_par.tolist()
+        params = RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist())))
+        self.ctl = TrackingController(params, wn=wn, zeta=zeta, tau_max=tau_max)
+        check_feasible(traj, _horizon(traj, self.t_start, self.t_stop), self.ctl.tau_max, params)
+        self.reference = ReferenceSampler(traj)
+        u0 = required_torques(traj, [0.0], params)[0]
+        self.tau[:] = u0 * min(1.0, self.ctl.tau_max / max(np.abs(u0).max(), 1e-300))
 
     def do_step(self, current_time, step_size):
         check_step(current_time, step_size)
@@ -74,9 +161,17 @@ class Supervisor(Fmi2Slave):
             delay = finite_scalar("stop_delay", self.delay[0], low=0.0)
         except ValueError as exc:
             raise StepError(str(exc)) from None
+        if self.ctl is not None:
+            finite_inputs(STATE_NAMES, self.y, current_time)
         if self.fault_detected and self.t_flag is None:
             self.t_flag = current_time
         if not self.stopped and self.stop and self.t_flag is not None:
             self.stopped = current_time - self.t_flag >= delay - STEP_SLACK * step_size
-        self.tau[:] = 0.0 if self.stopped else self.ref
+            if self.stopped and self.ctl is not None:
+                self.ctl.stop(self.y, self.mode)
+        if self.ctl is None:
+            self.tau[:] = 0.0 if self.stopped else self.ref
+            return True
+        pos, vel, acc = self.reference.at(current_time - self.t_start, step_size)
+        self.tau[:] = self.ctl.command(self.y, pos, vel, acc)
         return True

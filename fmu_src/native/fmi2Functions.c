@@ -4,8 +4,12 @@
  * table (names, kinds, start values, GUID) is generated into fdi_diag_fmu.h.
  *
  * Step convention (the same as the pythonfmu Diagnoser): fmi2DoStep(t, dt)
- * reads the inputs (the values at t), computes the outputs at t from them
- * (fdi_diag_evaluate) and then advances the filters with (y(t), u(t)).
+ * reads the inputs (the values at t), first completes the previous sample
+ * (fdi_diag_advance with the measurement evaluated at t - dt and the torque
+ * input read now: in the robot's loop, where the Diagnoser steps before the
+ * Supervisor, that is the command computed from that measurement), then
+ * computes the outputs at t from y(t) (fdi_diag_evaluate).  The first step
+ * advances nothing.
  *
  * Design parameters are fixed when the code is generated: setting one to a
  * different value is refused with fmi2Error and a log message.  The initial
@@ -32,6 +36,8 @@ typedef struct {
     double real[FDI_FMU_NREAL];
     fmi2Boolean boolean[FDI_FMU_NBOOL];
     fdi_diag_state diag;
+    double y_prev[FDI_DIAG_NY];     /* the measurement evaluated at the previous step */
+    int have_prev;                  /* 1 once a step has evaluated one */
 } Instance;
 
 static void logf_(const fmi2CallbackFunctions *cb, const char *name, fmi2Status status, const char *category,
@@ -90,6 +96,7 @@ static void set_defaults(Instance *inst)
         inst->boolean[i] = fdi_fmu_bool_start[i];
     }
     inst->time = 0.0;
+    inst->have_prev = 0;
 }
 
 static int check_mode(Instance *inst, const char *fn, unsigned allowed)
@@ -224,6 +231,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
         inst->boolean[FDI_FMU_BI_FLAG0 + i] = fmi2False;
     }
     inst->boolean[FDI_FMU_BI_DETECTED] = fmi2False;
+    inst->have_prev = 0;
     inst->mode = M_STEP;
     return fmi2OK;
 }
@@ -416,7 +424,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
                       fdi_fmu_bool_name[j]);
             return fmi2Error;
         }
-        if (v != fdi_fmu_bool_start[j]) {
+        if (fdi_fmu_bool_kind[j] == FDI_FMU_DESIGN && v != fdi_fmu_bool_start[j]) {
             LOG_ERROR(inst, "fmi2SetBoolean: parameter %s = %s differs from the design value %s this FMU was "
                       "generated for; the design is fixed at generation time: regenerate it for another design",
                       fdi_fmu_bool_name[j], v ? "true" : "false", fdi_fmu_bool_start[j] ? "true" : "false");
@@ -529,7 +537,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     double rnorm[FDI_DIAG_NG];
     int flag[FDI_DIAG_NG];
     const double h = inst != NULL ? inst->real[FDI_FMU_VR_H] : 0.0;
-    int bad, any = 0;
+    const double *y, *u;
+    int bad = 0, any = 0;
     size_t i;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!check_mode(inst, "fmi2DoStep", 1u << M_STEP)) {
@@ -540,13 +549,29 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                   "filters were discretised at; step with h", communicationStepSize, h);
         return fmi2Error;
     }
-    bad = fdi_diag_step(&inst->diag, &inst->real[FDI_FMU_VR_Y0], &inst->real[FDI_FMU_VR_U0], rnorm, flag);
+    y = &inst->real[FDI_FMU_VR_Y0];
+    u = &inst->real[FDI_FMU_VR_U0];
+    for (i = 0; i < FDI_DIAG_NY + FDI_DIAG_NU && !bad; ++i) {  /* [y; u] are contiguous: check before any change */
+        if (!is_finite(y[i])) {
+            bad = (int)i + 1;
+        }
+    }
+    if (!bad && inst->have_prev) {  /* complete the previous sample with the command computed from it */
+        bad = fdi_diag_advance(&inst->diag, inst->y_prev, u);
+    }
+    if (!bad) {
+        bad = fdi_diag_evaluate(&inst->diag, y, rnorm, flag);
+    }
     if (bad) {
         LOG_ERROR(inst, "fmi2DoStep at t = %.17g: input %s = %g is not finite (NaN or Inf); the diagnoser "
                   "stops instead of producing flags from it", currentCommunicationPoint,
                   fdi_diag_input_name[bad - 1], inst->real[FDI_FMU_VR_Y0 + bad - 1]);
         return fail(inst);
     }
+    for (i = 0; i < FDI_DIAG_NY; ++i) {
+        inst->y_prev[i] = y[i];
+    }
+    inst->have_prev = 1;
     for (i = 0; i < FDI_DIAG_NG; ++i) {
         inst->real[FDI_FMU_VR_R0 + i] = rnorm[i];
         inst->boolean[FDI_FMU_BI_FLAG0 + i] = flag[i] ? fmi2True : fmi2False;
