@@ -22,7 +22,9 @@ from fdi.studies.campaign import (
     parse_campaign,
     read_rows,
     run_campaign,
+    scenario_from_params,
 )
+from fdi.trajectory import max_speed
 from fdi.studies.campaign_stats import poisson_rate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -379,3 +381,80 @@ def test_spawned_workers_give_the_same_rows(small_one_worker, tmp_path):
         stop.set()
         t.join()
     assert _strip(res["rows"]) == _strip(one["rows"])
+
+
+TRAJ = """
+name = "moving"
+seeds = [4]
+
+[base]
+duration = 8.0
+
+[grid]
+scheme = ["decoupled", "fixed"]
+faults = ["none", "2", "1,3"]
+
+[random]
+samples = 2
+seed = 3
+trajectory = {choice = [{name = "circle", heading = "tangent"}, {name = "figure8", heading = "tangent"}, "spin"]}
+trajectory_params = {radius = {uniform = [0.2, 0.5]}, size = {uniform = [0.2, 0.5]}, heading = {uniform = [-3.1416, 3.1416]}, speed_fraction = {uniform = [0.5, 1.0]}}
+fault_time = {uniform = [5.0, 7.0]}
+severity = {choice = [0.5, 1.0]}
+"""
+
+
+def test_trajectory_campaign(tmp_path):
+    c = parse_campaign(TRAJ)
+    assert len(c) == 2 * 3 * 2 and {"trajectory", "trajectory_params", "scheme"} <= set(c.varying)
+    res = run_campaign(c, tmp_path, workers=1, progress=False)
+    assert res["failed"] == 0, [r.get("error") for r in res["rows"]]
+    for row in res["rows"]:
+        p = row["params"]
+        sc = scenario_from_params(p)
+        # the speed (the spin's rate) is the drawn fraction of what the torque limit allows, within it
+        field = type(sc.trajectory).speed_field
+        top = max_speed(sc.trajectory, p["duration"], p["tau_max"])
+        assert getattr(sc.trajectory, field) == pytest.approx(p["trajectory_params"]["speed_fraction"] * top, rel=1e-5)
+        assert row["scheme"] == p["scheme"] and row["stop_mode"] == "hold"
+        assert row["trajectory"] == sc.trajectory.as_dict()
+        # a row is the single run of its scenario
+        s = simulate(sc).summary
+        assert {k: row[k] for k in ("latch_times", "isolated", "stop_time")} == {k: s[k] for k in
+                                                                              ("latch_times", "isolated", "stop_time")}
+    groups = {g["settings"]["scheme"]: g for g in res["summary"]["groups"]}
+    dec, fix = groups["decoupled"], groups["fixed"]
+    assert dec["false_alarm"]["events"] == 0 and dec["fault_sets"]["2"]["isolation_rate"] == 1.0
+    assert fix["false_alarm"]["events"] > 0                   # the fixed design false-alarms once the robot turns
+    assert {st["faults"] for st in dec["by_severity"]} >= {"single", "concurrent"}
+    md = (tmp_path / "summary.md").read_text()
+    assert "## scheme=decoupled" in md and "## scheme=fixed" in md and "By severity" in md
+
+
+@pytest.mark.parametrize("text, match", [
+    ("[base]\ntrajectory = 'zigzag'", r"base.trajectory = 'zigzag': expected a trajectory among line, circle"),
+    ("[base]\ntrajectory = {radius = 0.3}", r"base.trajectory = .*expected \"none\", a trajectory name"),
+    ("[base]\ntrajectory_params = {radious = 0.3}", r"unknown trajectory parameter 'radious'"),
+    ("[base]\ntrajectory = 'circle'\ntrajectory_params = {speed = 0.04}", r"run 0 .*circle needs the parameter radius"),
+    ("[base]\ntrajectory = 'circle'\ntrajectory_params = {radius = 0.3, speed_fraction = 1.5}",
+     r"base.trajectory_params.speed_fraction = 1.5: expected a number <= 1.0"),
+    ("[base]\nscheme = 'moving'", r"base.scheme = 'moving': expected one of 'decoupled', 'fixed'"),
+    ("[base]\nstop_mode = 'hold'", r"run 0: stop_mode = 'hold' needs a trajectory"),
+    ("[base]\ntrajectory = {name = 'waypoints', path = 'nowhere.csv', speed = 0.05}", r"run 0 .*cannot be read"),
+])
+def test_bad_trajectory_settings(text, match):
+    with pytest.raises(CampaignError, match=match):
+        parse_campaign(text)
+
+
+def test_trajectory_example_loads():
+    c = load_campaign(REPO / "examples" / "trajectories.toml")
+    ff = [r for r in c.runs if not r.params["faults"]]
+    schemes = {r.params["scheme"] for r in c.runs}
+    assert schemes == {"decoupled", "fixed"}
+    for s in schemes:
+        hours = sum(r.params["duration"] for r in ff if r.params["scheme"] == s) / 3600
+        assert hours >= 10.0
+    faulty = [r for r in c.runs if r.params["faults"]]
+    assert {r.params["severity"] for r in faulty} == {0.5, 1.0}
+    assert {len(r.params["faults"]) for r in faulty} == {1, 2}

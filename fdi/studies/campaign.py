@@ -45,7 +45,8 @@ from tqdm import tqdm
 from ..exceptions import FDIError
 from ..fmi.master import CoSimulation
 from ..model import RobotParams
-from ..simulation import Scenario, run_kernel, run_summary
+from ..simulation import SCHEMES, Scenario, run_kernel, run_summary
+from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
 from .campaign_stats import write_summary
 from .cosim import cosim_scenario, default_system
 from .report import json_default
@@ -67,6 +68,7 @@ __all__ = [
     "run_campaign",
     "run_one",
     "scenario_from_params",
+    "trajectory_from_params",
 ]
 
 #: Default threshold grid of the trade-off: 49 thresholds from 1e-4 to 1e-2, log-spaced.
@@ -147,6 +149,64 @@ def _point(where, v):
     return None if v is None else _number(where, v)
 
 
+#: Every parameter name of every trajectory kind, and the campaign's own ``speed_fraction``.
+TRAJECTORY_PARAMS = tuple(sorted({f.name for cls in TRAJECTORIES.values() for f in fields(cls) if f.init}
+                                 | {"speed_fraction"}))
+
+
+def _trajectory_kind(where, name):
+    key = str(name).strip().lower().replace("-", "").replace("_", "")
+    key = {"figureeight": "figure8", "eight": "figure8"}.get(key, key)
+    if key not in TRAJECTORIES:
+        raise CampaignError(f"{where} = {name!r}: expected a trajectory among {', '.join(TRAJECTORIES)} or \"none\"")
+    return key
+
+
+def _trajectory_value(where, name, v):
+    """One trajectory parameter: a number, a string (heading "tangent", a path), a boolean or a list."""
+    if name not in TRAJECTORY_PARAMS:
+        raise CampaignError(f"{where}: unknown trajectory parameter {name!r}; expected one of "
+                            f"{', '.join(TRAJECTORY_PARAMS)}")
+    if name == "speed_fraction":
+        return _number(where, v, low=0.0, high=1.0, low_open=True)
+    if isinstance(v, bool) or isinstance(v, str):
+        return v
+    if isinstance(v, (int, float)):
+        return _number(where, v)
+    if isinstance(v, list):
+        return v
+    raise CampaignError(f"{where} = {v!r}: expected a number, a string, true/false or a list")
+
+
+def _trajectory(where, v):
+    """A trajectory setting: ``"none"``, a kind's name, or a table ``{name = ..., <parameters>}`` -> dict or None."""
+    if v is None or (isinstance(v, str) and v.strip().lower() in ("", "none")):
+        return None
+    if isinstance(v, str):
+        return {"name": _trajectory_kind(where, v)}
+    if not isinstance(v, dict) or "name" not in v:
+        raise CampaignError(f"{where} = {v!r}: expected \"none\", a trajectory name such as \"circle\", or a "
+                            "table {name = \"circle\", radius = 0.3, ...}")
+    out = {"name": _trajectory_kind(f"{where}.name", v["name"])}
+    for k, x in v.items():
+        if k != "name":
+            out[k] = _trajectory_value(f"{where}.{k}", k, x)
+    return dict(sorted(out.items()))
+
+
+def _trajectory_params(where, v):
+    if not isinstance(v, dict):
+        raise CampaignError(f"{where} = {v!r}: expected a table of trajectory parameters, e.g. "
+                            "{speed_fraction = 0.5, direction = 1.0}")
+    return dict(sorted((k, _trajectory_value(f"{where}.{k}", k, x)) for k, x in v.items()))
+
+
+def _choice_of(where, v, allowed):
+    if v is None or v in allowed:
+        return v
+    raise CampaignError(f"{where} = {v!r}: expected one of {', '.join(map(repr, allowed))}")
+
+
 #: Every setting of a run: checker and default.  phi/vx/vy None everywhere: the paper's point.
 SETTINGS = {
     "faults": (_faults, []),
@@ -165,9 +225,17 @@ SETTINGS = {
     "stop_delay": (lambda w, v: _number(w, v, low=0.0), 0.2),
     "plant_scale": (_scale, {}),
     "design_scale": (_scale, {}),
+    "trajectory": (_trajectory, None),
+    "trajectory_params": (_trajectory_params, {}),
+    "scheme": (lambda w, v: _choice_of(w, v, SCHEMES), None),
+    "stop_mode": (lambda w, v: _choice_of(w, v, STOP_MODES), None),
+    "tau_max": (lambda w, v: _number(w, v, low=0.0, low_open=True), 0.5),
 }
-#: Settings drawn per robot parameter in ``[random]`` (a table of distributions).
-NESTED = ("plant_scale", "design_scale")
+#: Settings drawn per entry in ``[random]`` (a table of distributions).
+NESTED = ("plant_scale", "design_scale", "trajectory_params")
+#: Settings of the moving robot; left out of a run's id while at their defaults, so that the ids of
+#: campaigns written before them do not change.
+MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 
 
@@ -362,6 +430,11 @@ def parse_campaign(text, base_dir="."):
                 raise CampaignError(f"random.{k} = {d!r}: expected a table of distributions per parameter, "
                                     "e.g. {M = {uniform = [0.9, 1.1]}}")
             for p, dp in d.items():
+                if k == "trajectory_params":
+                    _trajectory_value(f"random.{k}.{p}", p, 0.5)     # the name (the values are checked as drawn)
+                    dists[(k, p)] = _distribution(f"random.{k}.{p}",
+                                                  lambda w, v, p=p: _trajectory_value(w, p, v), dp)
+                    continue
                 if p not in PARAM_NAMES:
                     raise CampaignError(f"random.{k}.{p}: unknown robot parameter; expected one of "
                                         f"{', '.join(PARAM_NAMES)}")
@@ -412,6 +485,9 @@ def parse_campaign(text, base_dir="."):
                 params = dict(base, **dict(zip(keys, combo)), **draw, seed=seed)
                 if not params["faults"]:  # a fault-free run has no fault time or severity: one run, not several
                     params.update(fault_time=None, severity=None)
+                if params["trajectory"] is None:  # nor do the trajectory's parameters matter without one
+                    params["trajectory_params"] = {}
+                _check_trajectory(params, len(runs), base_dir)
                 run_id = _run_id(params, id_extra)
                 if run_id not in ids:
                     ids.add(run_id)
@@ -448,6 +524,7 @@ def load_campaign(path):
 
 
 def _run_id(params, extra):
+    params = {k: v for k, v in params.items() if not (k in MOVING and v == SETTINGS[k][1])}
     blob = json.dumps({"params": params, **extra}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
@@ -456,16 +533,77 @@ def _run_id(params, extra):
 # one run
 
 
+def _trajectory_spec(params):
+    """Kind and parameters of a run's trajectory: the ``trajectory`` table, then the ``trajectory_params``
+    the kind has and the table does not set; ``speed_fraction`` apart (None if not given)."""
+    spec = dict(params["trajectory"])
+    name = spec.pop("name")
+    known = {f.name for f in fields(TRAJECTORIES[name]) if f.init}
+    for k, v in params["trajectory_params"].items():
+        if k not in spec and (k in known or k == "speed_fraction"):
+            spec[k] = v
+    return name, spec, spec.pop("speed_fraction", None)
+
+
+def _check_trajectory(params, index, base_dir):
+    """Refuse, before anything runs, a run whose trajectory cannot be built (feasibility is checked in the run)."""
+    if params["trajectory"] is None:
+        if params["stop_mode"] == "hold":
+            raise CampaignError(f"run {index}: stop_mode = 'hold' needs a trajectory (the tracking controller "
+                                "holds the pose); without one the stop is 'zero-torque'")
+        return
+    path = params["trajectory"].get("path", params["trajectory_params"].get("path"))
+    if isinstance(path, str) and not Path(path).is_absolute():
+        where = "trajectory" if "path" in params["trajectory"] else "trajectory_params"
+        params[where] = dict(params[where], path=str((Path(base_dir) / path).resolve()))
+    try:
+        name, spec, fraction = _trajectory_spec(params)
+        if fraction is not None:
+            field = TRAJECTORIES[name].speed_field
+            if not field:
+                raise CampaignError(f"speed_fraction: trajectory {name} has no speed to scale; expected line, "
+                                    "circle, figure8, spin or waypoints")
+            spec.setdefault(field, 0.01)
+        make_trajectory(name, **spec)
+    except FDIError as exc:
+        raise CampaignError(f"run {index} ({json.dumps(params['trajectory'])}): {exc}") from None
+
+
+def trajectory_from_params(params):
+    """The trajectory of a run's settings (None without one).
+
+    The kind and its parameters come from the ``trajectory`` table, completed by
+    the ``trajectory_params`` that the kind has (others are ignored, so one
+    ``[random]`` table of parameters serves several kinds).  ``speed_fraction``
+    sets the speed (the rate of a ``spin``) to that fraction of
+    :func:`fdi.trajectory.max_speed`: the largest the torque limit ``tau_max``
+    delivers over the run with every other parameter kept.
+    """
+    if params["trajectory"] is None:
+        return None
+    name, spec, fraction = _trajectory_spec(params)
+    if fraction is None:
+        return make_trajectory(name, **spec)
+    field = TRAJECTORIES[name].speed_field
+    spec.setdefault(field, 0.01)
+    traj = make_trajectory(name, **spec)
+    top = max_speed(traj, params["duration"], params["tau_max"], RobotParams().scaled(**params["plant_scale"]))
+    return make_trajectory(name, **dict(spec, **{field: float(fraction * top) * (-1.0 if spec[field] < 0 else 1.0)}))
+
+
 def scenario_from_params(params):
     """The :class:`fdi.simulation.Scenario` of a run's settings.
 
     The plant has Table I scaled by ``plant_scale``, the diagnoser is designed
     with Table I scaled by ``design_scale`` (both empty: no mismatch); without
-    ``phi``, ``vx``, ``vy`` the point is the paper's, else the equilibrium at
-    that point (unset ones ``0, 0.02, 0``), as in ``fdi simulate``.
+    ``phi``, ``vx``, ``vy`` the point is the paper's (with a trajectory: its
+    start), else the equilibrium at that point (unset ones ``0, 0.02, 0``), as
+    in ``fdi simulate``.  The trajectory is :func:`trajectory_from_params`;
+    ``scheme``, ``stop_mode`` and ``tau_max`` go to the scenario as they are.
     """
     p = params
     return Scenario.from_options(
+        trajectory=trajectory_from_params(p), scheme=p["scheme"], stop_mode=p["stop_mode"], tau_max=p["tau_max"],
         faults=list(p["faults"]), fault_time=p["fault_time"] or 0.0, severity=p["severity"] or 1.0,
         duration=p["duration"],
         seed=p["seed"], phi=p["phi"], vx=p["vx"], vy=p["vy"], window=p["window"], threshold=p["threshold"],

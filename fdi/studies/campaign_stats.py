@@ -53,8 +53,9 @@ __all__ = [
 
 #: The definitions above, written into every summary.
 DEFINITIONS = __doc__.split("Definitions", 1)[1].strip() if __doc__ else ""
-#: Settings that make a diagnoser configuration; statistics are grouped by those that vary.
-DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay")
+#: Settings that make a diagnoser configuration; statistics are grouped by those that vary.  ``scheme`` is
+#: the one the run used (its row's ``scheme``: the default depends on whether the robot moves).
+DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay", "scheme")
 #: Settings the isolation-rate map may run over, in order of preference.
 MAP_CANDIDATES = ("severity", "fault_time", "phi", "vx", "vy", "noise_variance", "plant_scale")
 NEVER = np.iinfo(np.int64).max
@@ -197,9 +198,29 @@ def tradeoff(rows, thresholds, horizon=1.0):
     return out
 
 
+def _settings(row):
+    """The diagnoser configuration of a row (``scheme`` as run; rows written before it existed: ``fixed``)."""
+    s = {k: row["params"].get(k) for k in DIAGNOSER_SETTINGS if k != "scheme"}
+    s["scheme"] = row.get("scheme", "fixed")
+    return s
+
+
 def _label(settings, varying):
     parts = [f"{k}={settings[k]}" for k in DIAGNOSER_SETTINGS if k in varying]
     return ", ".join(parts) or "all runs"
+
+
+def _severity_stats(rows, horizon):
+    """Faulty runs by severity and by single / concurrent faults: the statistics of :func:`_fault_set_stats`."""
+    faulty = [r for r in rows if r["faulty"]]
+    out = []
+    for sev in sorted({r["params"]["severity"] for r in faulty}):
+        for kind, pick in (("single", lambda r: len(r["faulty"]) == 1), ("concurrent", lambda r: len(r["faulty"]) > 1),
+                           ("all", lambda r: True)):
+            sub = [r for r in faulty if r["params"]["severity"] == sev and pick(r)]
+            if sub:
+                out.append(dict(severity=sev, faults=kind, **_fault_set_stats(sub, horizon)))
+    return out
 
 
 def _map_axes(campaign, rows):
@@ -258,8 +279,11 @@ def summarize_rows(campaign, rows):
     errors = [r for r in rows if r["status"] != "ok"]
     groups = {}
     for r in ok:
-        s = {k: r["params"][k] for k in DIAGNOSER_SETTINGS}
+        s = _settings(r)
         groups.setdefault(json.dumps(s, sort_keys=True), (s, []))[1].append(r)
+    varying = list(campaign.varying)
+    if len({g[0]["scheme"] for g in groups.values()}) > 1 and "scheme" not in varying:
+        varying.append("scheme")
     out_groups = []
     for s, grows in groups.values():
         sets = {}
@@ -269,8 +293,9 @@ def summarize_rows(campaign, rows):
         exposure = [_fault_free_exposure(r) for r in grows]
         axes = _map_axes(campaign, grows)
         out_groups.append({
-            "label": _label(s, campaign.varying), "settings": s, "runs": len(grows),
+            "label": _label(s, varying), "settings": s, "runs": len(grows),
             "fault_sets": {k: _fault_set_stats(sets[k], campaign.wrong_flag_horizon) for k in order},
+            "by_severity": _severity_stats(grows, campaign.wrong_flag_horizon),
             "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
             "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
             "isolation_map": _isolation_map(grows, axes, campaign.wrong_flag_horizon),
@@ -420,6 +445,16 @@ def _markdown(summary, plots):
                          f"{st['missed_detections']} | {st['wrong_isolations']} | {st['false_alarms_before_fault']} | "
                          f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
                          f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
+        if len(g["by_severity"]) > 1:
+            lines += ["", "By severity, single and concurrent faults:", "",
+                      ("| severity | faults | runs | isolation rate | missed | wrong isolation | detection delay median / "
+                       "p95 / max (ms) | isolation delay median / p95 / max (ms) |"), "|---|---|---|---|---|---|---|---|"]
+            for st in g["by_severity"]:
+                dd, idl = st["detection_delay"], st["isolation_delay"]
+                lines.append(f"| {st['severity']:g} | {st['faults']} | {st['runs']} | "
+                             f"{100 * st['isolation_rate']:.1f} % | {st['missed_detections']} | "
+                             f"{st['wrong_isolations']} | {_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
+                             f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
         fa = g["false_alarm"]
         lines += ["", (f"False alarms: {fa['events']} in {fa['hours']:.3g} h of fault-free operation: "
                        f"{_rate(fa['rate_per_hour'])} per hour, 95 % interval [{_rate(fa['ci'][0])}, "
@@ -456,7 +491,7 @@ def write_summary(campaign, rows, out):
     for n, g in enumerate(summary["groups"]):
         sfx = "" if len(summary["groups"]) == 1 else f"_{n + 1}"
         files = {}
-        grows = [r for r in ok if all(r["params"][k] == g["settings"][k] for k in DIAGNOSER_SETTINGS)]
+        grows = [r for r in ok if _settings(r) == g["settings"]]
         delays = {}
         for r in grows:
             if _outcome(r, campaign.wrong_flag_horizon) == "isolated":
