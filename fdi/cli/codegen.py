@@ -3,6 +3,7 @@
 from pathlib import Path
 
 from ..fmi.codegen import (
+    KINDS,
     NATIVE_MODEL_NAME,
     design_comment,
     load_design,
@@ -25,10 +26,20 @@ def _spec_from_args(a):
     if a.design:
         if any(v is not None for v in (a.phi, a.vx, a.vy, a.poles, a.measure)):
             raise CLIError("--design FILE replaces --phi/--vx/--vy/--poles/--measure; give one or the other")
-        return load_design(a.design, h=a.step, window=a.window, threshold=a.threshold)
+        spec = load_design(a.design, h=a.step, window=a.window, threshold=a.threshold)
+        if a.scheme is not None and spec.scheme != a.scheme:
+            raise CLIError(f"--scheme {a.scheme} contradicts --design {a.design}, a {spec.scheme} design (kind "
+                           f"{spec.kind!r}); leave --scheme out or give a {a.scheme} design")
+        return spec
+    scheme = a.scheme or "fixed"
+    if scheme == "decoupled":
+        given = [f"--{n}" for n in ("phi", "vx", "vy") if getattr(a, n) is not None]
+        if given:
+            raise CLIError(f"{', '.join(given)} set the design point of the fixed scheme; --scheme decoupled "
+                           "(the body-frame bank) holds at every heading and speed and has none")
     poles = None if a.poles is None else parse_float_list("--poles", a.poles)
     return spec_from_options(a.phi, a.vx, a.vy, poles, h=a.step or 1e-3, window=a.window, threshold=a.threshold,
-                             C=measure_matrix(a.measure))
+                             C=measure_matrix(a.measure), scheme=scheme)
 
 
 def run(a):
@@ -51,8 +62,11 @@ def register(subparsers):
                               f"{NATIVE_MODEL_NAME}.fmu around it.")
     add_point_options(p)
     p.add_argument("--measure", help="measured states, e.g. X,Y,phi (default: all six; the FMU needs all six)")
-    p.add_argument("--design", help="a design export (fdi design --json FILE [--step h]) instead of the "
-                   "design options")
+    p.add_argument("--scheme", choices=sorted(set(KINDS.values())), default=None,
+                   help="fixed (default: the bank designed at --phi/--vx/--vy) or decoupled (the body-frame bank of "
+                        "fdi.decoupling, exact at every heading and speed; needs phi, VX, VY, Vphi measured)")
+    p.add_argument("--design", help="a design export (fdi design --json FILE [--step h], or the JSON of "
+                   "fdi.decoupling.MovingDesign.as_dict()) instead of the design options")
     p.add_argument("--step", type=finite("--step"), default=None,
                    help="sample time [s] (default: the design file's discretisation, else 0.001)")
     p.add_argument("--window", type=finite("--window"), default=0.1, help="moving-average window [s] (0.1)")

@@ -19,13 +19,15 @@ def run(a):
         fmu_dir = None  # the FMUs packed in the .ssp
     res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser)
     out = Path(a.out or "out/cosim")
-    write_cosim_run(res, out, title=f"co-simulation, faults {a.faults or 'none'}"
+    moving = "" if sc.trajectory is None else f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, "
+    write_cosim_run(res, out, title=f"co-simulation, {moving}faults {a.faults or 'none'}"
                     + (", native diagnoser" if a.diagnoser == "native" else ""), extra={"diagnoser": a.diagnoser})
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
     c = res.cosim
     print(f"{c.steps} macro steps in {c.wall_time:.2f} s ({c.steps / c.wall_time:.0f} steps/s, "
           f"overhead {c.overhead:.2f} x the FMUs' do_step time)")
-    print(f"written to {out}/ (summary.json, run.csv, residuals.png)")
+    files = "summary.json, run.csv, residuals.png" + (", path.png" if sc.trajectory is not None else "")
+    print(f"written to {out}/ ({files})")
     return 0
 
 

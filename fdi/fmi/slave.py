@@ -41,7 +41,7 @@ from pythonfmu.enums import Fmi2Status
 from ..exceptions import FDIError, ScenarioError
 from ..trajectory import make_trajectory
 
-__all__ = ["StepError", "fmi_boundary", "reals", "boolean", "integer", "string", "finite_inputs", "unit_of",
+__all__ = ["StepError", "fmi_boundary", "log", "reals", "boolean", "integer", "string", "finite_inputs", "unit_of",
            "check_step", "log_warnings", "torque_descriptions", "trajectory_parameter", "parse_trajectory_parameter",
            "ReferenceSampler", "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS",
            "ROBOT_PARAM_NAMES"]
@@ -107,6 +107,16 @@ def unit_of(description):
     return unit
 
 
+def log(slave, message, status=Fmi2Status.ok):
+    """Queue ``message`` for the host's logger, written so that it arrives as it reads.
+
+    An FMI 2.0 logger takes the message as a ``printf`` format (FMPy's logger proxy
+    and libcosim format it in C): a ``%`` in the text, as in "80 % usable", would be a
+    conversion that reads an argument that is not there.  Every ``%`` is doubled.
+    """
+    slave.log(str(message).replace("%", "%%"), status)
+
+
 def _survive_fatal(slave):
     # One reference each for the slave, its class and its log queue: pythonfmu 0.7
     # releases them once when a callback raises and once more in fmi2FreeInstance.
@@ -132,9 +142,9 @@ def _guard(name, method):
             return result
         except Exception as exc:
             if isinstance(exc, StepError) and name == "do_step":
-                self.log(f"{self.modelName} '{self.instance_name}': {exc}", Fmi2Status.error)
+                log(self, f"{self.modelName} '{self.instance_name}': {exc}", Fmi2Status.error)
                 return False
-            self.log(f"{self.modelName} '{self.instance_name}': {name} failed: {exc}", Fmi2Status.error)
+            log(self, f"{self.modelName} '{self.instance_name}': {name} failed: {exc}", Fmi2Status.error)
             _survive_fatal(self)
             raise
     return guarded
@@ -155,9 +165,8 @@ def fmi_boundary(cls):
 def _frozen(slave, name, variability, value):
     """Log and return True if ``name`` may not be set now (a fixed parameter after initialisation)."""
     if variability == Fmi2Variability.fixed and slave.__dict__.get("_initialized"):
-        slave.log(f"{slave.modelName} '{slave.instance_name}': {name} is a fixed parameter and cannot change "
-                  f"after initialisation (value {value!r} ignored; reset or re-instantiate to change it)",
-                  Fmi2Status.error)
+        log(slave, f"{slave.modelName} '{slave.instance_name}': {name} is a fixed parameter and cannot change "
+            f"after initialisation (value {value!r} ignored; reset or re-instantiate to change it)", Fmi2Status.error)
         return True
     return False
 
@@ -177,8 +186,8 @@ def _setter(slave, name, variability, arr, i, on_set):
 
 def _refuse(slave, name):
     def set_(value):
-        slave.log(f"{slave.modelName} '{slave.instance_name}': {name} is an output and cannot be set "
-                  f"(value {value!r} ignored)", Fmi2Status.error)
+        log(slave, f"{slave.modelName} '{slave.instance_name}': {name} is an output and cannot be set "
+            f"(value {value!r} ignored)", Fmi2Status.error)
     return set_
 
 
@@ -272,7 +281,7 @@ def check_step(t, dt, h=None):
 def log_warnings(slave, records):
     """Forward ``warnings.catch_warnings(record=True)`` records to the FMU log (status warning)."""
     for w in records:
-        slave.log(f"{slave.modelName} '{slave.instance_name}': {w.message}", Fmi2Status.warning)
+        log(slave, f"{slave.modelName} '{slave.instance_name}': {w.message}", Fmi2Status.warning)
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -20,15 +20,19 @@ from ..fmi.codegen import spec_from_scenario
 from ..fmi.master import CosimError, CosimResult, CoSimulation
 from ..fmi.native import native_fmu_for
 from ..fmi.slave import trajectory_parameter
-from ..fmi.ssp import COMPONENTS, SSP_DIR, robot_system
+from ..fmi.ssp import COMPONENTS, SSP_DIR, ParameterSet, robot_system, scenario_file_name
 from ..model import STATE_NAMES, linearize
 from ..simulation import SimulationResult, run_summary
+from ..trajectory import required_torques, sample_reference
+from .plotting import plot_path
 from .report import write_run
 
-__all__ = ["CosimScenarioResult", "cosim_scenario", "scenario_parameters", "controller_params", "native_diagnoser",
-           "default_system", "ensure_system_fmus", "write_cosim_run"]
+__all__ = ["CosimScenarioResult", "cosim_scenario", "scenario_parameters", "controller_params", "initial_command",
+           "native_diagnoser",
+           "default_system", "scenario_system", "ensure_system_fmus", "write_cosim_run"]
 
 _STATES = STATE_NAMES
+_TAUS = ("tau1", "tau2", "tau3")
 _ROBOT_PARAMS = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
 
 
@@ -92,10 +96,58 @@ def scenario_parameters(scenario):
     return p
 
 
+def initial_command(scenario):
+    """The Supervisor's command before the first step: the operating-point torques, or with a trajectory the
+    reference's feedforward torques at ``t = 0`` (scaled to ``tau_max``), as the Supervisor FMU outputs them."""
+    if scenario.trajectory is None:
+        return np.asarray(scenario.torques(), dtype=float)
+    u0 = required_torques(scenario.trajectory, [0.0], controller_params(scenario))[0]
+    return u0 * min(1.0, scenario.tau_max / max(float(np.abs(u0).max()), 1e-300))
+
+
 def controller_params(scenario):
     """The robot parameters the tracking controller of ``scenario`` inverts: the diagnoser's model, as in
     ``fdi simulate`` (:func:`fdi.simulation.simulate`)."""
     return scenario.diagnoser_params
+
+
+def scenario_system(scenario, name="scenario"):
+    """The robot's SSP system with every parameter of ``scenario`` bound to its component.
+
+    One ``.ssv`` per component (``resources/<name>_<Component>.ssv``; FaultInjection's
+    is ``resources/<name>.ssv``), holding :func:`scenario_parameters` (a trajectory
+    as its JSON String) and the start values of the connected inputs (the initial
+    state ``x0`` on the measurement inputs, the command at ``t = 0`` on the torque
+    inputs: what :class:`CoSimulation` propagates from the outputs before the first
+    step, for masters that do not, such as libcosim), and the ``DefaultExperiment``
+    at the scenario's duration and step.  Packed with :func:`fdi.fmi.ssp.pack_ssp`,
+    it runs the scenario in any master that applies SSD parameter bindings
+    (libcosim, :class:`CoSimulation` without parameters).
+
+    Examples
+    --------
+    >>> from fdi.fmi.ssp import pack_ssp                                   # doctest: +SKIP
+    >>> pack_ssp("figure8.ssp", "fmus/", system=scenario_system(sc, "figure8"))   # doctest: +SKIP
+    """
+    by = {}
+    for key, value in scenario_parameters(scenario).items():
+        comp, var = key.split(".", 1)
+        by.setdefault(comp, {})[var] = value
+    x0 = [float(v) for v in scenario.initial_state()]
+    u0 = [float(v) for v in initial_command(scenario)]
+    for comp, names, values in (("SensorNoise", [n + "_true" for n in _STATES], x0), ("Diagnoser", _STATES, x0),
+                                ("Supervisor", _STATES, x0), ("Diagnoser", _TAUS, u0),
+                                ("FaultInjection", [n + "_cmd" for n in _TAUS], u0), ("RobotPlant", _TAUS, u0)):
+        by[comp].update(zip(names, values))
+    stem = scenario_file_name(name)
+    fi = ParameterSet.from_values(name, by.pop("FaultInjection"))
+    system = robot_system(name, parameter_sets=[(name, fi)], stop_time=scenario.duration, step_size=scenario.h)
+    for comp, values in by.items():
+        rel = f"resources/{stem}_{comp}.ssv"
+        ps = ParameterSet.from_values(f"{name}: {comp}", values)
+        system.ssv_files[rel] = ps
+        system.components[comp].bindings.append((rel, ps))
+    return system
 
 
 def _record_names():
@@ -222,7 +274,8 @@ def _scenario_result(scenario, res):
                                      "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),
                                      "peak_post": rn[kf:].max(axis=0) if kf < N else np.zeros(3)})
     t = np.arange(N) * h + (d["time"][0])
-    return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, cosim=res)
+    ref = None if scenario.trajectory is None else sample_reference(scenario.trajectory, N, h)[0]
+    return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, ref, cosim=res)
 
 
 def ensure_system_fmus(fmu_dir):
@@ -231,8 +284,8 @@ def ensure_system_fmus(fmu_dir):
 
 
 def write_cosim_run(res, outdir, title=None, extra=None, plot=True):
-    """Write summary.json, run.csv and (if ``plot``) residuals.png of a :class:`CosimScenarioResult`
-    (the files and columns of ``fdi simulate``)."""
+    """Write summary.json, run.csv and (if ``plot``) residuals.png of a :class:`CosimScenarioResult`, and
+    ``path.png`` when the robot follows a trajectory (the files and columns of ``fdi simulate``)."""
     names, data = res.columns()
     c = res.cosim
     summary = dict(res.summary, scenario=res.scenario.as_dict(), engine="cosim",
@@ -240,5 +293,11 @@ def write_cosim_run(res, outdir, title=None, extra=None, plot=True):
                    cosim={"macro_steps": c.steps, "step": c.step, "wall_time": c.wall_time,
                           "init_time": c.init_time, "do_step_time": c.step_times, "overhead": c.overhead})
     summary.update(extra or {})
-    return write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
-                     stop_time=res.summary.get("stop_time"), plot=plot)
+    outdir = write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
+                       stop_time=res.summary.get("stop_time"), plot=plot)
+    if plot and res.scenario.trajectory is not None:
+        lt = [summary["latch_times"][str(i + 1)] for i in range(res.rnorm.shape[1])]
+        plot_path(res.t, res.x, res.ref, res.rnorm, res.scenario.threshold, Path(outdir) / "path.png",
+                  fault_time=summary.get("fault_time"), latch_times=lt, stop_time=summary.get("stop_time"),
+                  title=title)
+    return outdir

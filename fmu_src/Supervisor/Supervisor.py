@@ -16,9 +16,9 @@ measured state X..Vphi (the SensorNoise outputs) and the reference at t - startT
 arithmetic of fdi.evaluation.TrackingSupervisor and fdi simulate.  The stop comes at the same
 instant as above; from then on stop_mode "hold" drives the robot to rest at the pose measured at
 the stop instant (fdi.trajectory.hold_command), "zero-torque" commands zero.  The trajectory is
-refused at initialisation if it is malformed or if its feedforward torques exceed 80 % of
-tau_max over the experiment (startTime to stopTime, or one lap / the whole path when no stop
-time is given), with the reason in the log.
+refused at initialisation, with the reason in the log, if it is malformed or if its feedforward
+torques exceed 80 % of tau_max over the experiment (startTime to stopTime); a master that gives
+no stop time gets that check over one lap (or the whole path) as a warning instead.
 
 The stop is latched; the extra output `stopped` tells whether it is in force.  Before the first
 step the outputs are tau_ref, or the reference's feedforward torques at the start with a
@@ -35,6 +35,7 @@ if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code 
 
 import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+from pythonfmu.enums import Fmi2Status  # noqa: E402
 
 from fdi._checks import finite_scalar  # noqa: E402
 from fdi.evaluation import STEP_SLACK  # noqa: E402
@@ -50,6 +51,7 @@ from fdi.fmi.slave import (  # noqa: E402
     check_step,
     finite_inputs,
     fmi_boundary,
+    log,
     parse_trajectory_parameter,
     reals,
     string,
@@ -65,14 +67,15 @@ PARAM = Fmi2Causality.parameter
 
 
 def _horizon(traj, start, stop):
-    """Seconds over which the trajectory's torques are checked: the experiment, else one lap or the path."""
+    """Seconds over which the trajectory's torques are checked, and whether that is the experiment's length:
+    startTime to stopTime when the master gives a stop time, else one lap or the whole path."""
     if stop is not None and stop > start:
-        return stop - start
+        return stop - start, True
     for attr in ("period", "duration"):
         v = getattr(traj, attr, None)
         if v is not None and np.isfinite(v) and v > 0:
-            return float(v)
-    return 1.0
+            return float(v), False
+    return 1.0, False
 
 
 @fmi_boundary
@@ -149,7 +152,15 @@ class Supervisor(Fmi2Slave):
         tau_max, wn, zeta = self.ctl_par.tolist()
         params = RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist())))
         self.ctl = TrackingController(params, wn=wn, zeta=zeta, tau_max=tau_max)
-        check_feasible(traj, _horizon(traj, self.t_start, self.t_stop), self.ctl.tau_max, params)
+        horizon, known = _horizon(traj, self.t_start, self.t_stop)
+        try:
+            check_feasible(traj, horizon, self.ctl.tau_max, params)
+        except ScenarioError as exc:
+            if known:
+                raise
+            log(self, f"{self.modelName} '{self.instance_name}': {exc}; the master gave no stop time, so this was "
+                f"checked over {horizon:.3g} s (one lap, or the whole path): where the torques exceed tau_max the "
+                "controller scales them down and the robot falls behind its reference", Fmi2Status.warning)
         self.reference = ReferenceSampler(traj)
         u0 = required_torques(traj, [0.0], params)[0]
         self.tau[:] = u0 * min(1.0, self.ctl.tau_max / max(np.abs(u0).max(), 1e-300))
