@@ -221,7 +221,8 @@ def test_paths_from_files_travel_inline_in_the_json(fmus, tmp_path, kind):
     traj = _recordings(tmp_path)[kind]
     text = trajectory_parameter(traj)
     assert '"path"' not in text
-    assert parse_trajectory_parameter(text).sample([0.0, 1.0, 2.5])[1].tolist() == traj.sample([0.0, 1.0, 2.5])[1].tolist()
+    t = [0.0, 1.0, 2.5]
+    assert parse_trajectory_parameter(text).sample(t)[1].tolist() == traj.sample(t)[1].tolist()
     rng = np.random.default_rng(0)
     n = 800
     P, V, A = sample_reference(traj, n, H)
