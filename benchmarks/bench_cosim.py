@@ -8,7 +8,10 @@ and, to show where the rest goes, the time spent inside the FMUs' fmi2Get*/fmi2S
 (measured in a second, instrumented run of the same scenario: one pythonfmu get or set costs
 several microseconds, inside the FMU).
 
-    PYTHONPATH=. python benchmarks/bench_cosim.py [--fmus DIR] [--duration 35] [--order gauss-seidel]
+    PYTHONPATH=. python benchmarks/bench_cosim.py [--fmus DIR] [--duration 35] [--order gauss-seidel] [--moving]
+
+``--moving`` runs the moving robot instead: a figure-eight (size 0.5 m, peak speed 0.05 m/s) followed by the
+tracking controller in the Supervisor, with the decoupled (body-frame) Diagnoser and the hold stop.
 """
 
 import argparse
@@ -18,6 +21,7 @@ from pathlib import Path
 from fdi.fmi.master import CoSimulation
 from fdi.simulation import Scenario, parse_faults
 from fdi.studies.cosim import cosim_scenario, ensure_system_fmus
+from fdi.trajectory import FigureEight
 
 
 def _io_time(cs, sc, order):
@@ -69,15 +73,20 @@ def main(argv=None):
     p.add_argument("--fmus", default="fmus")
     p.add_argument("--duration", type=float, default=35.0)
     p.add_argument("--order", default="gauss-seidel")
+    p.add_argument("--moving", action="store_true", help="a figure-eight with the tracking controller and the "
+                                                         "decoupled diagnoser")
     a = p.parse_args(argv)
     ensure_system_fmus(a.fmus)
     ssp = Path(__file__).resolve().parents[1] / "ssp"
-    sc = Scenario(faults=parse_faults("1,3", min(25.0, a.duration - 1.0)), duration=a.duration)
+    faults = parse_faults("1,3", min(25.0, a.duration - 1.0))
+    sc = Scenario(faults=faults, duration=a.duration, trajectory=FigureEight(0.5, 0.05)) if a.moving else \
+        Scenario(faults=faults, duration=a.duration)
     with CoSimulation(ssp, fmus=a.fmus) as cs:
         res = cosim_scenario(sc, cosim=cs, order=a.order)
         c = res.cosim
         do_step = sum(c.step_times.values())
-        print(f"scenario: faults 1+3 at {sc.faults[0].time:g} s, {a.duration:g} s at 1 ms, order {a.order}")
+        what = f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, " if a.moving else ""
+        print(f"scenario: {what}faults 1+3 at {sc.faults[0].time:g} s, {a.duration:g} s at 1 ms, order {a.order}")
         print(f"macro steps:            {c.steps}")
         print(f"wall time (loop):       {c.wall_time:.2f} s   ({c.steps / c.wall_time:.0f} macro steps/s, "
               f"{1e6 * c.wall_time / c.steps:.0f} us per macro step)")
