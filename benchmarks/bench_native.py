@@ -14,7 +14,10 @@ The FMUs are stepped alternately, best of ``--repeat`` passes each, so machine
 load hits both alike.  Targets: native FMU at least 5x cheaper per step through
 FMPy than the pythonfmu one; bare step under 1 microsecond.
 
-    python benchmarks/bench_native.py [--duration 5] [--repeat 3]
+    python benchmarks/bench_native.py [--duration 5] [--repeat 3] [--scheme fixed|decoupled]
+
+``--scheme decoupled`` benchmarks the body-frame bank instead (both FMUs with ``decoupled = true``), on a
+recorded figure-eight run (size 0.5 m, peak speed 0.05 m/s, tracking controller).
 """
 
 import argparse
@@ -29,6 +32,7 @@ from fdi.fmi.codegen import spec_from_options, write_library
 from fdi.fmi.native import build_native_fmu
 from fdi.fmi.replay import replay_fmu
 from fdi.simulation import Scenario, parse_faults, simulate
+from fdi.trajectory import FigureEight
 
 HERE = Path(__file__).resolve().parent
 
@@ -47,11 +51,19 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=5.0, help="recorded scenario length [s] (5)")
     ap.add_argument("--repeat", type=int, default=3, help="passes per FMU, best taken (3)")
     ap.add_argument("--c-repeat", type=int, default=20, help="passes of the bare C loop, best taken (20)")
+    ap.add_argument("--scheme", choices=("fixed", "decoupled"), default="fixed",
+                    help="fixed (the paper's bank, default) or decoupled (body frame, on a figure-eight run)")
     a = ap.parse_args(argv)
-    sc = Scenario(faults=parse_faults("2", a.duration / 2), duration=a.duration)
+    faults = parse_faults("2", a.duration / 2)
+    moving = a.scheme == "decoupled"
+    sc = Scenario.from_options(faults="2", fault_time=a.duration / 2, duration=a.duration,
+                               trajectory=FigureEight(0.5, 0.05)) if moving else \
+        Scenario(faults=faults, duration=a.duration)
     res = simulate(sc)
     y, u, n = res.y, res.u_cmd, sc.steps
-    spec = spec_from_options(h=sc.h, window=sc.window, threshold=sc.threshold)
+    spec = spec_from_options(h=sc.h, window=sc.window, threshold=sc.threshold, scheme=a.scheme)
+    start = {f"{s}0": float(v) for s, v in zip(("X", "Y", "phi", "VX", "VY", "Vphi"), sc.initial_state())}
+    start_py = dict(start, decoupled=moving)
     with tempfile.TemporaryDirectory(prefix="fdi-bench-native-") as tmp:
         tmp = Path(tmp)
         fmus = {"native FMU (C)": build_native_fmu(spec, tmp / "native")}
@@ -62,7 +74,7 @@ def main(argv=None):
         outs = {}
         for _ in range(a.repeat):
             for name, fmu in fmus.items():
-                o = replay_fmu(fmu, y, u, sc.h)
+                o = replay_fmu(fmu, y, u, sc.h, start_values=start_py if name == "pythonfmu FMU" else start)
                 best[name] = min(best[name], o["seconds"] / n)
                 outs[name] = o
         # bare C step function
@@ -77,7 +89,8 @@ def main(argv=None):
                                      check=True).stdout.split()
         assert int(rows) == n
     ns = float(ns)
-    print(f"recorded scenario: {sc.duration:g} s at h = {sc.h * 1e3:g} ms = {n} steps, fault 2 at "
+    what = f"{sc.trajectory.describe()}, decoupled scheme, " if moving else ""
+    print(f"recorded scenario: {what}{sc.duration:g} s at h = {sc.h * 1e3:g} ms = {n} steps, fault 2 at "
           f"{sc.duration / 2:g} s")
     for name, t in best.items():
         print(f"{name:18s}: {t * 1e6:8.2f} us/step through FMPy (set inputs, doStep, get outputs; best of "
