@@ -238,6 +238,25 @@ def test_paths_from_files_travel_inline_in_the_json(fmus, tmp_path, kind):
         np.testing.assert_array_equal(U, expected)
 
 
+def test_a_relative_path_is_looked_for_in_the_fmus_resources(fmus, tmp_path):
+    """"path": "route.csv" finds a CSV dropped into the FMU's resources/ folder."""
+    import zipfile
+    traj = _recordings(tmp_path)["waypoints"]
+    fmu = tmp_path / "Supervisor.fmu"
+    shutil.copy(fmus["Supervisor"], fmu)
+    with zipfile.ZipFile(fmu, "a") as z:
+        z.write(traj.path, "resources/route.csv")
+    n = 300
+    P, V, A = sample_reference(traj, n, H)
+    y = np.column_stack([P, V])
+    ctl = TrackingController()
+    with Unit(fmu, "sup") as unit:
+        _init_supervisor(unit, {"trajectory": '{"name": "waypoints", "path": "route.csv", "speed": 0.04, '
+                                              '"heading": "tangent"}'}, stop_time=1.0)
+        U, _ = _run_supervisor(unit, y, np.zeros(n, dtype=bool))
+    np.testing.assert_array_equal(U, [ctl.command(y[k], P[k], V[k], A[k]) for k in range(n)])
+
+
 def test_reference_sampler_is_sample_reference():
     traj = FigureEight(0.25, 0.05)
     P, V, A = sample_reference(traj, 2500, H)
