@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 
 from .decoupling import body_signals
-from .trajectory import hold_command, track_command
+from .trajectory import _track, hold_command
 
 SQRT3 = np.sqrt(3.0)
 
@@ -155,7 +155,9 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, 
                 hold_pos[j] = y[j]
         if track:
             if not stopped:
-                track_command(coefd, y, rpos[k], rvel[k], racc[k], kp, kd, tau_max, u)
+                # track_command on row k of the reference, without making views of the rows
+                _track(coefd, y, rpos[k, 0], rpos[k, 1], rpos[k, 2], rvel[k, 0], rvel[k, 1], rvel[k, 2],
+                       racc[k, 0], racc[k, 1], racc[k, 2], kp, kd, tau_max, u)
             elif hold:
                 hold_command(coefd, y, hold_pos, kp, kd, tau_max, u)
             else:
