@@ -12,13 +12,13 @@ import argparse
 import sys
 
 from ..exceptions import FDIError
-from . import build, campaign, codegen, cosim, demo, design, paper, simulate, validate
+from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
 from ._options import CLIError
 
 __all__ = ["main", "build_parser", "COMMANDS", "CLIError"]
 
 #: The commands, in the order ``fdi --help`` lists them.
-COMMANDS = (design, simulate, paper, build, cosim, demo, validate, campaign, codegen)
+COMMANDS = (design, simulate, paper, build, cosim, demo, validate, campaign, codegen, calibrate, diagnose)
 
 
 def build_parser():
