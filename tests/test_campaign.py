@@ -24,8 +24,8 @@ from fdi.studies.campaign import (
     run_campaign,
     scenario_from_params,
 )
-from fdi.trajectory import max_speed
 from fdi.studies.campaign_stats import poisson_rate
+from fdi.trajectory import max_speed
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -15,7 +15,7 @@ import pytest
 from fdi.decoupling import body_state
 from fdi.evaluation import Fault, TrackingSupervisor
 from fdi.exceptions import DesignError, ScenarioError
-from fdi.model import STATE_NAMES, SQRT3, OperatingPoint, RobotParams, U_to_torques
+from fdi.model import SQRT3, STATE_NAMES, OperatingPoint, RobotParams, U_to_torques
 from fdi.simulation import Scenario, bank_arrays, paper_scenarios, parse_faults, run_kernel, simulate
 from fdi.trajectory import (
     Circle,
