@@ -156,8 +156,8 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
           "alarm, no wrong flag within 1 s.", "",
           "## Agreement with `fdi simulate` (same scenario, same seed)", "", cmp_table, "",
           ("The Gauss-Seidel order reproduces the simulation engine's latch times exactly; residuals differ only "
-           "by floating-point rounding and, after the stop, by the one-step-old command the FMU diagnoser advances "
-           "its filters with." if order == "gauss-seidel" else
+           "by floating-point rounding, through the stop too (the FMU diagnoser completes each sample with the "
+           "command computed from it)." if order == "gauss-seidel" else
            "A Jacobi step order delays each link of the loop by one communication step, so latch times trail "
            "the simulation engine's by a few steps."), "",
           "## Timing", "", f"Whole job (build check, packing, seven co-simulations, seven reference simulations, "
