@@ -120,6 +120,16 @@ def test_the_moving_runs_do_what_they_should(robot):
     assert max(fixed.summary["peak_pre_fault"]) > 2 * max(decoupled.summary["peak_pre_fault"])
 
 
+def test_jacobi_order_on_a_moving_robot(robot):
+    """Jacobi (what libcosim and FMPy do): every link lags a step, the controller included; the same flags, a few
+    steps later, no false alarm."""
+    sc = SCENARIOS["figure8 decoupled, fault 2, hold"]
+    ja, gs = cosim_scenario(sc, cosim=robot, order="jacobi"), cosim_scenario(sc, cosim=robot)
+    assert ja.summary["isolated"] and not ja.summary["false_alarms"] and ja.summary["wrong_flags"] == {}
+    assert 0 <= ja.latch_steps[1] - gs.latch_steps[1] <= 3
+    assert max(ja.summary["peak_pre_fault"]) < 0.5 * sc.threshold
+
+
 def test_fdi_cosim_runs_a_trajectory_scenario(fmu_dir, tmp_path, capsys):
     from fdi.cli import main
     out = tmp_path / "co"
