@@ -100,7 +100,7 @@ def test_calibrating_the_hifi_fmu(fmu_dir, tmp_path):
     assert (out / "fit.png").stat().st_size > 1000 and "Fit on the held-out" in (out / "report.md").read_text()
 
 
-@pytest.mark.parametrize("change", [{"beta": 0.7}, {"beta": 1.3}, {"M": 1.3}, {"K": 0.7}])
+@pytest.mark.parametrize("change", [{"beta": 0.7}, {"beta": 1.3}, {"M": 1.3}, {"K": 1.3}])
 def test_the_calibrated_diagnoser_passes_where_the_nominal_one_fails(excitation, change):
     true = RobotParams().scaled(**change)
     idn = identify(record(true, excitation, seed=3), excitation, H)
