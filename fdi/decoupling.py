@@ -61,11 +61,10 @@ from dataclasses import dataclass, field
 from math import cos, sin
 
 import numpy as np
-import scipy.linalg as la
 from numba import njit
 
 from ._checks import as_matrix, as_vector, finite_scalar
-from .design import DiagnoserDesign, DiscreteGenerator, design_bank, format_design
+from .design import DiagnoserDesign, DiscreteGenerator, design_bank, format_design, zoh
 from .evaluation import OnlineDiagnoser
 from .exceptions import DesignError, DimensionError, ScenarioError
 from .model import SQRT3, STATE_NAMES, T_U, Coefficients, LinearModel, RobotParams
@@ -341,15 +340,6 @@ class BodyFrameGenerator(DiscreteGenerator):
     coef: np.ndarray = None
 
 
-def _zoh(F, Bw, h):
-    q, k = F.shape[0], Bw.shape[1]
-    Z = np.zeros((q + k, q + k))
-    Z[:q, :q] = F
-    Z[:q, q:] = Bw
-    Phi = la.expm(Z * h)
-    return Phi[:q, :q].copy(), Phi[:q, q:].copy()
-
-
 @dataclass
 class MovingDesign:
     """A body-frame bank: the Massoumnia design on ``(A_z, B_z, C)`` and the signal map.
@@ -411,7 +401,7 @@ class MovingDesign:
         h = finite_scalar("sample time h", h, low=0.0, low_open=True, error=DimensionError)
         out = []
         for g in self.generators:
-            Ad, Bd = _zoh(g.F, np.hstack([-g.E, g.G, g.P]), h)
+            Ad, Bd = zoh(g.F, np.hstack([-g.E, g.G, g.P]), h)
             out.append(BodyFrameGenerator(g.fault, h, Ad, Bd, g.M.copy(), g.H.copy(), g.P.copy(),
                                           self.signals.copy(), self.coef.copy()))
         return out

@@ -24,7 +24,7 @@ from ._checks import as_matrix
 from .exceptions import DesignError, DimensionError, IsolabilityError
 from .model import LinearModel, OperatingPoint, RobotParams, linearize
 
-__all__ = ["ResidualGenerator", "DiagnoserDesign", "IsolabilityReport", "GeneratorAnalysis",
+__all__ = ["zoh", "ResidualGenerator", "DiagnoserDesign", "IsolabilityReport", "GeneratorAnalysis",
            "DiscreteGenerator", "fault_signatures", "analyze_isolability", "design_generator",
            "design_bank", "design", "default_poles", "discretize"]
 
@@ -479,17 +479,24 @@ class DiscreteGenerator:
 def discretize(gen, h):
     """Discretise a :class:`ResidualGenerator` exactly (matrix exponential of the
     augmented system ``[[F, Bw], [0, 0]]`` with ``Bw = [-E, G, Pc]``)."""
+    Ad, Bd = zoh(gen.F, np.hstack([-gen.E, gen.G, gen.Pc.reshape(-1, 1)]), h)
+    return DiscreteGenerator(gen.fault, float(h), Ad, Bd, gen.M.copy(), gen.H.copy(), gen.P.copy())
+
+
+def zoh(F, Bw, h):
+    """Exact zero-order-hold discretisation of ``wdot = F w + Bw v`` with ``v`` held over ``[kh, (k+1)h)``.
+
+    Returns ``(Ad, Bd)`` with ``w[k+1] = Ad w[k] + Bd v[k]``: the blocks of the
+    matrix exponential of the augmented system ``[[F, Bw], [0, 0]] h``.
+    """
     if not (np.isfinite(h) and h > 0):
         raise DimensionError(f"sample time h must be positive and finite; got {h}")
-    q = gen.order
-    Bw = np.hstack([-gen.E, gen.G, gen.Pc.reshape(-1, 1)])
-    k = Bw.shape[1]
+    q, k = F.shape[0], Bw.shape[1]
     Z = np.zeros((q + k, q + k))
-    Z[:q, :q] = gen.F
+    Z[:q, :q] = F
     Z[:q, q:] = Bw
     Phi = la.expm(Z * h)
-    return DiscreteGenerator(gen.fault, float(h), Phi[:q, :q].copy(), Phi[:q, q:].copy(), gen.M.copy(),
-                             gen.H.copy(), gen.P.copy())
+    return Phi[:q, :q].copy(), Phi[:q, q:].copy()
 
 
 def format_design(d, precision=4):

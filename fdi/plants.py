@@ -49,9 +49,9 @@ from dataclasses import dataclass, fields, replace
 from math import cos, radians, sin, tanh
 
 import numpy as np
-import scipy.linalg as la
 
 from ._checks import as_vector, finite_scalar
+from .design import zoh
 from .exceptions import ScenarioError
 from .model import OperatingPoint, Robot, RobotParams, linearize
 
@@ -164,10 +164,7 @@ class LinearPlant:
         """``(Ad, Bd)`` with ``x[k+1] = Ad x[k] + Bd [u[k]; 1]`` (exact zero-order hold), cached per ``h``."""
         if h not in self._zoh:
             m = self.model
-            Z = np.zeros((10, 10))
-            Z[:6, :6], Z[:6, 6:9], Z[:6, 9] = m.A, m.B, m.c
-            Phi = la.expm(Z * h)
-            self._zoh[h] = (Phi[:6, :6].copy(), Phi[:6, 6:].copy())
+            self._zoh[h] = zoh(m.A, np.column_stack([m.B, m.c]), h)
         return self._zoh[h]
 
     def initial(self, x0, u0=None):

@@ -35,11 +35,10 @@ from string import Template
 from xml.sax.saxutils import escape as _escape
 
 import numpy as np
-import scipy.linalg as la
 
 from .. import __version__
 from ..decoupling import SIGNAL_ORDER, BodyFrameGenerator, MovingDesign, MovingOnlineDiagnoser, design_moving_bank
-from ..design import DECOUPLING_RTOL, DiscreteGenerator, ResidualGenerator, design_bank, discretize
+from ..design import DECOUPLING_RTOL, DiscreteGenerator, ResidualGenerator, design_bank, discretize, zoh
 from ..evaluation import OnlineDiagnoser, window_samples
 from ..exceptions import DesignError, DimensionError, FDIError, IsolabilityError
 from ..model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize
@@ -408,18 +407,6 @@ def _poles_from_json(p):
     return out
 
 
-def _body_zoh(F, E, G, P, h):
-    """Exact ZOH of a body-frame generator: ``Ad``, ``Bd`` of ``[F | -E, G, P]`` (as
-    :meth:`fdi.decoupling.MovingDesign.discretize`)."""
-    Bw = np.hstack([-E, G, P])
-    q, k = F.shape[0], Bw.shape[1]
-    Z = np.zeros((q + k, q + k))
-    Z[:q, :q] = F
-    Z[:q, q:] = Bw
-    Phi = la.expm(Z * h)
-    return Phi[:q, :q].copy(), Phi[:q, q:].copy()
-
-
 def _body_frame_parts(data, path):
     """Signal map and coefficients of a body-frame design export (:meth:`fdi.decoupling.MovingDesign.as_dict`)."""
     where = f"design file {path}"
@@ -512,7 +499,7 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
                     for n, a, cols in (("E", E, mats["H"].shape[1]), ("G", G, 3), ("P", mats["P"], 6)):
                         if a.ndim != 2 or a.shape != (q, cols):
                             raise DimensionError(f"{where}: {n} has shape {a.shape}; expected {(q, cols)}")
-                    Ad, Bd = _body_zoh(F, E, G, mats["P"], float(h))
+                    Ad, Bd = zoh(F, np.hstack([-E, G, mats["P"]]), float(h))
                     out.append(DiscreteGenerator(act, float(h), Ad, Bd, mats["M"], mats["H"], mats["P"]))
                     continue
                 rg = ResidualGenerator(act, F, E, G, mats["M"], mats["H"], mats["P"], Pc, np.zeros((0, 0)),
