@@ -1017,7 +1017,9 @@ def physical_parameters(ident, geometry=None, fix="K", value=None):
     The coefficients fix ``(M, Io, IQ, beta, K)`` only up to a common scale, so
     one is taken as known: ``fix="K"`` (the torque gain, 1 by default) or
     ``fix="M"`` (the mass, e.g. weighed).  The geometry ``R``, ``Rw`` is Table
-    I's (or ``geometry``).  ``beta`` follows from ``a2`` (translation) and again
+    I's (or ``geometry``).  When ``a4`` is not determined it is fixed at Table
+    I's ratio ``a4 / a1``, which is the assumption that ``Io`` is Table I's: ``M``
+    and ``IQ`` are then reported under it.  ``beta`` follows from ``a2`` (translation) and again
     from ``b2`` (rotation): both are given, and their agreement is a check of
     the model's structure.  A parameter that depends on an undetermined
     coefficient is reported as not determined.
@@ -1055,7 +1057,7 @@ def physical_parameters(ident, geometry=None, fix="K", value=None):
     names = ("M", "Io", "IQ", "beta", "beta_rot", "K", "R_eff")
     units = ("kg", "kg.m2", "kg.m2", "N.m.s/rad", "N.m.s/rad", "-", "m")
     deps = {"M": ("a1", "a4"), "Io": ("a1", "a4"), "IQ": ("a1", "a4", "b1"), "beta": ("a1", "a2"),
-            "beta_rot": ("b1", "b2"), "K": ("a1", "a4"), "R_eff": COEFFICIENTS}
+            "beta_rot": ("b1", "b2"), "K": ("a1", "a4"), "R_eff": ("a1", "a2", "b1", "b2")}
     if fix == "K":
         deps.update(M=("a1", "a4"), Io=("a1", "a4"), IQ=("a1", "a4", "b1"), beta=("a1", "a2"), beta_rot=("b1", "b2"),
                     K=())
@@ -1075,12 +1077,16 @@ def physical_parameters(ident, geometry=None, fix="K", value=None):
         Jm[:, j] = (phys(cp) - phys(cm)) / (2 * d)
     se = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jm, C, Jm), 0.0))
     z = norm.ppf(0.5 + ident.confidence / 2)
+    # a4 fixed at Table I's ratio a4 / a1 = 3 Io / (K Rw) is the assumption "Io is Table I's": then M and IQ follow
+    ratio = not ident.determined["a4"] and any("ratio" in u for u in ident.undetermined)
     out = {}
     for j, n in enumerate(names):
-        det = all(ident.determined[d] for d in deps[n])
+        need = [d for d in deps[n] if not (ratio and d == "a4" and n != "Io")]
+        det = all(ident.determined[d] for d in need)
         out[n] = {"value": float(p0[j]), "se": float(se[j]), "ci": [float(p0[j] - z * se[j]), float(p0[j] + z * se[j])],
                   "unit": units[j], "determined": bool(det)}
-    out["assumed"] = {"fixed": fix, "value": known, "Rw": Rw, "R": R}
+    out["assumed"] = {"fixed": fix, "value": known, "Rw": Rw, "R": R,
+                      "Io": "Table I's (a4 not determined)" if ratio else "identified"}
     return out
 
 

@@ -209,6 +209,7 @@ def test_physical_parameters_follow_table_i(excitation, nominal_record):
         assert abs(ph[n]["value"] - getattr(p, "beta" if n == "beta_rot" else n)) < 4 * ph[n]["se"], n
     assert ph["K"]["value"] == 1.0 and ph["assumed"]["fixed"] == "K"
     assert not ph["Io"]["determined"]                 # a4 is not determined, nor is the wheel inertia
+    assert ph["M"]["determined"] and abs(ph["M"]["value"] - p.M) < 4 * ph["M"]["se"]    # with Table I's Io
     by_mass = physical_parameters(idn, fix="M")
     assert by_mass["K"]["value"] == pytest.approx(1.0, abs=4 * by_mass["K"]["se"] + 0.01)
 

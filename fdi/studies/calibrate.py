@@ -690,7 +690,7 @@ def _report(cal):
         lines += ["", "Not determined by these data: " + "; ".join(idn.undetermined) + "."]
     ph = cal.physical
     lines += ["", "Table I's parameters (assuming " + f"{ph['assumed']['fixed']} = {ph['assumed']['value']:g}, "
-              f"R = {ph['assumed']['R']:g} m, Rw = {ph['assumed']['Rw']:g} m):", "",
+              f"R = {ph['assumed']['R']:g} m, Rw = {ph['assumed']['Rw']:g} m, Io {ph['assumed']['Io']}):", "",
               "| parameter | value ± SE | unit |", "|---|---|---|"]
     for n in ("M", "Io", "IQ", "beta", "beta_rot", "K", "R_eff"):
         p = ph[n]
