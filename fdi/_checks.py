@@ -1,4 +1,7 @@
-"""Shape and value checks shared by the whole package (one helper, one message style)."""
+"""Shape and value checks shared by the whole package (one helper, one message style), and the memory a run
+may take (:func:`memory_limit`, :func:`check_fits`)."""
+
+import os
 
 import numpy as np
 
@@ -76,3 +79,80 @@ def finite_scalar(name, value, *, low=None, high=None, low_open=False, high_open
             want = f"in {lo}, {hi}"
         raise error(f"{name} must be {want}; got {x}")
     return x
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# sizes: what a run may allocate
+
+#: Environment variable that sets the memory one run may take (bytes, or a number with K, M, G, T: ``8G``).
+MEMORY_ENV = "FDI_MEMORY_LIMIT"
+#: The share of the machine's memory one run may take when :data:`MEMORY_ENV` is not set.
+MEMORY_SHARE = 0.5
+#: The limit where the machine's memory cannot be read (bytes).
+FALLBACK_MEMORY = 8 * 2 ** 30
+_UNITS = {"": 1, "K": 2 ** 10, "M": 2 ** 20, "G": 2 ** 30, "T": 2 ** 40}
+
+
+def fmt_bytes(n):
+    """``n`` bytes in words: ``"1.5 GiB"``, ``"45.5 TiB"``, ``"312 B"``."""
+    n = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PiB"  # pragma: no cover
+
+
+def _machine_memory():
+    """Physical memory of this machine, or of the control group this process runs in if that is smaller."""
+    sizes = []
+    try:
+        sizes.append(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        pass
+    for f in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = open(f).read().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            sizes.append(int(text))
+    sizes = [s for s in sizes if s > 0]
+    return min(sizes) if sizes else None
+
+
+def memory_limit():
+    """``(bytes, where the limit comes from)``: the memory one run may take.
+
+    ``FDI_MEMORY_LIMIT`` if set (bytes, or ``8G``, ``512M``), else half the
+    machine's physical memory (``os.sysconf("SC_PHYS_PAGES")``, or the control
+    group's limit if smaller), else 8 GiB.
+    """
+    text = os.environ.get(MEMORY_ENV, "").strip()
+    if text:
+        unit = text[-1].upper() if text[-1].upper() in _UNITS and not text[-1].isdigit() else ""
+        number = text[:-1] if unit else text
+        try:
+            value = float(number) * _UNITS[unit]
+        except ValueError:
+            value = float("nan")
+        if not np.isfinite(value) or value <= 0:
+            raise ScenarioError(f"{MEMORY_ENV}={text!r}: expected a positive number of bytes, e.g. 4e9 or 4G")
+        return int(value), f"{MEMORY_ENV}"
+    machine = _machine_memory()
+    if machine is None:
+        return FALLBACK_MEMORY, f"the default where the machine's memory is unknown; {MEMORY_ENV} sets another"
+    return int(machine * MEMORY_SHARE), f"half this machine's {fmt_bytes(machine)}; {MEMORY_ENV} sets another"
+
+
+def check_fits(need, what, detail="", fix=""):
+    """Refuse, before allocating, ``need`` bytes above :func:`memory_limit`, in one line.
+
+    ``what`` names the thing (``"the run"``), ``detail`` says where the bytes
+    go, ``fix`` what to change.
+    """
+    limit, source = memory_limit()
+    if need > limit:
+        raise ScenarioError(f"{what} needs {fmt_bytes(need)} of memory{' (' + detail + ')' if detail else ''}; "
+                            f"the limit is {fmt_bytes(limit)} ({source})" + (f": {fix}" if fix else ""))
+    return need

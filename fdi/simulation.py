@@ -33,7 +33,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ._checks import as_matrix, finite_scalar
+from ._checks import as_matrix, check_fits, finite_scalar, fmt_bytes
 from .decoupling import MovingOnlineDiagnoser, body_state, design_moving_bank, measured_names, signal_map
 from .design import design_bank
 from .evaluation import (
@@ -61,9 +61,16 @@ from .trajectory import (
 
 #: The diagnoser schemes (see :class:`Scenario`).
 SCHEMES = ("decoupled", "fixed")
+#: Signals the co-simulation of :mod:`fdi.studies.cosim` records per step (for :meth:`Scenario.footprint`).
+COSIM_RECORD_SIGNALS = 25
+#: Bytes per sample of a recorded run besides the outputs: the kernel's traces (x, u_cmd, u_applied, rnorm),
+#: time and flags, the CSV matrix (19 columns + the outputs) and the plots' copies.
+_TRACE_BYTES = 8 * 15 + 8 + 3 + 8 * 19 + 96
+#: Bytes per sample of a trajectory's reference (position, velocity, acceleration, and their construction).
+_REFERENCE_BYTES = 2 * 9 * 8
 
-__all__ = ["SCHEMES", "Scenario", "SimulationResult", "simulate", "bank_arrays", "parse_faults", "paper_scenarios",
-           "run_kernel", "run_summary"]
+__all__ = ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
+           "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint"]
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
@@ -211,9 +218,15 @@ class Scenario:
                                 "stop is 'zero-torque'")
         set_("stop_mode", mode)
         set_("duration", finite_scalar("duration", self.duration, low=0.0, low_open=True))
-        set_("h", finite_scalar("step h", self.h, low=0.0, low_open=True, high=self.duration))
+        set_("h", finite_scalar("step h", self.h, low=0.0, low_open=True))
+        if self.h > self.duration:
+            raise ScenarioError(f"step h {self.h} s is longer than the duration {self.duration} s; expected a run of "
+                                "at least one step")
         set_("noise_variance", finite_scalar("noise variance", self.noise_variance, low=0.0))
         set_("window", finite_scalar("window", self.window, low=0.0, low_open=True))
+        if self.window < self.h * (1 - 1e-9):
+            raise ScenarioError(f"window {self.window} s is shorter than the step h {self.h} s: the moving average "
+                                "would hold less than one sample; expected a window of at least one step")
         set_("threshold", finite_scalar("threshold", self.threshold, low=0.0, low_open=True))
         set_("stop_delay", finite_scalar("stop delay", self.stop_delay, low=0.0))
         if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
@@ -250,6 +263,46 @@ class Scenario:
     @property
     def steps(self):
         return int(round(self.duration / self.h))
+
+    def footprint(self, record=True, engine="fast"):
+        """The bytes a run of this scenario allocates, worked out before anything is.
+
+        Parameters
+        ----------
+        record : bool
+            With the traces (``fdi simulate``: :class:`SimulationResult`, the CSV
+            matrix, the plots) or without (campaigns: only latches and peaks).
+        engine : {"fast", "reference", "cosim"}
+            ``"cosim"`` adds the co-simulation master's record of
+            :data:`COSIM_RECORD_SIGNALS` signals (always kept).
+
+        Returns
+        -------
+        dict
+            ``steps``, ``per_step`` (bytes per sample: the noise drawn up front,
+            the reference samples of a trajectory, the traces), ``buffers`` (the
+            moving averages' ring buffers: 3 x window samples x outputs) and
+            ``total``.  A run without traces needs no more per sample than
+            its inputs (noise and reference).
+        """
+        return footprint(self.steps, 6 if self.C is None else len(self.C), window_samples(self.window, self.h),
+                         self.trajectory is not None, record, engine)
+
+    def check_size(self, record=True, engine="fast", what="the run"):
+        """Refuse, in one line, a run whose :meth:`footprint` exceeds :func:`fdi._checks.memory_limit`.
+
+        The message gives the bytes it would need, where they go and the limit
+        (half the machine's memory unless ``FDI_MEMORY_LIMIT`` says otherwise).
+
+        Raises
+        ------
+        ScenarioError
+        """
+        f = self.footprint(record, engine)
+        detail = (f"{f['steps']:,} steps x {f['per_step']} B for duration {self.duration:g} s at step "
+                  f"{self.h:g} s, and {fmt_bytes(f['buffers'])} of moving-average buffers for window {self.window:g} s")
+        fix = "shorten the window" if f["buffers"] > f["total"] / 2 else "shorten the duration or lengthen the step"
+        return check_fits(f["total"], what, detail, fix)
 
     @property
     def diagnoser_params(self):
@@ -299,6 +352,24 @@ class Scenario:
                 "trajectory": None if self.trajectory is None else self.trajectory.as_dict(),
                 "scheme": self.scheme, "stop_mode": self.stop_mode, "tau_max": self.tau_max,
                 "control_wn": self.control_wn, "control_zeta": self.control_zeta}
+
+
+def footprint(steps, outputs=6, window=100, trajectory=False, record=True, engine="fast"):
+    """The bytes of a run of ``steps`` samples (see :meth:`Scenario.footprint`), from its sizes alone.
+
+    ``outputs`` measured outputs, ``window`` samples in each moving average,
+    ``trajectory`` whether a reference is sampled, ``record`` whether the traces
+    are kept, ``engine`` ``"fast"``, ``"reference"`` or ``"cosim"``.
+    """
+    if engine not in ("fast", "reference", "cosim"):
+        raise ScenarioError(f"engine must be 'fast', 'reference' or 'cosim'; got {engine!r}")
+    per = 8 * outputs + (_REFERENCE_BYTES if trajectory else 0)
+    if record or engine == "cosim":
+        per += _TRACE_BYTES + 16 * outputs
+    if engine == "cosim":
+        per += 16 * (COSIM_RECORD_SIGNALS + 1)
+    buffers = 3 * window * outputs * 8 * (1 if engine == "fast" else 2)
+    return {"steps": int(steps), "per_step": per, "buffers": buffers, "total": int(steps) * per + buffers}
 
 
 def _measured(C):
@@ -476,6 +547,7 @@ def run_kernel(scenario, record=True, grid=None):
     and ``ref`` (the reference pose (N, 3), or None without a trajectory).
     """
     from ._kernel import closed_loop  # lazy: loading the compiled kernel costs ~0.4 s
+    scenario.check_size(record)
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
     N = scenario.steps
     coef = scenario.plant_params.coefficients().as_array()
@@ -509,6 +581,7 @@ def run_kernel(scenario, record=True, grid=None):
 
 
 def _reference(scenario, plant=None):
+    scenario.check_size(True, "reference")
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
     N = scenario.steps
     plant = NominalPlant(scenario.plant_params) if plant is None else plant
@@ -574,6 +647,13 @@ def simulate(scenario, engine="fast", plant=None):
         instead of the nominal robot with ``scenario.plant_params``; needs the
         reference engine.
 
+    Raises
+    ------
+    ScenarioError
+        Before anything is allocated, a run whose traces, noise and moving-average
+        buffers (:meth:`Scenario.footprint`) exceed the memory limit
+        (:func:`fdi._checks.memory_limit`: half the machine's, or ``FDI_MEMORY_LIMIT``).
+
     Examples
     --------
     >>> res = simulate(Scenario(faults=parse_faults("1"), duration=26.0))
@@ -582,12 +662,10 @@ def simulate(scenario, engine="fast", plant=None):
     """
     if plant is not None and engine != "reference":
         raise ScenarioError(f"a plant object runs only on the reference engine; got engine {engine!r}")
-    if engine == "fast":
-        out = run_kernel(scenario, record=True)
-    elif engine == "reference":
-        out = _reference(scenario, plant)
-    else:
+    if engine not in ("fast", "reference"):
         raise ScenarioError(f"engine must be 'fast' or 'reference'; got {engine!r}")
+    scenario.check_size(True, engine)
+    out = run_kernel(scenario, record=True) if engine == "fast" else _reference(scenario, plant)
     h = scenario.h
     N = scenario.steps
     latch = out["latch"]
