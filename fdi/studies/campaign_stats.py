@@ -39,7 +39,7 @@ from scipy.stats import chi2
 
 from ..evaluation import fault_step
 from .plotting import pyplot
-from .report import write_json
+from .report import atomic_write, write_json, write_text
 
 __all__ = [
     "DIAGNOSER_SETTINGS",
@@ -322,8 +322,11 @@ def _rate(v):
 
 def _save(plt, fig, path):
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_write(path, "wb") as fh:   # a kill leaves the old plot or the new one, not half a file
+            fig.savefig(fh, format=Path(path).suffix.lstrip(".") or "png", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def plot_delays(delays, label, path):
@@ -509,5 +512,5 @@ def write_summary(campaign, rows, out):
         plots.append(files)
         g["plots"] = files
     write_json(out / "summary.json", summary)
-    (out / "summary.md").write_text(_markdown(summary, plots))
+    write_text(out / "summary.md", _markdown(summary, plots))
     return summary

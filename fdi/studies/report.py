@@ -2,9 +2,18 @@
 
 Shared by ``fdi simulate``, ``fdi paper``, ``fdi cosim`` and ``fdi demo`` so that
 every run writes the same files in the same format.
+
+Every file is written atomically (:func:`atomic_write`): into a temporary file
+in the same folder, flushed to disk (``fsync``), then renamed over the target
+(``os.replace``), so that a crash or a kill leaves the old file or the new one,
+never half of one.  JSON is strict: a NaN or an infinity is written as ``null``.
 """
 
 import json
+import math
+import os
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +21,7 @@ import numpy as np
 from .plotting import plot_path, plot_residuals
 
 __all__ = ["write_run", "write_simulation", "write_summary", "write_csv", "scenario_table", "json_default",
-           "write_json", "verdict", "SUMMARY_KEYS"]
+           "write_json", "write_text", "atomic_write", "to_json", "verdict", "SUMMARY_KEYS"]
 
 #: The summary entries the commands print after a run (docs/theory.md §6).
 SUMMARY_KEYS = ("faulty", "fault_time", "latch_times", "isolation_delay", "false_alarms", "wrong_flags", "stopped")
@@ -34,8 +43,78 @@ def json_default(o):
     raise TypeError(f"cannot write {type(o).__name__} as JSON")
 
 
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextmanager
+def atomic_write(path, mode="w"):
+    """Open a temporary file beside ``path`` for writing; on success it replaces ``path`` atomically.
+
+    The data are flushed and ``fsync``-ed before the rename, and the folder is
+    synced after it, so ``path`` holds either its old content or all of the new
+    one.  On an exception (Ctrl-C included) the temporary file is removed and
+    ``path`` is left as it was.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    try:
+        dfd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dfd)
+    except OSError:
+        pass
+    finally:
+        os.close(dfd)
+
+
+def write_text(path, text):
+    """Write ``text`` to ``path`` atomically (:func:`atomic_write`)."""
+    with atomic_write(path) as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def _strict(o):
+    """``o`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _strict(o.tolist())
+    if isinstance(o, np.floating):
+        return _strict(float(o))
+    return o
+
+
+def to_json(obj, **kw):
+    """``json.dumps`` of ``obj`` as strict JSON: NumPy values converted, NaN and infinities as ``null``."""
+    return json.dumps(_strict(obj), default=json_default, allow_nan=False, **kw)
+
+
 def write_json(path, obj):
-    Path(path).write_text(json.dumps(obj, indent=2, default=json_default) + "\n")
+    """Write ``obj`` as strict JSON (:func:`to_json`) to ``path`` atomically."""
+    return write_text(path, to_json(obj, indent=2) + "\n")
 
 
 def write_summary(outdir, summary):
@@ -50,7 +129,8 @@ def write_csv(path, names, data, precision=12):
     data = np.atleast_2d(np.asarray(data, dtype=float))
     if data.shape[1] != len(names):
         raise ValueError(f"CSV {path}: {len(names)} column names for {data.shape[1]} columns")
-    np.savetxt(path, data, fmt=f"%.{precision}g", delimiter=",", header=",".join(names), comments="")
+    with atomic_write(path) as fh:
+        np.savetxt(fh, data, fmt=f"%.{precision}g", delimiter=",", header=",".join(names), comments="")
     return Path(path)
 
 
