@@ -26,30 +26,37 @@ Engines
     (half a minute for 35 s), for checking the fast engine's statistics on the FMUs.
 """
 
+import _thread
+import ctypes
 import hashlib
 import itertools
 import json
 import math
 import multiprocessing as mp
 import os
+import signal
 import sys
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from .._checks import check_fits, fmt_bytes
+from ..evaluation import window_samples
 from ..exceptions import FDIError
 from ..fmi.master import CoSimulation
 from ..model import RobotParams
-from ..simulation import SCHEMES, Scenario, run_kernel, run_summary
+from ..simulation import SCHEMES, Scenario, footprint, run_kernel, run_summary
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
 from .campaign_stats import write_summary
 from .cosim import cosim_scenario, default_system
-from .report import json_default
+from .report import atomic_write, json_default, write_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -58,6 +65,9 @@ else:  # pragma: no cover - Python 3.10
 
 __all__ = [
     "DEFAULT_THRESHOLDS",
+    "MAX_RUNS",
+    "MAX_THRESHOLDS",
+    "MAX_WORKERS_PER_CORE",
     "Campaign",
     "CampaignError",
     "Run",
@@ -69,11 +79,26 @@ __all__ = [
     "run_one",
     "scenario_from_params",
     "trajectory_from_params",
+    "worker_init",
+    "stop_pool",
+    "interrupt_guard",
 ]
 
 #: Default threshold grid of the trade-off: 49 thresholds from 1e-4 to 1e-2, log-spaced.
 DEFAULT_THRESHOLDS = {"geomspace": [1e-4, 1e-2, 49]}
 ROWS = "rows.jsonl"
+#: Where :func:`run_campaign` sets aside the lines of ``rows.jsonl`` that are not rows (one JSON line each:
+#: ``line``, ``reason``, ``text``).
+BAD_ROWS = "rows.jsonl.bad"
+#: Most runs a campaign may expand to unless a larger ``max_runs`` is given (``fdi campaign --max-runs``):
+#: about half an hour of 35 s fast runs on two cores, and a few hundred MB of settings once expanded.
+MAX_RUNS = 100_000
+#: Most thresholds on the trade-off grid (each run records the first crossing of each, per generator).
+MAX_THRESHOLDS = 1000
+#: Most local worker processes per core (more only adds start-up time and memory).
+MAX_WORKERS_PER_CORE = 8
+#: Memory one expanded run takes (its Run, settings and id; measured ~2.5 kB), to check an expansion fits.
+RUN_BYTES = 4096
 ENGINES = ("fast", "cosim")
 #: Most runs in one task, per engine (fast: ~17 ms for a 35 s run; cosim: ~0.9 ms a step).
 CHUNK = {"fast": 32, "cosim": 4}
@@ -257,7 +282,7 @@ def _seeds(v):
     if isinstance(v, int) and not isinstance(v, bool):
         if v < 1:
             raise CampaignError(f"seeds = {v!r}: expected a positive count, a list of seeds or {{start, count}}")
-        return list(range(v))
+        return range(v)
     if isinstance(v, dict):
         extra = set(v) - {"start", "count"}
         if extra or "count" not in v:
@@ -267,7 +292,7 @@ def _seeds(v):
             if isinstance(x, bool) or not isinstance(x, int) or x < (1 if k == "count" else 0):
                 raise CampaignError(f"{where}.{k} = {x!r}: expected a {'positive' if k == 'count' else 'non-negative'}"
                                     " integer")
-        return list(range(start, start + count))
+        return range(start, start + count)
     if isinstance(v, list) and v:
         for i, s in enumerate(v):
             if isinstance(s, bool) or not isinstance(s, int) or s < 0:
@@ -314,11 +339,14 @@ def _thresholds(v):
         lo, hi, n = v["geomspace"]
         lo = _number(f"{where}.geomspace[0]", lo, low=0.0, low_open=True)
         hi = _number(f"{where}.geomspace[1]", hi, low=lo, low_open=True)
-        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
-            raise CampaignError(f"{where}.geomspace[2] = {n!r}: expected an integer count >= 2")
+        if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_THRESHOLDS:
+            raise CampaignError(f"{where}.geomspace[2] = {n!r}: expected an integer count from 2 to "
+                                f"{MAX_THRESHOLDS}")
         return [float(t) for t in np.geomspace(lo, hi, n)]
     if not isinstance(v, list) or not v:
         raise CampaignError(f"{where} = {v!r}: expected a list of thresholds or {{geomspace = [lo, hi, n]}}")
+    if len(v) > MAX_THRESHOLDS:
+        raise CampaignError(f"{where}: {len(v)} thresholds; expected at most {MAX_THRESHOLDS}")
     out = [_number(f"{where}[{i}]", t, low=0.0, low_open=True) for i, t in enumerate(v)]
     if any(b <= a for a, b in itertools.pairwise(out)):
         raise CampaignError(f"{where} = {v!r}: expected strictly increasing thresholds")
@@ -359,6 +387,9 @@ class Campaign:
         Options of the ``cosim`` engine (``fmu_dir``, ``plant``).
     source : str
         The campaign file's text.
+    run_bytes : int
+        Memory the largest run needs (:func:`fdi.simulation.footprint`); a
+        worker holds one run at a time.
     """
 
     name: str
@@ -370,6 +401,7 @@ class Campaign:
     map_axes: list = field(default_factory=list)
     cosim: dict = field(default_factory=dict)
     source: str = ""
+    run_bytes: int = 0
 
     def __len__(self):
         return len(self.runs)
@@ -378,7 +410,37 @@ class Campaign:
 TOP_KEYS = ("name", "engine", "seeds", "base", "grid", "random", "tradeoff", "map", "cosim")
 
 
-def parse_campaign(text, base_dir="."):
+def _check_run(params, index, origin):
+    """Refuse, before anything runs, a run whose settings contradict each other (each setting named with
+    where it comes from: ``base.duration``, ``grid.fault_time[...]``, ``random.window``, or its default)."""
+    def name(k):
+        return f"{k} = {params[k]!r} ({origin[k]})"
+    d, h, w = params["duration"], params["h"], params["window"]
+    if h > d:
+        raise CampaignError(f"run {index}: {name('h')} is longer than {name('duration')}; expected a run of at "
+                            "least one step")
+    if w < h * (1 - 1e-9):
+        raise CampaignError(f"run {index}: {name('window')} is shorter than {name('h')}; expected a moving average "
+                            "over at least one sample")
+    if w > d:
+        raise CampaignError(f"run {index}: {name('window')} is longer than {name('duration')}: the moving average "
+                            "would never fill; expected a window within the run")
+    if params["faults"] and params["fault_time"] >= d:
+        raise CampaignError(f"run {index}: {name('fault_time')} is not before {name('duration')}: the fault would "
+                            "never happen and the run would be an error; expected fault_time < duration")
+
+
+def _expansion_size(grid, samples, seeds):
+    """How many runs a campaign expands to at most (fault-free runs that differ only in fault time or
+    severity count once each in the end), and the factors, in words."""
+    sizes = [len(v) for v in grid.values()]
+    n = math.prod(sizes) * samples * len(seeds)
+    words = [f"{len(v)} {k}" for k, v in grid.items()] + ([f"{samples} random draws"] if samples > 1 else []) \
+        + [f"{len(seeds)} seed{'s' if len(seeds) > 1 else ''}"]
+    return n, " x ".join(words)
+
+
+def parse_campaign(text, base_dir=".", max_runs=None):
     """Check and expand a campaign from its TOML text; see :func:`load_campaign`."""
     try:
         spec = tomllib.loads(text)
@@ -396,10 +458,12 @@ def parse_campaign(text, base_dir="."):
         raise CampaignError(f"engine = {engine!r}: expected one of {', '.join(map(repr, ENGINES))}")
     seeds = _seeds(spec.get("seeds", 1))
     base = {k: SETTINGS[k][1] for k in SETTINGS}
+    origin = {k: "the default" for k in SETTINGS}
     for k, v in _table(spec, "base").items():
         if k == "seed":
             raise CampaignError("base.seed: seeds are given by the top-level key `seeds`")
         base[k] = _check_setting("base", k, v)
+        origin[k] = f"base.{k}"
     grid = {}
     for k, vs in _table(spec, "grid").items():
         if k in ("seed", "seeds"):
@@ -410,6 +474,7 @@ def parse_campaign(text, base_dir="."):
         seen = [json.dumps(v, sort_keys=True) for v in grid[k]]
         if len(set(seen)) != len(seen):
             raise CampaignError(f"grid.{k} = {vs!r}: a value is listed twice; expected distinct values")
+        origin[k] = f"grid.{k}"
     rnd = dict(_table(spec, "random"))
     samples = rnd.pop("samples", 1 if not rnd else None)
     rseed = rnd.pop("seed", 0)
@@ -419,6 +484,16 @@ def parse_campaign(text, base_dir="."):
         raise CampaignError(f"random.samples = {samples!r}: expected a positive number of draws")
     if isinstance(rseed, bool) or not isinstance(rseed, int) or rseed < 0:
         raise CampaignError(f"random.seed = {rseed!r}: expected a non-negative integer")
+    bound = MAX_RUNS if max_runs is None else max_runs
+    if isinstance(bound, bool) or not isinstance(bound, int) or bound < 1:
+        raise CampaignError(f"max_runs = {max_runs!r}: expected a positive number of runs")
+    count, factors = _expansion_size(grid, samples, seeds)
+    if count > bound:
+        raise CampaignError(f"the campaign expands to {count:,} runs ({factors}), above the bound of {bound:,} "
+                            f"runs{' (MAX_RUNS)' if max_runs is None else ''}; split it into smaller campaigns, or "
+                            f"raise the bound with --max-runs {count} (max_runs={count})")
+    check_fits(count * RUN_BYTES, f"expanding the campaign's {count:,} runs", f"{fmt_bytes(RUN_BYTES)} of "
+               "settings per run", "split it into smaller campaigns")
     dists = {}
     for k, d in rnd.items():
         if k in grid:
@@ -442,6 +517,7 @@ def parse_campaign(text, base_dir="."):
                                               dp)
         else:
             dists[(k, None)] = _distribution(f"random.{k}", SETTINGS[k][0], d)
+        origin[k] = f"random.{k}"
     trade = dict(_table(spec, "tradeoff"))
     thresholds = _thresholds(trade.pop("thresholds", DEFAULT_THRESHOLDS))
     # the thresholds the runs use are on the grid too: there the trade-off is the runs' own result
@@ -479,15 +555,27 @@ def parse_campaign(text, base_dir="."):
     id_extra = {"engine": engine, "thresholds": thresholds, "cosim": cosim if engine == "cosim" else {}}
     runs, ids = [], set()
     keys = list(grid)
+    run_bytes = 0
     for combo in itertools.product(*(grid[k] for k in keys)):
         for draw in draws:
             for seed in seeds:
                 params = dict(base, **dict(zip(keys, combo)), **draw, seed=seed)
+                _check_run(params, len(runs), origin)
                 if not params["faults"]:  # a fault-free run has no fault time or severity: one run, not several
                     params.update(fault_time=None, severity=None)
                 if params["trajectory"] is None:  # nor do the trajectory's parameters matter without one
                     params["trajectory_params"] = {}
                 _check_trajectory(params, len(runs), base_dir)
+                need = footprint(round(params["duration"] / params["h"]), 6,
+                                 window_samples(params["window"], params["h"]), params["trajectory"] is not None,
+                                 record=False, engine=engine)["total"]
+                if need > run_bytes:
+                    run_bytes = need
+                    steps = round(params["duration"] / params["h"])
+                    check_fits(need, f"run {len(runs)} of the campaign", f"{steps:,} steps for duration "
+                               f"{params['duration']:g} s at h {params['h']:g} s, window {params['window']:g} s; "
+                               + ("noise and reference drawn up front, no traces" if engine == "fast" else
+                                  "the co-simulation's record"), "shorten its duration or lengthen its step")
                 run_id = _run_id(params, id_extra)
                 if run_id not in ids:
                     ids.add(run_id)
@@ -496,10 +584,10 @@ def parse_campaign(text, base_dir="."):
     varying = [k for k in list(SETTINGS) + ["seed"]
                if len({json.dumps(r.params[k]) for r in (faulty if k in ("fault_time", "severity") else runs)}) > 1]
     return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
-                    wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text)
+                    wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text, run_bytes=run_bytes)
 
 
-def load_campaign(path):
+def load_campaign(path, max_runs=None):
     """Read, check and expand a campaign file.
 
     Parameters
@@ -507,6 +595,10 @@ def load_campaign(path):
     path : str or Path
         A TOML file (see ``docs/campaigns.md``).  Relative paths in ``[cosim]``
         are taken from the file's folder.
+    max_runs : int, optional
+        Most runs the file may expand to (default :data:`MAX_RUNS`).  The runs
+        are counted before the grid is expanded, so a grid of 10^8 runs is
+        refused at once, saying how many it would be.
 
     Returns
     -------
@@ -519,8 +611,14 @@ def load_campaign(path):
     """
     path = Path(path)
     if not path.is_file():
-        raise CampaignError(f"campaign file {str(path)!r} does not exist")
-    return parse_campaign(path.read_text(), base_dir=path.parent)
+        raise CampaignError(f"campaign file {str(path)!r} does not exist" if not path.exists() else
+                            f"campaign file {str(path)!r} is a folder; expected a TOML file")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"campaign file {str(path)!r} is not text (UTF-8): byte {exc.start} cannot be "
+                            "read; expected a TOML file") from None
+    return parse_campaign(text, base_dir=path.parent, max_runs=max_runs)
 
 
 def _run_id(params, extra):
@@ -682,31 +780,98 @@ def _run_chunk(runs, engine, thresholds, cosim):
 # rows on disk
 
 
+#: What a row of each status holds (key -> the types it may have), checked when rows are read back.
+_ROW_KEYS = {"id": (str,), "index": (int,), "params": (dict,), "status": (str,)}
+_OK_KEYS = {"faulty": (list,), "latch_times": (dict,), "false_alarms": (list,), "wrong_flags": (dict,),
+            "isolated": (bool,), "cross": (list,), "fault_time": (int, float, type(None)),
+            "isolation_delay": (int, float, type(None)), "detection_delay": (int, float, type(None)),
+            "stop_time": (int, float, type(None))}
+
+
+def _row_problem(row):
+    """Why ``row`` (parsed JSON) is not a campaign row, or None."""
+    if not isinstance(row, dict):
+        return f"a JSON {type(row).__name__}, not a row (an object with {', '.join(_ROW_KEYS)})"
+    status = row.get("status")
+    need = dict(_ROW_KEYS, **(_OK_KEYS if status == "ok" else {"error": (str,)}))
+    for key, types in need.items():
+        if key not in row:
+            return f"a JSON object without {key!r}, not a row"
+        value = row[key]
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            return f"a row whose {key!r} is {json.dumps(value)[:40]}; expected {' or '.join(t.__name__ for t in types)}"
+    if status not in ("ok", "error"):
+        return f"a row whose status is {json.dumps(status)[:40]}; expected \"ok\" or \"error\""
+    if status == "ok" and (len(row["cross"]) != 3 or not all(isinstance(c, list) for c in row["cross"])):
+        return "a row whose 'cross' is not three lists (one per generator)"
+    return None
+
+
 def read_rows(path):
-    """The rows of a ``rows.jsonl`` file, the last one of each id; a torn last line is ignored.
+    """The rows of a ``rows.jsonl`` file, the last one of each id, and the lines that are not rows.
+
+    Every line is read: a line that is not JSON, JSON that is not a row (see
+    ``_row_problem``), or a torn last line (no end of line: the write was
+    interrupted) is returned in ``bad`` and does not stop the reading, so one
+    bad line never hides the rows after it.
 
     Returns
     -------
     rows : dict
         ``id -> row``.
-    good_bytes : int
-        Length of the file up to the end of its last complete line.
+    bad : list of dict
+        ``{"line": number (from 1), "reason": ..., "text": the line}`` for each line that is not a row.
     """
     path = Path(path)
-    rows, good = {}, 0
+    rows, bad = {}, []
     if not path.exists():
-        return rows, 0
+        return rows, bad
     with open(path, "rb") as fh:
-        for line in fh:
+        for number, line in enumerate(fh, start=1):
+            text = line.decode("utf-8", errors="replace")
             if not line.endswith(b"\n"):
+                bad.append({"line": number, "reason": "torn last line (no end of line: its write was interrupted)",
+                            "text": text})
                 break
+            if not line.strip():
+                bad.append({"line": number, "reason": "empty line", "text": text.rstrip("\n")})
+                continue
             try:
                 row = json.loads(line)
-            except json.JSONDecodeError:
-                break
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                reason = (f"not JSON ({exc.msg} at column {exc.colno})" if isinstance(exc, json.JSONDecodeError)
+                          else "not JSON (not UTF-8)")
+                bad.append({"line": number, "reason": reason, "text": text.rstrip("\n")})
+                continue
+            problem = _row_problem(row)
+            if problem is not None:
+                bad.append({"line": number, "reason": problem, "text": text.rstrip("\n")})
+                continue
             rows[row["id"]] = row
-            good += len(line)
-    return rows, good
+    return rows, bad
+
+
+def _set_aside(rows_path, bad):
+    """Move the ``bad`` lines of ``rows_path`` into :data:`BAD_ROWS` beside it; the rows stay, in order.
+
+    The bad lines are appended to ``rows.jsonl.bad`` (and synced) first, then
+    ``rows.jsonl`` is rewritten without them atomically: a crash in between
+    leaves a line in both files, never in neither.
+    """
+    rows_path = Path(rows_path)
+    bad_path = rows_path.with_name(BAD_ROWS)
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+    with open(bad_path, "ab") as fh:
+        for b in bad:
+            fh.write((json.dumps(dict(b, set_aside=stamp, file=rows_path.name)) + "\n").encode())
+        fh.flush()
+        os.fsync(fh.fileno())
+    skip = {b["line"] for b in bad}
+    with open(rows_path, "rb") as src:
+        kept = [line for number, line in enumerate(src, start=1) if number not in skip]
+    with atomic_write(rows_path, "wb") as fh:
+        fh.write(b"".join(kept))
+    return bad_path
 
 
 def _chunks(runs, workers, most=32):
@@ -718,25 +883,151 @@ def _json_line(row):
     return json.dumps(row, default=json_default, separators=(",", ":")) + "\n"
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent):
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def worker_init(parent):
+    """Initializer of every local worker process: it dies with its parent, and leaves Ctrl-C to it.
+
+    On Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` (through libc) has the kernel
+    kill the worker when the parent dies, ``kill -9`` included; elsewhere (or
+    if libc cannot be called) a daemon thread exits the worker once its
+    parent pid changes.  SIGINT is ignored: one Ctrl-C reaches the parent,
+    which stops the pool (:func:`stop_pool`) and keeps what was written.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if not armed:
+        threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="fdi-parent-watch").start()
+    if os.getppid() != parent:  # the parent died before the death signal was armed
+        os._exit(1)
+
+
+def stop_pool(pool):
+    """Stop a :class:`ProcessPoolExecutor` now: cancel what has not started and end the workers' running tasks.
+
+    ``shutdown`` alone waits for the running tasks (a cosim chunk: minutes); after
+    a Ctrl-C or an error their results are not wanted.
+    """
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        try:
+            proc.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    for proc in procs:
+        try:
+            proc.join(timeout=5)
+        except (OSError, ValueError, AssertionError):
+            pass
+
+
+class _Interrupt:
+    """What :func:`interrupt_guard` yields: ``hit`` once Ctrl-C came; ``ack()`` once our code has it."""
+
+    def __init__(self):
+        self.hit = False
+        self.acked = False
+        self.stop = threading.Event()
+        self.thread = None
+
+    def ack(self):
+        self.acked = True
+        self.stop.set()
+
+    def _repeat(self):
+        while not self.stop.wait(0.2):
+            _thread.interrupt_main()
+
+
+@contextmanager
+def interrupt_guard():
+    """One Ctrl-C stops the work in the block, even where an FMU swallows the KeyboardInterrupt.
+
+    A pythonfmu FMU runs its Python code inside the FMI call: a Ctrl-C that lands
+    there is caught by the FMU (which then fails, or carries on), and the
+    campaign of ``fdi validate`` would go on with the next scenario.  Inside the
+    block, the first SIGINT sets ``hit`` and raises KeyboardInterrupt, and is
+    raised again in the main thread every 0.2 s until :meth:`ack` (call it
+    where the KeyboardInterrupt reaches your code) or the end of the block.
+    A :class:`CosimError` seen while ``hit`` is the interrupt, not a failure.
+    Outside the main thread the block runs unguarded.
+    """
+    state = _Interrupt()
+    if threading.current_thread() is not threading.main_thread():
+        yield state
+        return
+
+    def handler(signum, frame):
+        if state.acked:
+            return
+        if not state.hit:
+            state.hit = True
+            state.thread = threading.Thread(target=state._repeat, daemon=True, name="fdi-interrupt")
+            state.thread.start()
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield state
+    finally:
+        state.ack()
+        if state.thread is not None:
+            state.thread.join(1.0)
+        time.sleep(0)  # a repeat issued before ack() runs the (now silent) handler here, not after the restore
+        signal.signal(signal.SIGINT, previous)
+
+
 def _local_results(runs, args, workers):
-    """Run ``runs`` in chunks on ``workers`` local processes; yields each chunk's rows as it finishes."""
+    """Run ``runs`` in chunks on ``workers`` local processes; yields each chunk's rows as it finishes.
+
+    The workers die with this process (:func:`worker_init`); if the generator
+    is left early (Ctrl-C, an error, ``close()``) they are stopped at once
+    (:func:`stop_pool`).  A worker that dies (the OOM killer, ``kill -9``) ends
+    the campaign with a :class:`CampaignError`, the rows written so far kept.
+    """
     chunks = _chunks(runs, workers, CHUNK[args[0]])
+    workers = max(1, min(workers, len(chunks)))
     # On Linux, fork after warming the kernel and the first design here, so workers start with both loaded;
     # only from a single-threaded process (forking a threaded one can deadlock), else spawn fresh workers.
     warm = sys.platform.startswith("linux") and threading.active_count() == 1
     ctx = mp.get_context("fork" if warm else "spawn")
     if warm and args[0] == "fast":
         _run_chunk(chunks[0][:1], *args)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init,
+                               initargs=(os.getpid(),))
+    finished = False
+    try:
         pending = {pool.submit(_run_chunk, c, *args) for c in chunks}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    yield fut.result()
-        finally:
-            for fut in pending:
-                fut.cancel()
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    rows = fut.result()
+                except BrokenProcessPool as exc:
+                    raise CampaignError(f"a worker process died while running ({exc}); the rows written so far "
+                                        "are kept: finish with --resume") from None
+                yield rows
+        finished = True
+    finally:
+        if finished:
+            pool.shutdown(wait=True)
+        else:
+            stop_pool(pool)
 
 
 def _dask_results(runs, args, scheduler):
@@ -800,7 +1091,18 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     -------
     dict
         ``rows`` (the campaign's rows in run order), ``ran``, ``failed``,
-        ``missing`` (runs without a row) and ``summary`` (or None).
+        ``missing`` (runs without a row), ``summary`` (or None) and
+        ``set_aside`` (numbers of the lines of ``rows.jsonl`` that were not
+        rows, moved to ``rows.jsonl.bad``; their runs run again).
+
+    Notes
+    -----
+    ``rows.jsonl`` is append-only and synced after every chunk;
+    ``campaign.toml``, ``summary.json`` and ``summary.md`` are written
+    atomically.  On resume every line is read: a line that is not a row (not
+    JSON, JSON that is not a row, the torn last line of a killed run) is moved
+    to ``rows.jsonl.bad`` with its line number and reason, and the valid rows
+    before and after it are kept.
     """
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
@@ -808,17 +1110,32 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise CampaignError(f"workers = {workers!r}: expected a positive number of processes")
+    cores = os.cpu_count() or 1
+    if scheduler is None and workers > MAX_WORKERS_PER_CORE * cores:
+        raise CampaignError(f"workers = {workers}: more than {MAX_WORKERS_PER_CORE} processes per core ({cores} "
+                            f"cores) only adds start-up time and memory; expected at most "
+                            f"{MAX_WORKERS_PER_CORE * cores}")
+    if scheduler is None and campaign.run_bytes:
+        n = min(workers, len(campaign.runs))
+        check_fits(n * campaign.run_bytes, f"{n} workers", f"{fmt_bytes(campaign.run_bytes)} for the largest run "
+                   "in each", "use fewer workers")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_path = out / ROWS
-    done, good = read_rows(rows_path)
-    if done and not resume:
-        raise CampaignError(f"{rows_path} already holds {len(done)} rows; pass --resume to finish that campaign, "
+    done, bad = read_rows(rows_path)
+    if (done or bad) and not resume:
+        held = f"{len(done)} rows" + (f" and {len(bad)} lines that are not rows" if bad else "")
+        raise CampaignError(f"{rows_path} already holds {held}; pass --resume to finish that campaign, "
                             "or choose another --out")
-    if rows_path.exists() and rows_path.stat().st_size != good:
-        with open(rows_path, "r+b") as fh:  # drop a line torn by an interruption
-            fh.truncate(good)
-    (out / "campaign.toml").write_text(campaign.source)
+    set_aside = []
+    if bad:
+        bad_path = _set_aside(rows_path, bad)
+        set_aside = [b["line"] for b in bad]
+        lines = ", ".join(f"{b['line']} ({b['reason']})" for b in bad[:3]) + (", ..." if len(bad) > 3 else "")
+        print(f"{rows_path}: {len(bad)} line{'s' if len(bad) > 1 else ''} that {'are' if len(bad) > 1 else 'is'} "
+              f"not a row set aside into {bad_path}: line {lines}; {len(done)} rows kept, the runs without one "
+              "run again", file=sys.stderr)
+    write_text(out / "campaign.toml", campaign.source)
     todo = [r for r in campaign.runs if r.id not in done]
     if limit is not None:
         todo = todo[:max(0, int(limit))]
@@ -829,14 +1146,15 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     if todo:
         results = (_dask_results(todo, args, scheduler) if scheduler is not None
                    else _local_results(todo, args, workers))
-        with open(rows_path, "a") as fh:
+        with open(rows_path, "ab") as fh:  # append-only: a kill can tear only the last line (set aside on resume)
             try:
                 for rows in results:
+                    fh.write("".join(_json_line(row) for row in rows).encode())
+                    fh.flush()
+                    os.fsync(fh.fileno())
                     for row in rows:
-                        fh.write(_json_line(row))
                         done[row["id"]] = row
                         failed += row["status"] != "ok"
-                    fh.flush()
                     ran += len(rows)
                     bar.update(len(rows))
                     bar.set_postfix(failed=failed, refresh=False)
@@ -846,6 +1164,7 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     rows = [done[r.id] for r in campaign.runs if r.id in done]
     missing = len(campaign.runs) - len(rows)
     summary = write_summary(campaign, rows, out) if summarize and not missing else None
-    return {"rows": rows, "ran": ran, "failed": failed, "missing": missing, "summary": summary}
+    return {"rows": rows, "ran": ran, "failed": failed, "missing": missing, "summary": summary,
+            "set_aside": set_aside}
 
 
