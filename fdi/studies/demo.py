@@ -22,8 +22,9 @@ import numpy as np
 from ..fmi.master import CosimError, CoSimulation
 from ..fmi.ssp import DIAGNOSER_FMUS, pack_ssp, robot_system, scenario_file_name
 from ..simulation import paper_scenarios, simulate
+from .campaign import interrupt_guard, stop_pool, worker_init
 from .cosim import cosim_scenario, ensure_system_fmus, native_diagnoser, write_cosim_run
-from .report import scenario_table, verdict, write_json
+from .report import scenario_table, verdict, write_json, write_text
 
 __all__ = ["run_demo", "compare_runs"]
 
@@ -118,11 +119,26 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     jobs = max(1, min(int(jobs), len(scenarios)))
     tasks = [(name, sc, out / scenario_file_name(name)) for name, sc in scenarios]
     if jobs == 1:
-        results = _run_chunk(ssp, tasks, order)
+        with interrupt_guard() as interrupt:   # one Ctrl-C stops the run, even where an FMU catches it
+            try:
+                results = _run_chunk(ssp, tasks, order)
+            except CosimError:
+                if interrupt.hit:
+                    raise KeyboardInterrupt from None
+                raise
+            except KeyboardInterrupt:
+                interrupt.ack()
+                raise
     else:  # one worker process per core, each with its own FMU instances (a fresh interpreter: spawn)
         chunks = [tasks[i::jobs] for i in range(jobs)]
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=worker_init,
+                                   initargs=(os.getpid(),))   # workers die with this process, leave Ctrl-C to it
+        try:
             parts = list(pool.map(_run_chunk, [ssp] * jobs, chunks, [order] * jobs))
+        except BaseException:
+            stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)
         done = {r[0]: r for part in parts for r in part}
         results = [done[name] for name, _ in scenarios]
     rows, comps, timing = [], {}, {}
@@ -165,7 +181,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
           "## Residuals", ""]
     for name, _ in rows:
         md += [f"### {name}", "", f"![{name}]({scenario_file_name(name)}/residuals.png)", ""]
-    (out / "report.md").write_text("\n".join(md) + "\n")
+    write_text(out / "report.md", "\n".join(md) + "\n")
     body = ["<h1>The paper's scenarios by co-simulation</h1>", f"<p>{html.escape(intro)}</p>",
             "<h2>Isolation results</h2>", _md_to_html_table(table),
             "<h2>Agreement with <code>fdi simulate</code></h2>", _md_to_html_table(cmp_table),
@@ -176,8 +192,8 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
                  f'alt="{html.escape(name)}" style="max-width:100%">']
     style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto}table{border-collapse:collapse}"
              "td,th{border:1px solid #aaa;padding:3px 8px;font-size:90%}")
-    (out / "report.html").write_text("<!doctype html>\n<html><head><meta charset='utf-8'><title>fdi demo</title>"
-                                     f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
+    write_text(out / "report.html", "<!doctype html>\n<html><head><meta charset='utf-8'><title>fdi demo</title>"
+               f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
     write_json(out / "results.json", {"scenarios": {n: s for n, s in rows}, "compare_simulate": comps,
                                       "timing": timing, "total_time": total})
     print(table)

@@ -23,6 +23,7 @@ design_params=...)``), actuator lag and Coulomb friction on the reference
 engine with :class:`fdi.plants.HiFiPlant`.  No FMI here.
 """
 
+import os
 import re
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ from ..exceptions import ScenarioError
 from ..model import RobotParams
 from ..plants import HiFi, HiFiPlant
 from ..simulation import simulate
+from .campaign import stop_pool, worker_init
 from .plotting import pyplot
 from .report import verdict
 
@@ -189,9 +191,15 @@ def mismatch_study(scenarios, values=None, workers=1):
         if axis not in AXES:
             raise ScenarioError(f"mismatch axis must be one of {', '.join(AXES)}; got {axis!r}")
     jobs = [("M_factor", 1.0, scenarios)] + [(a, v, scenarios) for a, vs in values.items() for v in vs]
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            return list(ex.map(_point_job, jobs))
+    if workers > 1:  # the workers die with this process; a Ctrl-C stops them at once (fdi.studies.campaign)
+        pool = ProcessPoolExecutor(workers, initializer=worker_init, initargs=(os.getpid(),))
+        try:
+            rows = list(pool.map(_point_job, jobs))
+        except BaseException:
+            stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+        return rows
     return [_point_job(j) for j in jobs]
 
 

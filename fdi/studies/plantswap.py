@@ -47,9 +47,10 @@ from ..fmi.master import CosimError, CoSimulation
 from ..fmi.ssp import COMPONENTS
 from ..model import linearize
 from ..simulation import Scenario, parse_faults
+from .campaign import interrupt_guard
 from .cosim import cosim_scenario, default_system, write_cosim_run
 from .plotting import pyplot
-from .report import scenario_table, verdict, write_json
+from .report import scenario_table, verdict, write_json, write_text
 
 __all__ = ["standard_campaign", "validate_plant", "ValidationReport", "PlantSwapError", "parse_plant_parameters",
            "settings", "PAIRS", "DEFAULT_SEVERITIES", "REFERENCE_PLANT"]
@@ -201,6 +202,7 @@ class ValidationReport:
     scenarios: list = field(default_factory=list)
     started: float = field(default_factory=time.time)
     setup_error: str = None
+    interrupted: bool = False
 
     @property
     def complete(self):
@@ -229,13 +231,14 @@ class ValidationReport:
                 "errors": errors, "planned": len(self.planned), "run": len(self.scenarios),
                 "complete": self.complete, "plant": self.plant, "contract": self.contract,
                 "settings": self.settings, "scenarios": self.scenarios, "planned_scenarios": self.planned,
-                "setup_error": self.setup_error, "elapsed": time.time() - self.started}
+                "setup_error": self.setup_error, "interrupted": self.interrupted,
+                "elapsed": time.time() - self.started}
 
     def write(self):
         """Write ``report.json`` and ``report.md`` (called after every scenario)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         write_json(self.out_dir / "report.json", self.as_dict())
-        (self.out_dir / "report.md").write_text(_markdown(self))
+        write_text(self.out_dir / "report.md", _markdown(self))
 
 
 def _entry(name, sc, res, wall, rel_dir):
@@ -268,7 +271,8 @@ def _markdown(rep):
     st = rep.settings
     lines = [f"# Plant-swap validation: {rep.plant['name']}", "",
              f"**Verdict: {rep.verdict}** ({rep.passed} of {len(rep.planned)} scenarios pass"
-             + ("" if rep.complete else f"; {len(rep.scenarios)} of {len(rep.planned)} run") + ")", "",
+             + ("" if rep.complete else f"; {len(rep.scenarios)} of {len(rep.planned)} run") + ")"
+             + (" -- interrupted (Ctrl-C): the scenarios run so far are kept" if rep.interrupted else ""), "",
              f"- plant FMU: `{rep.plant['fmu']}`" + (" (the reference plant)" if rep.plant["reference"] else
                                                      f" in place of {REFERENCE_PLANT}"),
              f"- name mapping: {rep.plant['mapping'] or 'none'}",
@@ -470,10 +474,27 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     _check_plant_parameters(plant_parameters, contract)
     extra = {f"{REFERENCE_PLANT}.{k}": v for k, v in plant_parameters.items()}
     results = []
+    with interrupt_guard() as interrupt:   # one Ctrl-C stops the campaign, even inside an FMU
+        try:
+            _run_validation(rep, campaign, path, mapping, fmu_dir, extra, plots, name, progress, out_dir, results,
+                            interrupt)
+        except KeyboardInterrupt:
+            interrupt.ack()
+            if not rep.interrupted:  # during the set-up: the report says so too
+                rep.interrupted = True
+                rep.write()
+            raise
+    return rep
+
+
+def _run_validation(rep, campaign, path, mapping, fmu_dir, extra, plots, name, progress, out_dir, results,
+                    interrupt):
     try:
         cs = CoSimulation(default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
                           mapping={REFERENCE_PLANT: mapping} if mapping else None)
     except CosimError as exc:  # the system cannot be set up with this plant: say why in the report too
+        if interrupt.hit:
+            raise KeyboardInterrupt from None
         rep.setup_error = str(exc)
         rep.write()
         raise
@@ -483,6 +504,8 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
             try:
                 res = cosim_scenario(sc, cosim=cs, parameters=extra)
             except CosimError as exc:
+                if interrupt.hit:  # the Ctrl-C, caught by an FMU: not the plant's failure
+                    raise KeyboardInterrupt from None
                 entry = _error_entry(sname, sc, exc, time.perf_counter() - t)
             else:
                 rel = f"scenarios/{_slug(sname)}"
@@ -495,11 +518,14 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
             rep.write()
             if progress is not None:
                 progress(i + 1, len(campaign), entry)
+    except KeyboardInterrupt:
+        interrupt.ack()
+        rep.interrupted = True   # report.json keeps every scenario done, and says the campaign was cut short
+        raise
     finally:
         cs.close()
         if results:
             _overview_plot(rep, results, out_dir / "residuals_overview.png")
         rep.write()
-    return rep
 
 
