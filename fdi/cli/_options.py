@@ -5,10 +5,15 @@ Every error from bad input is a :class:`CLIError` (or another :class:`fdi.FDIErr
 """
 
 import argparse
+import re
+import shutil
+import tempfile
 from dataclasses import fields
+from pathlib import Path
 
 import numpy as np
 
+from .._checks import fmt_bytes
 from ..exceptions import FDIError
 from ..fmi.master import ORDERS
 from ..model import STATE_NAMES, OperatingPoint
@@ -18,7 +23,8 @@ from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory
 __all__ = ["CLIError", "finite", "positive_int", "parse_float_list", "add_point_options", "add_scenario_options",
            "add_diagnoser_options", "add_trajectory_options", "scenario_from_args", "trajectory_from_args",
            "measure_matrix", "order_arg", "point_from_args", "poles_from_args", "TRAJECTORY_OPTIONS",
-           "TRAJECTORY_DEFAULTS"]
+           "TRAJECTORY_DEFAULTS", "one_line_errors", "check_run_options", "prepare_out", "prepare_out_file",
+           "check_disk", "csv_bytes", "seed_arg"]
 
 #: Trajectory options and, per trajectory kind, the parameter each sets (docs/moving.md).
 TRAJECTORY_OPTIONS = {
@@ -89,7 +95,7 @@ def add_scenario_options(p, duration=35.0):
     p.add_argument("--severity", type=finite("--severity"), default=1.0,
                    help="loss of effectiveness rho in (0, 1] (1: complete failure)")
     p.add_argument("--duration", type=finite("--duration"), default=duration, help=f"run length [s] ({duration})")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="noise seed (0)")
     add_diagnoser_options(p)
     add_trajectory_options(p)
     p.add_argument("--out", default=None, help="output folder")
@@ -182,6 +188,157 @@ def add_diagnoser_options(p):
     p.add_argument("--no-stop", action="store_true", help="do not stop the robot after isolation")
 
 
+#: What argparse should take as a (negative) value, not an option: ``-1e-3``, ``-0.5``, ``-100,-120``, ``-3+4j``.
+NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.eE+\-,j]*$")
+
+
+def one_line_errors(parser):
+    """Make ``parser`` report a bad argument as one line ``fdi: error: ...`` and status 2.
+
+    argparse would print the whole usage block first; the line names the
+    command, the argument and what is wrong, and points to ``--help``.  Values
+    such as ``-1e-3`` or ``-100,-120`` are taken as values (argparse alone
+    takes them for unknown options and says "expected one argument").
+    """
+    name = parser.prog.split()[-1]
+    parser._negative_number_matcher = NEGATIVE_VALUE
+
+    def error(message):
+        parser.exit(2, f"fdi: error: {name}: {message} (fdi {name} --help lists the options)\n")
+
+    known = parser.parse_known_args
+
+    def parse_known_args(args=None, namespace=None):  # extras: refused here, not by the top-level parser
+        ns, extras = known(args, namespace)
+        if extras:
+            error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns, extras
+
+    parser.error = error
+    parser.parse_known_args = parse_known_args
+    return parser
+
+
+def seed_arg(s):
+    """An argparse type: a noise seed, a non-negative integer."""
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer; got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer; got {s!r}")
+    return v
+
+
+def check_run_options(a, default_step=1e-3):
+    """Refuse, naming the option, a run length, step, window, threshold or noise that cannot make a run.
+
+    Checks whichever of ``--duration --step --window --threshold --noise-variance
+    --seed --tau-max --fault-time`` the command has, each against the others:
+    ``0 < --step <= --duration``, ``--step <= --window <= --duration`` (a
+    window longer than the run never fills: its mean is the run's sum divided
+    by samples that never come), ``--threshold > 0``, ``--noise-variance >= 0``,
+    ``--seed >= 0``, ``--tau-max > 0``, ``0 <= --fault-time < --duration``.
+    """
+    get = lambda name, default=None: getattr(a, name, default)  # noqa: E731
+    duration, step, window = get("duration"), get("step", default_step), get("window")
+    if duration is not None and duration <= 0:
+        raise CLIError(f"--duration must be positive; got {duration}")
+    if step is not None and step <= 0:
+        raise CLIError(f"--step must be positive; got {step}")
+    if duration is not None and step is not None and step > duration:
+        raise CLIError(f"--step {step} s is longer than --duration {duration} s; expected a run of at least one step")
+    if window is not None:
+        if window <= 0:
+            raise CLIError(f"--window must be positive; got {window}")
+        if step is not None and window < step * (1 - 1e-9):
+            raise CLIError(f"--window {window} s is shorter than --step {step} s; expected a moving average over "
+                           "at least one sample")
+        if duration is not None and window > duration:
+            raise CLIError(f"--window {window} s is longer than --duration {duration} s: the moving average would "
+                           "never fill; expected a window within the run")
+    threshold = get("threshold")
+    if threshold is not None and threshold <= 0:
+        raise CLIError(f"--threshold must be positive; got {threshold}")
+    noise = get("noise_variance")
+    if noise is not None and noise < 0:
+        raise CLIError(f"--noise-variance must be non-negative; got {noise}")
+    seed = get("seed")
+    if seed is not None and seed < 0:
+        raise CLIError(f"--seed must be a non-negative integer; got {seed}")
+    tau = get("tau_max")
+    if tau is not None and tau <= 0:
+        raise CLIError(f"--tau-max must be positive; got {tau}")
+    fault_time = get("fault_time")
+    if fault_time is not None and fault_time < 0:
+        raise CLIError(f"--fault-time must be non-negative; got {fault_time}")
+
+
+def _folder_problem(folder):
+    """Create ``folder`` and write a probe file into it; what stops that, in words, or None."""
+    parent = folder
+    while not parent.exists() and not parent.is_symlink() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        return f"{parent} is a file; expected a folder"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".fdi-probe-"):
+            pass
+    except OSError as exc:
+        return f"cannot write into {folder} ({exc.strerror or exc})"
+    return None
+
+
+def prepare_out(path, option="--out"):
+    """Make sure the output folder ``path`` can be written, before anything runs; returns it as a Path.
+
+    Refuses, in one line naming the option: a path that is a file, a path under
+    a file, a folder that cannot be created or written (tried with a probe
+    file, so it holds for root, read-only mounts and full disks alike).
+    Creates the folder.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise CLIError(f"{option} {path}: it is a file; expected a folder (new or existing)")
+    problem = _folder_problem(p)
+    if problem:
+        raise CLIError(f"{option} {path}: {problem}")
+    return p
+
+
+def prepare_out_file(path, option):
+    """Make sure the file ``path`` can be written (its folder created), before anything runs; returns a Path."""
+    p = Path(path)
+    if p.is_dir():
+        raise CLIError(f"{option} {path}: it is a folder; expected a file name")
+    problem = _folder_problem(p.parent)
+    if problem:
+        raise CLIError(f"{option} {path}: {problem}")
+    return p
+
+
+#: Bytes of one value in ``run.csv`` (12 significant digits, sign, exponent, comma), to plan its size.
+CSV_VALUE_BYTES = 20
+
+
+def csv_bytes(scenario):
+    """About how many bytes the ``run.csv`` of ``scenario`` takes (time, states, outputs, torques, residuals, flags)."""
+    p = 6 if scenario.C is None else len(scenario.C)
+    return scenario.steps * (19 + p) * CSV_VALUE_BYTES
+
+
+def check_disk(folder, need, what):
+    """Refuse, before the run, writing ``need`` bytes into ``folder`` where the disk has less free."""
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return
+    if need > free:
+        raise CLIError(f"{what} needs about {fmt_bytes(need)} on disk, and {folder} has {fmt_bytes(free)} free; "
+                       "shorten the duration or lengthen the step")
+
+
 def scenario_from_args(a):
     """A :class:`fdi.simulation.Scenario` from parsed scenario options.
 
@@ -190,8 +347,7 @@ def scenario_from_args(a):
     the scheme cannot work with) comes here, before anything runs, as one
     :class:`fdi.FDIError` line.
     """
-    if a.window is not None and a.window <= 0:
-        raise CLIError(f"--window must be positive; got {a.window}")
+    check_run_options(a)
     if not 0 < a.severity <= 1:
         raise CLIError(f"--severity must be in (0, 1]; got {a.severity}")
     if a.fault_time < 0:

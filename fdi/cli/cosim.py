@@ -3,25 +3,52 @@
 import json
 from pathlib import Path
 
+from ..fmi.master import CosimError
+from ..studies.campaign import interrupt_guard
 from ..studies.cosim import cosim_scenario, ensure_system_fmus, write_cosim_run
 from ..studies.report import SUMMARY_KEYS
-from ._options import add_scenario_options, order_arg, scenario_from_args
+from ._options import (
+    add_scenario_options,
+    check_disk,
+    csv_bytes,
+    one_line_errors,
+    order_arg,
+    prepare_out,
+    scenario_from_args,
+)
 
 __all__ = ["register"]
 
 
 def run(a):
     sc = scenario_from_args(a)
+    sc.check_size(True, "cosim")
+    out = prepare_out(a.out or "out/cosim")
+    check_disk(out, csv_bytes(sc), "run.csv")
     fmu_dir = a.fmus or "fmus"
-    if a.ssp is None or Path(a.ssp).suffix.lower() != ".ssp" or a.fmus is not None:
+    if a.system == "native":
+        pass  # cosim_scenario builds the native FMUs into --fmus where missing (no pythonfmu FMU runs)
+    elif a.ssp is None or Path(a.ssp).suffix.lower() != ".ssp" or a.fmus is not None:
+        prepare_out(fmu_dir, "--fmus")
         ensure_system_fmus(fmu_dir)
     else:
         fmu_dir = None  # the FMUs packed in the .ssp
-    res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser)
-    out = Path(a.out or "out/cosim")
+    with interrupt_guard() as interrupt:   # one Ctrl-C stops the run, even where an FMU catches it
+        try:
+            res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser,
+                                 system=a.system)
+        except CosimError:
+            if interrupt.hit:
+                raise KeyboardInterrupt from None
+            raise
+        except KeyboardInterrupt:
+            interrupt.ack()
+            raise
     moving = "" if sc.trajectory is None else f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, "
     write_cosim_run(res, out, title=f"co-simulation, {moving}faults {a.faults or 'none'}"
-                    + (", native diagnoser" if a.diagnoser == "native" else ""), extra={"diagnoser": a.diagnoser})
+                    + (", native system" if a.system == "native" else
+                       ", native diagnoser" if a.diagnoser == "native" else ""),
+                    extra={"diagnoser": "native" if a.system == "native" else a.diagnoser, "system": a.system})
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
     c = res.cosim
     print(f"{c.steps} macro steps in {c.wall_time:.2f} s ({c.steps / c.wall_time:.0f} steps/s, "
@@ -44,6 +71,8 @@ def register(sub):
     p.add_argument("--diagnoser", choices=("python", "native"), default="python",
                    help="the pythonfmu Diagnoser (default) or the native C one (DiagnoserNative, generated for the "
                         "scenario's design and built into --fmus if not there yet)")
+    p.add_argument("--system", choices=("python", "native"), default="python",
+                   help="python: the pythonfmu FMUs (default); native: the Python-free system, all five components "
+                        "native C FMUs built into --fmus if not there yet (docs/native_system.md)")
     p.set_defaults(func=run)
-
-    return p
+    return one_line_errors(p)

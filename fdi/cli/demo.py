@@ -1,13 +1,42 @@
 """``fdi demo``: the main job: build the FMUs, pack the .ssp, co-simulate the paper's scenarios, report."""
 
+import os
+
+from .._checks import check_fits, fmt_bytes
+from ..simulation import paper_scenarios
 from ..studies.demo import run_demo
-from ._options import order_arg
+from ._options import (
+    CLIError,
+    check_disk,
+    check_run_options,
+    csv_bytes,
+    finite,
+    one_line_errors,
+    order_arg,
+    positive_int,
+    prepare_out,
+    seed_arg,
+)
 
 __all__ = ["register"]
 
 
 def run(a):
-    return run_demo(a.out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
+    """Check every option, the memory and the folders before the FMUs are built, then run the main job."""
+    check_run_options(a)
+    if a.fault_time >= a.duration:
+        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    scenarios = paper_scenarios(duration=a.duration, fault_time=a.fault_time, seed=a.seed)
+    at_once = min(a.jobs or os.cpu_count() or 1, len(scenarios))
+    sc = scenarios[0][1]  # a worker keeps one scenario's co-simulation record and its fdi simulate run at a time
+    sc.check_size(True, "cosim", what="each scenario's co-simulation")
+    each = sc.footprint(True, "cosim")["total"] + sc.footprint(True)["total"]
+    check_fits(at_once * each, f"{at_once} scenarios at a time", f"{fmt_bytes(each)} each for the co-simulation "
+               "and the fdi simulate run it is compared with", fix="shorten --duration or use fewer --jobs")
+    out = prepare_out(a.out)
+    prepare_out(a.fmus, "--fmus")
+    check_disk(out, len(scenarios) * csv_bytes(sc), "the seven run.csv files")
+    return run_demo(out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
                     jobs=a.jobs, diagnoser=a.diagnoser)
 
 
@@ -16,12 +45,13 @@ def register(sub):
                                            "seven scenarios and write a report")
     d.add_argument("--out", default="out/paper", help="report folder (out/paper)")
     d.add_argument("--fmus", default="fmus", help="FMU folder (fmus/, built if needed)")
-    d.add_argument("--duration", type=float, default=35.0, help="run length [s] (35)")
-    d.add_argument("--fault-time", type=float, default=25.0, help="fault time [s] (25)")
-    d.add_argument("--seed", type=int, default=0, help="noise seed (0)")
+    d.add_argument("--duration", type=finite("--duration"), default=35.0, help="run length [s] (35)")
+    d.add_argument("--fault-time", type=finite("--fault-time"), default=25.0, help="fault time [s] (25)")
+    d.add_argument("--seed", type=seed_arg, default=0, help="noise seed (0)")
     d.add_argument("--order", type=order_arg, default="gauss-seidel", help="step order (gauss-seidel)")
     d.add_argument("--diagnoser", choices=("python", "native"), default="python",
                    help="the pythonfmu Diagnoser (default) or the native C one generated for the paper's design")
-    d.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core for runs of 10 s or more)")
+    d.add_argument("--jobs", type=positive_int, default=None,
+                   help="worker processes (default: one per core for runs of 10 s or more)")
     d.set_defaults(func=run)
-    return d
+    return one_line_errors(d)

@@ -1,11 +1,10 @@
 """``fdi simulate``: one scenario on the nonlinear plant with the simulation engine."""
 
 import json
-from pathlib import Path
 
 from ..simulation import simulate
 from ..studies.report import SUMMARY_KEYS, write_simulation
-from ._options import add_scenario_options, scenario_from_args
+from ._options import add_scenario_options, check_disk, csv_bytes, one_line_errors, prepare_out, scenario_from_args
 
 __all__ = ["register"]
 
@@ -19,8 +18,10 @@ def _title(a, sc):
 
 def run(a):
     sc = scenario_from_args(a)
+    sc.check_size(True, a.engine)
+    out = prepare_out(a.out or "out/simulate")
+    check_disk(out, csv_bytes(sc), "run.csv")
     res = simulate(sc, engine=a.engine)
-    out = Path(a.out or "out/simulate")
     write_simulation(res, out, title=_title(a, sc))
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
     files = "summary.json, run.csv, residuals.png" + (", path.png" if sc.trajectory is not None else "")
@@ -35,4 +36,4 @@ def register(sub):
                                      "all six, the decoupled scheme at least phi, VX, VY, Vphi)")
     s.add_argument("--engine", choices=("fast", "reference"), default="fast")
     s.set_defaults(func=run)
-    return s
+    return one_line_errors(s)

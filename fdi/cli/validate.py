@@ -2,8 +2,8 @@
 
 import argparse
 import time
-from pathlib import Path
 
+from .._checks import check_fits
 from ..fmi.contract import PlantContractError, load_mapping
 from ..simulation import Scenario
 from ..studies.mismatch import (
@@ -23,33 +23,56 @@ from ..studies.plantswap import (
     standard_campaign,
     validate_plant,
 )
-from ..studies.report import write_json
+from ..studies.report import write_json, write_text
 from ._options import (
     CLIError,
     add_diagnoser_options,
     add_point_options,
+    check_disk,
+    check_run_options,
+    csv_bytes,
     finite,
+    one_line_errors,
     order_arg,
     parse_float_list,
     poles_from_args,
+    positive_int,
+    prepare_out,
 )
 
 __all__ = ["register"]
 
 
-def _floats(name):
+def _floats(name, low=0.0, high=1.0):
+    """An argparse type: comma-separated numbers, each in the open interval (low, high); 'none': none."""
     def conv(s):
         if s.strip().lower() in ("none", ""):
             return ()
-        return tuple(float(v) for v in parse_float_list(name, s))
+        try:
+            values = tuple(float(v) for v in parse_float_list(name, s))
+        except (CLIError, TypeError) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        bad = [v for v in values if not low < v < high]
+        if bad:
+            raise argparse.ArgumentTypeError(f"{name}: {bad[0]:g} is not in ({low:g}, {high:g}); partial failures "
+                                             "have a severity between none and complete")
+        if len(set(values)) != len(values):
+            raise argparse.ArgumentTypeError(f"{name} lists a value twice: {s!r}")
+        return values
     return conv
 
 
 def _ints(s):
     try:
-        return tuple(int(v) for v in s.split(",") if v.strip())
+        seeds = tuple(int(v) for v in s.split(",") if v.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"--seeds must be comma-separated integers; got {s!r}") from None
+    if not seeds or any(v < 0 for v in seeds):
+        raise argparse.ArgumentTypeError(f"--seeds must be non-negative integers, at least one; got {s!r}")
+    if len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"--seeds lists a seed twice: {s!r}; each seed is one run of every "
+                                         "scenario")
+    return seeds
 
 
 def register(sub):
@@ -88,12 +111,13 @@ def register(sub):
                    help="run the mismatch study (fdi.studies.mismatch) instead: margin and pass rate against mass, "
                         "inertia, friction, actuator lag and Coulomb friction mismatch")
     p.add_argument("--axes", help="with --sweep: the mismatch kinds, comma-separated (default: all)")
-    p.add_argument("--workers", type=int, default=2, help="with --sweep: processes (2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="with --sweep: processes (2)")
     p.set_defaults(func=run)
-    return p
+    return one_line_errors(p)
 
 
 def _base_from_args(a):
+    check_run_options(a)
     if a.fault_time >= a.duration:
         raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
     poles = poles_from_args(a)
@@ -104,9 +128,19 @@ def _base_from_args(a):
 
 def run(a):
     base = _base_from_args(a)
-    out = Path(a.out)
+    scenarios = standard_campaign(base, a.fault_time, a.seeds, a.severities)   # refuses bad seeds, severities
+    if a.sweep:
+        base.check_size(True, "reference")
+        need = base.footprint(True, "reference")["total"] * len(scenarios) * max(1, a.workers)
+        check_fits(need, f"the sweep ({len(scenarios)} runs kept per mismatch point, {a.workers} workers)",
+                   fix="shorten --duration or use fewer --workers")
+    else:
+        base.check_size(True, "cosim", what="each scenario's co-simulation")
+    out = prepare_out(a.out)
     if a.sweep:
         return _cmd_sweep(a, base, out)
+    check_disk(out, len(scenarios) * csv_bytes(base), f"the {len(scenarios)} run.csv files")
+    prepare_out(a.fmus, "--fmus")
     mapping = load_mapping(a.map_spec, a.ssm)
     params = {}
     for spec in a.plant_param:
@@ -143,9 +177,8 @@ def _cmd_sweep(a, base, out):
     write_json(out / "mismatch.json", {"settings": settings(base, a.fault_time, a.seeds, a.severities),
                                        "rows": [r.as_dict() for r in rows], "limits": limits})
     plot_mismatch(rows, out / "mismatch.png")
-    (out / "mismatch.md").write_text("# Mismatch study\n\n" + table + "\n\n## Where the nominal design starts to "
-                                     "fail\n\n" + limits_table(limits)
-                                     + "\n\n![margin against mismatch](mismatch.png)\n")
+    write_text(out / "mismatch.md", "# Mismatch study\n\n" + table + "\n\n## Where the nominal design starts to "
+               "fail\n\n" + limits_table(limits) + "\n\n![margin against mismatch](mismatch.png)\n")
     print(table)
     print()
     print(limits_table(limits))
