@@ -145,14 +145,14 @@ def memory_limit():
     return int(machine * MEMORY_SHARE), f"half this machine's {fmt_bytes(machine)}; {MEMORY_ENV} sets another"
 
 
-def check_fits(need, what, detail="", fix=""):
-    """Refuse, before allocating, ``need`` bytes above :func:`memory_limit`, in one line.
+def check_fits(need, what, detail="", fix="", error=ScenarioError):
+    """Refuse, before allocating, ``need`` bytes above :func:`memory_limit`, in one line (an ``error``).
 
     ``what`` names the thing (``"the run"``), ``detail`` says where the bytes
     go, ``fix`` what to change.
     """
     limit, source = memory_limit()
     if need > limit:
-        raise ScenarioError(f"{what} needs {fmt_bytes(need)} of memory{' (' + detail + ')' if detail else ''}; "
+        raise error(f"{what} needs {fmt_bytes(need)} of memory{' (' + detail + ')' if detail else ''}; "
                             f"the limit is {fmt_bytes(limit)} ({source})" + (f": {fix}" if fix else ""))
     return need

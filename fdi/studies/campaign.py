@@ -493,7 +493,7 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                             f"runs{' (MAX_RUNS)' if max_runs is None else ''}; split it into smaller campaigns, or "
                             f"raise the bound with --max-runs {count} (max_runs={count})")
     check_fits(count * RUN_BYTES, f"expanding the campaign's {count:,} runs", f"{fmt_bytes(RUN_BYTES)} of "
-               "settings per run", "split it into smaller campaigns")
+               "settings per run", "split it into smaller campaigns", error=CampaignError)
     dists = {}
     for k, d in rnd.items():
         if k in grid:
@@ -575,7 +575,8 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     check_fits(need, f"run {len(runs)} of the campaign", f"{steps:,} steps for duration "
                                f"{params['duration']:g} s at h {params['h']:g} s, window {params['window']:g} s; "
                                + ("noise and reference drawn up front, no traces" if engine == "fast" else
-                                  "the co-simulation's record"), "shorten its duration or lengthen its step")
+                                  "the co-simulation's record"), "shorten its duration or lengthen its step",
+                               error=CampaignError)
                 run_id = _run_id(params, id_extra)
                 if run_id not in ids:
                     ids.add(run_id)
@@ -1118,7 +1119,7 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
     if scheduler is None and campaign.run_bytes:
         n = min(workers, len(campaign.runs))
         check_fits(n * campaign.run_bytes, f"{n} workers", f"{fmt_bytes(campaign.run_bytes)} for the largest run "
-                   "in each", "use fewer workers")
+                   "in each", "use fewer workers", error=CampaignError)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_path = out / ROWS

@@ -163,7 +163,7 @@ def default_system():
 
 
 def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
-                   diagnoser="python", parameters=None):
+                   diagnoser="python", parameters=None, timeout=None):
     """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
 
     Parameters
@@ -186,6 +186,9 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
     parameters : dict, optional
         Further ``{"Component.name": value}`` set after the scenario's (e.g. a swapped
         plant's own parameters).
+    timeout : float, optional
+        Seconds one FMU call may take when ``cosim_scenario`` opens the co-simulation
+        (:class:`fdi.fmi.master.CoSimulation`; 0: no limit; default ``default_timeout()``).
 
     Returns
     -------
@@ -214,7 +217,7 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         if diagnoser == "native":
             replace["Diagnoser"] = native_diagnoser(scenario, fmus)
         cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
-                             mapping={"RobotPlant": mapping} if mapping else None)
+                             mapping={"RobotPlant": mapping} if mapping else None, timeout=timeout)
     try:
         params = scenario_parameters(scenario)
         for n in _ROBOT_PARAMS:  # a plant from elsewhere need not expose the Table I parameters
