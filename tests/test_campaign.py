@@ -287,6 +287,26 @@ poles = ["default", [-100.0, -120.0, -130.0]]
     ("[grid]\nseverity = [1.0, 1.0]", r"grid.severity = \[1.0, 1.0\]: a value is listed twice"),
     ("seeds = ", r"not valid TOML"),
     ("[random]\nphi = {uniform = [0, 1]}", r"random.samples is missing"),
+    # settings that contradict each other, refused at load time naming each and where it comes from
+    ("[base]\nfaults = '1'\nfault_time = 40.0", r"run 0: fault_time = 40.0 \(base.fault_time\) is not before "
+     r"duration = 35.0 \(the default\): the fault would never happen"),
+    ("[base]\nfaults = '1'\n[grid]\nfault_time = [10.0, 40.0]", r"run 1: fault_time = 40.0 \(grid.fault_time\)"),
+    ("[base]\nduration = 5.0\nfaults = '1'\n[random]\nsamples = 8\nfault_time = {uniform = [1.0, 9.0]}",
+     r"fault_time = [\d.]+ \(random.fault_time\) is not before duration = 5.0 \(base.duration\)"),
+    ("[base]\nh = 0.5\nwindow = 0.1", r"run 0: window = 0.1 \(base.window\) is shorter than h = 0.5 \(base.h\)"),
+    ("[base]\nwindow = 100.0", r"window = 100.0 \(base.window\) is longer than duration = 35.0 \(the default\)"),
+    ("[base]\nduration = 0.0005", r"h = 0.001 \(the default\) is longer than duration = 0.0005 \(base.duration\)"),
+    # sizes: counted before anything is expanded or allocated
+    ("seeds = 1000000000000", r"expands to 1,000,000,000,000 runs \(1000000000000 seeds\), above the bound of "
+     r"100,000 runs \(MAX_RUNS\); .* --max-runs 1000000000000"),
+    ("seeds = 100\n[grid]\nseverity = [0.2, 0.4, 0.6, 0.8, 1.0]\nfault_time = [1.0, 2.0, 3.0, 4.0]\n"
+     "threshold = [1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3]\nwindow = [0.05, 0.1, 0.2, 0.4]\n"
+     "[random]\nsamples = 10\nphi = {uniform = [0, 1]}",
+     r"expands to 400,000 runs \(5 severity x 4 fault_time x 5 threshold x 4 window x 10 random draws x 100 "
+     r"seeds\)"),
+    ("[tradeoff]\nthresholds = {geomspace = [1e-4, 1e-2, 1000000000]}", r"expected an integer count from 2 to 1000"),
+    ("[base]\nduration = 1e9", r"run 0 of the campaign needs 43.7 TiB of memory \(1,000,000,000,000 steps .*noise "
+     r"and reference drawn up front, no traces\); the limit is"),
 ])
 def test_bad_campaign_files(text, match, tmp_path, capsys):
     with pytest.raises(CampaignError, match=match):
@@ -458,3 +478,122 @@ def test_trajectory_example_loads():
     faulty = [r for r in c.runs if r.params["faults"]]
     assert {r.params["severity"] for r in faulty} == {0.5, 1.0}
     assert {len(r.params["faults"]) for r in faulty} == {1, 2}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# hostile input and faults: counted before expanded, nothing lost on resume, nothing left running
+
+
+def test_max_runs_raises_the_bound(tmp_path, capsys):
+    with pytest.raises(CampaignError, match=r"expands to 6 runs \(3 faults x 2 seeds\), above the bound of 5 runs; "
+                                            r".* --max-runs 6"):
+        parse_campaign(SMALL.replace("severity = [0.6, 1.0]", ""), max_runs=5)
+    assert len(parse_campaign(SMALL, max_runs=12)) == 10   # fault-free runs with two severities count once
+    f = _write(tmp_path, "seeds = 200001\n[base]\nduration = 1.0\nfault_time = 0.5\n")
+    t = time.perf_counter()
+    assert main(["campaign", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert time.perf_counter() - t < 2 and "expands to 200,001 runs" in capsys.readouterr().err
+    assert len(load_campaign(f, max_runs=200001)) == 200001
+
+
+def test_resume_keeps_the_rows_after_a_bad_line(small_one_worker, tmp_path, capsys):
+    src, full = small_one_worker
+    lines = (src / "rows.jsonl").read_text().splitlines(keepends=True)
+    assert len(lines) == 10
+    lines[3] = lines[3][:60] + "\n"                                       # line 4: not JSON
+    lines[6] = "[1, 2]\n"                                                 # line 7: JSON, not a row
+    lines[7] = json.dumps({"id": lines[7][7:23], "index": 7, "params": {}, "status": "ok"}) + "\n"  # no results
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "rows.jsonl").write_text("".join(lines) + '{"id": "torn')       # line 11: torn by a kill
+    before = (out / "rows.jsonl").read_bytes()
+    f = _write(tmp_path, SMALL)
+    assert main(["campaign", str(f), "--out", str(out), "--workers", "1"]) == 2     # nothing touched without --resume
+    assert "already holds 7 rows and 4 lines that are not rows; pass --resume" in capsys.readouterr().err
+    assert (out / "rows.jsonl").read_bytes() == before
+    kept, bad = read_rows(out / "rows.jsonl")
+    assert len(kept) == 7 and [b["line"] for b in bad] == [4, 7, 8, 11]
+    assert main(["campaign", str(f), "--out", str(out), "--workers", "1", "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert f"4 lines that are not a row set aside into {out / 'rows.jsonl.bad'}: line 4 (not JSON" in err
+    assert "7 rows kept, the runs without one run again" in err and "Traceback" not in err
+    aside = [json.loads(x) for x in (out / "rows.jsonl.bad").read_text().splitlines()]
+    assert [a["line"] for a in aside] == [4, 7, 8, 11] and aside[0]["text"] == lines[3].rstrip("\n")
+    assert aside[1]["reason"].startswith("a JSON list, not a row") and "torn last line" in aside[3]["reason"]
+    assert "a JSON object without 'faulty'" in aside[2]["reason"]
+    rows, bad = read_rows(out / "rows.jsonl")
+    assert not bad and _strip(rows.values()) == _strip(full["rows"])       # every run once, the three re-run
+    assert json.loads((out / "summary.json").read_text()) == json.loads((src / "summary.json").read_text())
+
+
+def _children(pid):
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+        except (OSError, ValueError):
+            continue
+        if d.isdigit() and int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append(int(d))
+    return out
+
+
+def _alive(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+def _start_campaign(tmp_path, workers=2):
+    text = "name = 'long'\nseeds = 3000\n[base]\nduration = 8.0\nfault_time = 5.0\n[grid]\nfaults = ['none', '1']\n"
+    f = _write(tmp_path, text)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "fdi", "campaign", str(f), "--out", str(out), "--workers",
+                             str(workers)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    rows = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (rows.exists() and rows.stat().st_size):
+        time.sleep(0.05)
+    kids = _children(proc.pid)
+    assert proc.poll() is None and len(kids) == workers, "the workers should be running"
+    return proc, kids, rows
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_kill_9_of_a_campaign_takes_its_workers_with_it(tmp_path):
+    proc, kids, _ = _start_campaign(tmp_path)
+    try:
+        os.kill(proc.pid, signal.SIGKILL)           # the parent only: nobody signals the workers
+        proc.wait()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and any(_alive(k) for k in kids):
+            time.sleep(0.05)
+        assert not [k for k in kids if _alive(k)], "workers outlived their parent"
+    finally:
+        for k in kids:
+            try:
+                os.kill(k, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_one_ctrl_c_stops_a_campaign_with_its_rows_kept(tmp_path):
+    proc, kids, rows = _start_campaign(tmp_path)
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGINT)              # what the terminal does: the whole process group
+    t = time.monotonic()
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and time.monotonic() - t < 10
+    assert "Traceback" not in err
+    kept, bad = read_rows(rows)
+    last = err.replace("\r", "\n").strip().splitlines()[-1]
+    assert last == f"fdi: campaign interrupted: {len(kept)} rows kept in {rows}; finish with --resume"
+    assert 0 < len(kept) < 6000 and not bad
+    assert not [k for k in kids if _alive(k)]

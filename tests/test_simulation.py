@@ -291,3 +291,33 @@ def test_nan_measurement_in_online_diagnoser():
     with pytest.raises(fdi.ScenarioError, match=r"measured output y at sample 1 is not finite: \[nan"):
         diag.step(np.array([np.nan, 0, 0, 0, 0, 0]), np.zeros(3))
     assert diag.k == 1   # nothing advanced; what was computed is kept
+
+
+def test_footprint_bounds_what_a_run_allocates():
+    """What Scenario.footprint promises, measured: without traces a run allocates its inputs only (noise),
+    nothing per trace; with them, no more than the footprint says."""
+    import tracemalloc
+    sc = Scenario(faults=parse_faults("1", 50.0), duration=100.0)
+    run_kernel(sc.with_(duration=1.0, faults=()), record=False)      # warm: the compiled kernel and the design
+    simulate(sc.with_(duration=1.0, faults=()))
+    tracemalloc.start()
+    try:
+        run_kernel(sc, record=False)
+        quiet = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        res = simulate(sc)
+        res.columns()
+        loud = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    lean, full = sc.footprint(record=False), sc.footprint(record=True)
+    assert lean["per_step"] == 48 and quiet <= 1.1 * lean["total"] + 2e6          # 4.8 MB of noise for 1e5 steps
+    assert loud <= full["total"] and loud > 5 * quiet                               # the traces: ~30 MB
+
+
+def test_window_and_step_contradictions():
+    with pytest.raises(fdi.ScenarioError, match=r"window 0.0005 s is shorter than the step h 0.001 s"):
+        Scenario(window=5e-4)
+    with pytest.raises(fdi.ScenarioError, match=r"step h 0.5 s is longer than the duration 0.2 s"):
+        Scenario(duration=0.2, h=0.5, window=0.5)
+    assert Scenario(window=1e-3).footprint()["buffers"] == 3 * 1 * 6 * 8
