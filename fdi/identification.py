@@ -90,7 +90,7 @@ from .model import T_U, Coefficients, LinearModel, OperatingPoint, Robot, RobotP
 __all__ = ["IdentificationError", "CalibrationFaultError", "PARAMETERS", "COEFFICIENTS", "UNITS", "UNDETERMINED",
            "Regression", "Identification", "Finding", "noise_levels", "regression", "identify", "check_fault_free",
            "design_excitation", "EXCITATIONS", "equivalent_params", "linearize_coefficients", "physical_parameters",
-           "simulate_velocities", "fit_quality"]
+           "simulate_velocities", "fit_quality", "lagged_torques", "set_lag_columns", "MEANING", "THETA"]
 
 #: The structured parameters, in order.
 PARAMETERS = ("a1", "a2", "a4", "b1", "b2", "k1", "k2", "k3", "e1", "e2", "e3", "c1", "c2", "c3", "T")
