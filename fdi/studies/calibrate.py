@@ -466,7 +466,7 @@ class Calibration:
             "threshold": self.threshold, "window": self.window, "noise_variance": self.noise_variance,
             "far": self.far, "window_choice": self.windows,
             "delays": self.delays, "paper_threshold": PAPER_THRESHOLD, "paper_delays": self.paper_delays,
-            "holdout": self.holdout, "excitation": self.excitation, "seconds": self.seconds})
+            "hold_check": self.holdout, "excitation": self.excitation, "seconds": self.seconds})
         return out
 
 
