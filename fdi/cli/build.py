@@ -1,31 +1,43 @@
-"""``fdi build``: build the FMUs of ``fmu_src/`` (and the native diagnoser FMU)."""
+"""``fdi build``: build the FMUs of ``fmu_src/`` (and the native diagnoser FMU), or the Python-free system."""
 
 import argparse
 import time
 
 from ..fmi.build import NATIVE_NAME, build_fmus
+from ._options import CLIError
 
 __all__ = ["register"]
 
 
 def run(a):
     t0 = time.perf_counter()
-    names = None if not a.only else [s.strip() for s in a.only.split(",") if s.strip()]
-    built = build_fmus(a.out, names, a.src)
+    if a.native:
+        from ..fmi.native_system import build_native_system
+        if a.only or a.src:
+            raise CLIError("--native builds the five native FMUs and their .ssp; it takes no --only or --src")
+        built = build_native_system(a.out)
+    else:
+        names = None if not a.only else [s.strip() for s in a.only.split(",") if s.strip()]
+        built = build_fmus(a.out, names, a.src)
     for name, path in built.items():
-        print(f"{name:16s} {path}  ({path.stat().st_size / 1024:.0f} kB)")
-    print(f"built {len(built)} FMU(s) in {time.perf_counter() - t0:.2f} s")
+        print(f"{name:20s} {path}  ({path.stat().st_size / 1024:.0f} kB)")
+    what = "FMU(s)" if not a.native else "files of the native system (no Python at run time)"
+    print(f"built {len(built)} {what} in {time.perf_counter() - t0:.2f} s")
     return 0
 
 
 def register(subparsers):
-    """Add ``fdi build [--out DIR] [--only NAMES] [--src DIR]``."""
-    p = subparsers.add_parser("build", help="build the FMUs of fmu_src/ with pythonfmu",
+    """Add ``fdi build [--out DIR] [--only NAMES] [--src DIR] [--native]``."""
+    p = subparsers.add_parser("build", help="build the FMUs of fmu_src/ with pythonfmu (--native: the C system)",
                               description="Build every FMU of fmu_src/ (one folder per FMU) into DIR/<Name>.fmu, "
-                              f"and {NATIVE_NAME}.fmu (the diagnoser as C, for the default design).",
+                              f"and {NATIVE_NAME}.fmu (the diagnoser as C, for the default design). With --native: "
+                              "the Python-free system instead, RobotPlantNative, FaultInjectionNative, "
+                              f"SensorNoiseNative, SupervisorNative and {NATIVE_NAME} (C99, compiled with CMake) and "
+                              "the archive fdi-robot-native.ssp wiring them (docs/native_system.md).",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", default="fmus", help="output folder")
     p.add_argument("--only", default=None, help="comma-separated FMU names (default: all)")
     p.add_argument("--src", default=None, help="FMU source folder (default: fmu_src/ next to the fdi package)")
+    p.add_argument("--native", action="store_true", help="build the native system (five C FMUs and their .ssp)")
     p.set_defaults(func=run)
     return p

@@ -163,7 +163,7 @@ def default_system():
 
 
 def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
-                   diagnoser="python", parameters=None, timeout=None):
+                   diagnoser="python", parameters=None, system="python", timeout=None):
     """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
 
     Parameters
@@ -189,6 +189,11 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
     timeout : float, optional
         Seconds one FMU call may take when ``cosim_scenario`` opens the co-simulation
         (:class:`fdi.fmi.master.CoSimulation`; 0: no limit; default ``default_timeout()``).
+    system : {"python", "native"}
+        ``"native"``: the Python-free system, every component a native C FMU
+        (:func:`fdi.fmi.native_system.native_replacements`: the four of ``fmu_dir``, built
+        there if missing, and the native diagnoser of the scenario's design); ``plant``
+        still replaces RobotPlant.
 
     Returns
     -------
@@ -209,6 +214,11 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
     if not own and diagnoser != "python":
         raise CosimError("diagnoser= applies when cosim_scenario opens the co-simulation; for an open one, "
                          "give CoSimulation replace={'Diagnoser': native_diagnoser(scenario)}")
+    if system not in ("python", "native") or (not own and system != "python"):
+        raise CosimError(f"system must be 'python' or 'native' (and applies when cosim_scenario opens the "
+                         f"co-simulation; for an open one give CoSimulation replace=native_replacements(scenario)); "
+                         f"got {system!r}")
+    all_native = system == "native"
     if own:
         system = ssp if ssp is not None else default_system()
         is_archive = ssp is not None and Path(ssp).suffix.lower() == ".ssp"
@@ -216,6 +226,9 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         replace = {"RobotPlant": plant} if plant is not None else {}
         if diagnoser == "native":
             replace["Diagnoser"] = native_diagnoser(scenario, fmus)
+        if all_native:
+            from ..fmi.native_system import native_replacements
+            replace = {**native_replacements(scenario, fmus if fmus is not None else "fmus"), **replace}
         cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
                              mapping={"RobotPlant": mapping} if mapping else None, timeout=timeout)
     try:

@@ -1,0 +1,229 @@
+/*
+ * SupervisorNative.c -- the Supervisor FMU in C: the robot's controller, commanding the torques and stopping
+ * the robot after isolation (the semantics of fmu_src/Supervisor/Supervisor.py).
+ *
+ * Without a trajectory (`trajectory` empty): the operating-point torques tau_ref, or zero once stop is true and
+ * t >= t_flag + stop_delay (within 1e-9 communication steps), t_flag being the first time fault_detected was
+ * true.  With a trajectory (the JSON of a line, circle, figure8 or spin: fdi_traj.c; waypoints and recorded
+ * paths are refused at initialisation): the tracking controller of fdi.trajectory.TrackingController
+ * (fdi_track) from the measured X..Vphi and the reference at t - startTime; from the stop on, "hold" drives to
+ * rest at the pose measured at the stop, "zero-torque" commands zero.  Before the first step the outputs are
+ * tau_ref, or the reference's feedforward torques at the start (scaled to tau_max).  A trajectory whose
+ * feedforward torques exceed 80 % of tau_max over the experiment is refused; without a stop time that is
+ * checked over one lap (or 1 s) and only logged as a warning.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fdi_fmu.h"
+#include "fdi_sys.h"
+
+enum { CTL_TRACK, CTL_HOLD, CTL_ZERO };
+
+typedef struct {
+    fdi_traj traj;
+    int tracking;        /* a trajectory: the tracking controller runs */
+    int stop_hold;       /* the stop mode: 1 hold, 0 zero-torque */
+    int ctl_mode;        /* CTL_TRACK until the stop */
+    fdi_coef coef;
+    double kp, kd, tau_max;
+    double hold_pos[3];
+    int have_flag;
+    double t_flag;
+} state;
+
+size_t fdi_comp_state_size(void) { return sizeof(state); }
+
+void fdi_comp_reset(fdi_instance *inst)
+{
+    state *st = (state *)inst->state;
+    memset(st, 0, sizeof *st);
+}
+
+void fdi_comp_changed(fdi_instance *inst, int type, int index)
+{
+    (void)inst;
+    (void)type;
+    (void)index;
+}
+
+static int trimmed_is(const char *s, const char *word, int *empty)
+{
+    size_t a = 0, b = strlen(s);
+    while (a < b && (s[a] == ' ' || s[a] == '\t' || s[a] == '\n' || s[a] == '\r')) {
+        a++;
+    }
+    while (b > a && (s[b - 1] == ' ' || s[b - 1] == '\t' || s[b - 1] == '\n' || s[b - 1] == '\r')) {
+        b--;
+    }
+    *empty = a == b;
+    return b - a == strlen(word) && strncmp(s + a, word, b - a) == 0;
+}
+
+#define FAIL(...) do { fdi_log(inst, FDI_ERROR, "exit_initialization_mode failed: " __VA_ARGS__); \
+                       return FDI_ERROR; } while (0)
+
+int fdi_comp_init(fdi_instance *inst)
+{
+    state *st = (state *)inst->state;
+    double *R = inst->real;
+    char msg[768], b[32];
+    const char *mode = fdi_string(inst, FDI_S_stop_mode);
+    int empty, hold, zero, i;
+    double tau_max, wn, zeta, horizon, u0[3], peak, g;
+    int known;
+    if (fdi_finite_inputs(inst, FDI_R_tau1_ref, 3, 0.0, "parameter") != FDI_OK) {
+        return FDI_ERROR;
+    }
+    if (!fdi_finite(R[FDI_R_stop_delay]) || R[FDI_R_stop_delay] < 0.0) {
+        FAIL("stop_delay must be %s; got %s", fdi_finite(R[FDI_R_stop_delay]) ? "at least 0.0" : "a finite number",
+             fdi_num(R[FDI_R_stop_delay], b));
+    }
+    if (fdi_traj_parse(fdi_string(inst, FDI_S_trajectory), &st->traj, msg, sizeof msg)) {
+        FAIL("%s", msg);
+    }
+    st->tracking = st->traj.kind != 0;
+    hold = trimmed_is(mode, "hold", &empty);
+    zero = trimmed_is(mode, "zero-torque", &empty);
+    if (empty) {
+        hold = st->tracking;
+        zero = !hold;
+    }
+    if (!hold && !zero) {
+        FAIL("stop_mode = '%s'; expected one of hold, zero-torque (or empty for the default)", mode);
+    }
+    if (hold && !st->tracking) {
+        FAIL("stop_mode = 'hold' needs the tracking controller, i.e. a trajectory; without one the stop is "
+             "'zero-torque'");
+    }
+    st->stop_hold = hold;
+    st->ctl_mode = CTL_TRACK;
+    st->have_flag = 0;
+    inst->boolean[FDI_B_stopped] = fmi2False;
+    if (!st->tracking) {
+        for (i = 0; i < 3; ++i) {
+            R[FDI_R_tau1 + i] = R[FDI_R_tau1_ref + i];
+        }
+        return FDI_OK;
+    }
+    tau_max = R[FDI_R_tau_max];
+    wn = R[FDI_R_wn];
+    zeta = R[FDI_R_zeta];
+    if (fdi_coefficients(&R[FDI_R_Rw], &st->coef, msg, sizeof msg)) {
+        FAIL("%s", msg);
+    }
+    if (!fdi_finite(wn) || wn <= 0.0) {
+        FAIL("tracking wn must be %s; got %s", fdi_finite(wn) ? "greater than 0.0" : "a finite number", fdi_num(wn, b));
+    }
+    if (!fdi_finite(zeta) || zeta <= 0.0) {
+        FAIL("tracking zeta must be %s; got %s", fdi_finite(zeta) ? "greater than 0.0" : "a finite number",
+             fdi_num(zeta, b));
+    }
+    if (!fdi_finite(tau_max) || tau_max <= 0.0) {
+        FAIL("tracking tau_max must be %s; got %s", fdi_finite(tau_max) ? "greater than 0.0" : "a finite number",
+             fdi_num(tau_max, b));
+    }
+    st->tau_max = tau_max;
+    st->kp = pow(wn, 2.0);
+    st->kd = 2.0 * zeta * wn;
+    /* the horizon of the torque check: the experiment when the master gives a stop time, else one lap or 1 s */
+    known = inst->has_stop_time && inst->stop_time > inst->start_time;
+    horizon = known ? inst->stop_time - inst->start_time : fdi_traj_period(&st->traj);
+    if (!known && !(fdi_finite(horizon) && horizon > 0.0)) {
+        horizon = 1.0;
+    }
+    if (fdi_traj_feasible(&st->traj, &st->coef, horizon, tau_max, msg, sizeof msg)) {
+        if (known) {
+            FAIL("%s", msg);
+        }
+        fdi_log(inst, FDI_WARNING, "%s; the master gave no stop time, so this was checked over %.3g s (one lap, or "
+                "the whole path): where the torques exceed tau_max the controller scales them down and the robot "
+                "falls behind its reference", msg, horizon);
+    }
+    {  /* the feedforward torques at t = 0 (fdi.trajectory.required_torques), scaled to tau_max */
+        double pos[3], vel[3], acc[3];
+        fdi_traj_sample(&st->traj, 0.0, pos, vel, acc);
+        fdi_inverse_torques(&st->coef, pos[2], vel[0], vel[1], vel[2], acc[0], acc[1], acc[2], u0);
+    }
+    peak = fabs(u0[0]);
+    for (i = 1; i < 3; ++i) {
+        peak = fabs(u0[i]) > peak ? fabs(u0[i]) : peak;
+    }
+    g = tau_max / (peak > 1e-300 ? peak : 1e-300);
+    g = g < 1.0 ? g : 1.0;
+    for (i = 0; i < 3; ++i) {
+        R[FDI_R_tau1 + i] = u0[i] * g;
+    }
+    return FDI_OK;
+}
+
+/* one sample at t (Supervisor._sample): the stop bookkeeping and the command */
+static void sample(fdi_instance *inst, double t, double h, double delay)
+{
+    state *st = (state *)inst->state;
+    double *R = inst->real;
+    const double *y = &R[FDI_R_X];
+    double out[3];
+    int i, stopped = inst->boolean[FDI_B_stopped] != fmi2False;
+    if (inst->boolean[FDI_B_fault_detected] && !st->have_flag) {
+        st->have_flag = 1;
+        st->t_flag = t;
+    }
+    if (!stopped && inst->boolean[FDI_B_stop] && st->have_flag) {
+        stopped = t - st->t_flag >= delay - FDI_STEP_SLACK * h;
+        if (stopped && st->tracking) {  /* TrackingController.stop(y, mode) */
+            st->ctl_mode = st->stop_hold ? CTL_HOLD : CTL_ZERO;
+            for (i = 0; i < 3; ++i) {
+                st->hold_pos[i] = y[i];
+            }
+        }
+    }
+    inst->boolean[FDI_B_stopped] = stopped ? fmi2True : fmi2False;
+    if (!st->tracking) {
+        for (i = 0; i < 3; ++i) {
+            R[FDI_R_tau1 + i] = stopped ? 0.0 : R[FDI_R_tau1_ref + i];
+        }
+        return;
+    }
+    if (st->ctl_mode == CTL_ZERO) {
+        out[0] = out[1] = out[2] = 0.0;
+    } else if (st->ctl_mode == CTL_HOLD) {
+        static const double rest[3] = {0.0, 0.0, 0.0};
+        fdi_track(&st->coef, y, st->hold_pos, rest, rest, st->kp, st->kd, st->tau_max, out);
+    } else {
+        double pos[3], vel[3], acc[3];
+        fdi_traj_sample(&st->traj, t - inst->start_time, pos, vel, acc);
+        fdi_track(&st->coef, y, pos, vel, acc, st->kp, st->kd, st->tau_max, out);
+    }
+    for (i = 0; i < 3; ++i) {
+        R[FDI_R_tau1 + i] = out[i];
+    }
+}
+
+int fdi_comp_step(fdi_instance *inst, double t, double dt)
+{
+    state *st = (state *)inst->state;
+    double *R = inst->real;
+    double delay = R[FDI_R_stop_delay], h;
+    char b[32];
+    int j, n, rc = fdi_samples(inst, t, dt, &n, &h);
+    if (rc != FDI_OK) {
+        return rc;
+    }
+    if (fdi_finite_inputs(inst, FDI_R_tau1_ref, 3, t, "parameter") != FDI_OK) {
+        return FDI_DISCARD;
+    }
+    if (!fdi_finite(delay) || delay < 0.0) {
+        fdi_log(inst, FDI_DISCARD, "stop_delay must be %s; got %s", fdi_finite(delay) ? "at least 0.0" :
+                "a finite number", fdi_num(delay, b));
+        return FDI_DISCARD;
+    }
+    if (st->tracking && fdi_finite_inputs(inst, FDI_R_X, 6, t, "input") != FDI_OK) {
+        return FDI_DISCARD;
+    }
+    for (j = 0; j < n; ++j) {  /* the samples t, t + h, ..., inputs held */
+        sample(inst, fdi_sample_at(t, h, j), h, delay);
+    }
+    return FDI_OK;
+}
