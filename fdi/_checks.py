@@ -98,9 +98,11 @@ def fmt_bytes(n):
     n = float(n)
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if abs(n) < 1024 or unit == "PiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+            break
         n /= 1024
-    return f"{n:.1f} PiB"  # pragma: no cover
+    if unit == "B":
+        return f"{n:.0f} B"
+    return f"{n:.1f} {unit}" if abs(n) < 1e4 else f"{n:.3g} {unit}"
 
 
 def _machine_memory():

@@ -61,6 +61,9 @@ from .trajectory import (
 
 #: The diagnoser schemes (see :class:`Scenario`).
 SCHEMES = ("decoupled", "fixed")
+#: Most samples a run or a moving-average window can have (the kernel counts them in 64-bit integers; long
+#: before this the memory check refuses the run).
+MAX_STEPS = 1e18
 #: Signals the co-simulation of :mod:`fdi.studies.cosim` records per step (for :meth:`Scenario.footprint`).
 COSIM_RECORD_SIGNALS = 25
 #: Bytes per sample of a recorded run besides the outputs: the kernel's traces (x, u_cmd, u_applied, rnorm),
@@ -224,6 +227,11 @@ class Scenario:
                                 "at least one step")
         set_("noise_variance", finite_scalar("noise variance", self.noise_variance, low=0.0))
         set_("window", finite_scalar("window", self.window, low=0.0, low_open=True))
+        for name, length in (("duration", self.duration), ("window", self.window)):
+            if not np.isfinite(length / self.h) or length / self.h > MAX_STEPS:
+                raise ScenarioError(f"{name} {length:g} s at step h {self.h:g} s is {length / self.h:.3g} steps, more "
+                                    f"than a run can count ({MAX_STEPS:.0e}); expected a longer step or a shorter "
+                                    f"{name}")
         if self.window < self.h * (1 - 1e-9):
             raise ScenarioError(f"window {self.window} s is shorter than the step h {self.h} s: the moving average "
                                 "would hold less than one sample; expected a window of at least one step")
@@ -299,8 +307,9 @@ class Scenario:
         ScenarioError
         """
         f = self.footprint(record, engine)
-        detail = (f"{f['steps']:,} steps x {f['per_step']} B for duration {self.duration:g} s at step "
-                  f"{self.h:g} s, and {fmt_bytes(f['buffers'])} of moving-average buffers for window {self.window:g} s")
+        steps = f"{f['steps']:,}" if f["steps"] < 1e15 else f"{f['steps']:.3g}"
+        detail = (f"{steps} steps x {f['per_step']} B for duration {self.duration:g} s at step {self.h:g} s, and "
+                  f"{fmt_bytes(f['buffers'])} of moving-average buffers for window {self.window:g} s")
         fix = "shorten the window" if f["buffers"] > f["total"] / 2 else "shorten the duration or lengthen the step"
         return check_fits(f["total"], what, detail, fix)
 

@@ -52,11 +52,16 @@ from ..evaluation import window_samples
 from ..exceptions import FDIError
 from ..fmi.master import CoSimulation
 from ..model import RobotParams
-from ..simulation import SCHEMES, Scenario, footprint, run_kernel, run_summary
+from ..simulation import MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
 from .campaign_stats import write_summary
 from .cosim import cosim_scenario, default_system
 from .report import atomic_write, json_default, write_text
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -87,6 +92,8 @@ __all__ = [
 #: Default threshold grid of the trade-off: 49 thresholds from 1e-4 to 1e-2, log-spaced.
 DEFAULT_THRESHOLDS = {"geomspace": [1e-4, 1e-2, 49]}
 ROWS = "rows.jsonl"
+#: The lock a running campaign holds in its output folder (see ``_lock_folder``).
+LOCK = ".campaign.lock"
 #: Where :func:`run_campaign` sets aside the lines of ``rows.jsonl`` that are not rows (one JSON line each:
 #: ``line``, ``reason``, ``text``).
 BAD_ROWS = "rows.jsonl.bad"
@@ -416,6 +423,10 @@ def _check_run(params, index, origin):
     def name(k):
         return f"{k} = {params[k]!r} ({origin[k]})"
     d, h, w = params["duration"], params["h"], params["window"]
+    for k in ("duration", "window"):
+        if not math.isfinite(params[k] / h) or params[k] / h > MAX_STEPS:
+            raise CampaignError(f"run {index}: {name(k)} at {name('h')} is {params[k] / h:.3g} steps, more than a "
+                                f"run can count ({MAX_STEPS:.0e}); expected a longer step or a shorter {k}")
     if h > d:
         raise CampaignError(f"run {index}: {name('h')} is longer than {name('duration')}; expected a run of at "
                             "least one step")
@@ -808,13 +819,33 @@ def _row_problem(row):
     return None
 
 
-def read_rows(path):
+def _number_or_none(v):
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+
+
+def _fits(row, thresholds):
+    """Why an ``ok`` row cannot be a row of a campaign with ``thresholds`` trade-off thresholds, or None."""
+    if row["status"] != "ok":
+        return None
+    if any(not isinstance(c, list) or len(c) != thresholds or not all(isinstance(k, int) for k in c)
+           for c in row["cross"]):
+        return f"a row whose 'cross' is not 3 lists of {thresholds} sample numbers (one per threshold)"
+    lt = row["latch_times"]
+    if sorted(lt) != ["1", "2", "3"] or not all(_number_or_none(v) for v in lt.values()):
+        return "a row whose 'latch_times' is not a number or null for each of '1', '2', '3'"
+    if not all(isinstance(a, int) and 1 <= a <= 3 for a in row["faulty"]):
+        return "a row whose 'faulty' is not a list of actuators among 1, 2, 3"
+    return None
+
+
+def read_rows(path, check=None):
     """The rows of a ``rows.jsonl`` file, the last one of each id, and the lines that are not rows.
 
     Every line is read: a line that is not JSON, JSON that is not a row (see
     ``_row_problem``), or a torn last line (no end of line: the write was
     interrupted) is returned in ``bad`` and does not stop the reading, so one
-    bad line never hides the rows after it.
+    bad line never hides the rows after it.  ``check(row)``, if given, says
+    why a well-formed row still does not belong (or returns None).
 
     Returns
     -------
@@ -829,7 +860,7 @@ def read_rows(path):
         return rows, bad
     with open(path, "rb") as fh:
         for number, line in enumerate(fh, start=1):
-            text = line.decode("utf-8", errors="replace")
+            text = line.decode("utf-8", errors="backslashreplace")   # the bytes kept, even if not UTF-8
             if not line.endswith(b"\n"):
                 bad.append({"line": number, "reason": "torn last line (no end of line: its write was interrupted)",
                             "text": text})
@@ -845,6 +876,8 @@ def read_rows(path):
                 bad.append({"line": number, "reason": reason, "text": text.rstrip("\n")})
                 continue
             problem = _row_problem(row)
+            if problem is None and check is not None:
+                problem = check(row)
             if problem is not None:
                 bad.append({"line": number, "reason": problem, "text": text.rstrip("\n")})
                 continue
@@ -1122,8 +1155,48 @@ def run_campaign(campaign, out, workers=None, scheduler=None, resume=False, prog
                    "in each", "use fewer workers", error=CampaignError)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with _lock_folder(out):
+        return _run_locked(campaign, out, workers, scheduler, resume, progress, limit, summarize)
+
+
+def _lock_folder(out):
+    """Hold ``out/.campaign.lock`` (``flock``) while a campaign writes into ``out``: a second campaign into the
+    same folder would interleave its rows with this one's; it is refused, naming the process that holds it."""
+    return _FolderLock(Path(out) / LOCK)
+
+
+class _FolderLock:
+    def __init__(self, path):
+        self.path = path
+        self.fh = None
+
+    def __enter__(self):
+        if fcntl is None:  # pragma: no cover - not POSIX: no lock
+            return self
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.fh.seek(0)
+            holder = self.fh.read().strip() or "another process"
+            self.fh.close()
+            raise CampaignError(f"{self.path.parent} is in use by another fdi campaign ({holder}); wait for it to "
+                                "end, or choose another --out") from None
+        self.fh.seek(0)
+        self.fh.truncate()
+        self.fh.write(f"pid {os.getpid()}\n")
+        self.fh.flush()
+        return self
+
+    def __exit__(self, *exc):
+        if self.fh is not None:
+            self.fh.close()   # closing releases the lock (a kill releases it too)
+        return False
+
+
+def _run_locked(campaign, out, workers, scheduler, resume, progress, limit, summarize):
     rows_path = out / ROWS
-    done, bad = read_rows(rows_path)
+    done, bad = read_rows(rows_path, check=lambda row: _fits(row, len(campaign.thresholds)))
     if (done or bad) and not resume:
         held = f"{len(done)} rows" + (f" and {len(bad)} lines that are not rows" if bad else "")
         raise CampaignError(f"{rows_path} already holds {held}; pass --resume to finish that campaign, "
