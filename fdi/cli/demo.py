@@ -37,7 +37,7 @@ def run(a):
     prepare_out(a.fmus, "--fmus")
     check_disk(out, len(scenarios) * csv_bytes(sc), "the seven run.csv files")
     return run_demo(out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
-                    jobs=a.jobs, diagnoser=a.diagnoser)
+                    jobs=a.jobs, diagnoser=a.diagnoser, system=a.system)
 
 
 def register(sub):
@@ -51,6 +51,9 @@ def register(sub):
     d.add_argument("--order", type=order_arg, default="gauss-seidel", help="step order (gauss-seidel)")
     d.add_argument("--diagnoser", choices=("python", "native"), default="python",
                    help="the pythonfmu Diagnoser (default) or the native C one generated for the paper's design")
+    d.add_argument("--system", choices=("python", "native"), default="python",
+                   help="python: the pythonfmu FMUs (default); native: the Python-free system, all five components "
+                        "native C FMUs (docs/native_system.md)")
     d.add_argument("--jobs", type=positive_int, default=None,
                    help="worker processes (default: one per core for runs of 10 s or more)")
     d.set_defaults(func=run)

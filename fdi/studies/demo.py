@@ -73,7 +73,7 @@ def _run_chunk(ssp, tasks, order):
 
 
 def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, seed=0, order="gauss-seidel",
-             jobs=None, diagnoser="python"):
+             jobs=None, diagnoser="python", system="python"):
     """Run the main job; returns the exit code (0: every scenario passes and agrees with ``fdi simulate``).
 
     Parameters
@@ -94,14 +94,26 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     diagnoser : {"python", "native"}
         The pythonfmu Diagnoser FMU, or the native C one generated for the paper's design
         (:func:`fdi.studies.cosim.native_diagnoser`), packed as the system's ``Diagnoser``.
+    system : {"python", "native"}
+        ``"native"``: the Python-free system instead, all five components native C FMUs
+        (:func:`fdi.fmi.native_system.native_robot_system`, built into ``fmu_dir`` where missing),
+        packed as ``fdi-robot-native.ssp``.
     """
     t_all = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    ensure_system_fmus(fmu_dir)
+    if system == "native":
+        from ..fmi.native_system import NATIVE_SSP, native_replacements, native_robot_system
+        native_replacements(paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1], fmu_dir)
+    else:
+        ensure_system_fmus(fmu_dir)
     t_build = time.perf_counter() - t
-    if diagnoser == "native":
+    if system == "native":
+        ssp = pack_ssp(out / NATIVE_SSP, fmu_dir, system=native_robot_system())
+    elif system != "python":
+        raise CosimError(f"system must be 'python' or 'native'; got {system!r}")
+    elif diagnoser == "native":
         with tempfile.TemporaryDirectory() as stage:  # the five FMUs with the native diagnoser under its SSP name
             for f in Path(fmu_dir).glob("*.fmu"):
                 shutil.copy(f, stage)
@@ -161,8 +173,9 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     agree = all(c["same_flags"] and all(v in (None, 0) for v in c["latch_diff_steps"]) for c in comps.values()) \
         if order == "gauss-seidel" else all(c["same_flags"] for c in comps.values())
     passed = all(verdict(s)[0] for _, s in rows)
-    which = ("built with pythonfmu" if diagnoser == "python" else
-             "built with pythonfmu, the Diagnoser a native C FMU generated for the paper's design")
+    which = ("native C FMUs, no Python at run time" if system == "native" else "built with pythonfmu" if
+             diagnoser == "python" else "built with pythonfmu, the Diagnoser a native C FMU generated for the paper's "
+             "design")
     intro = (f"Five FMI 2.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
              f"{which}) wired by the SSP system `{ssp.name}`, run by the fdi master "
              f"(`fdi.fmi.master`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
