@@ -247,6 +247,10 @@ class Scenario:
             if f.time >= self.duration:
                 raise ScenarioError(f"fault time of actuator {f.actuator} is {f.time} s, beyond the duration "
                                     f"{self.duration} s; expected a time before the end of the run")
+            if fault_step(f.time, self.h) >= self.steps:
+                raise ScenarioError(f"fault time of actuator {f.actuator} is {f.time} s, after the last sample of "
+                                    f"the run ({(self.steps - 1) * self.h:g} s at step h {self.h:g} s): the fault "
+                                    "would never act; expected a time at or before the last sample")
         acts = [f.actuator for f in faults]
         if len(set(acts)) != len(acts):
             raise ScenarioError(f"an actuator has more than one fault: {acts}")

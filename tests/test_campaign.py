@@ -305,6 +305,10 @@ poles = ["default", [-100.0, -120.0, -130.0]]
      r"expands to 400,000 runs \(5 severity x 4 fault_time x 5 threshold x 4 window x 10 random draws x 100 "
      r"seeds\)"),
     ("[tradeoff]\nthresholds = {geomspace = [1e-4, 1e-2, 1000000000]}", r"expected an integer count from 2 to 1000"),
+    ("[base]\nfaults = '1'\nfault_time = 34.9995", r"run 0: fault_time = 34.9995 \(base.fault_time\) is after "
+     r"the last sample of the run \(34.999 s at h = 0.001 \(the default\)\): the fault would never act"),
+    ("[base]\nduration = 1e308\nh = 1e-308\nwindow = 1e-3", r"duration = 1e\+308 \(base.duration\) at h = 1e-308 "
+     r"\(base.h\) is inf steps, more than a run can count"),
     ("[base]\nduration = 1e9", r"run 0 of the campaign needs 43.7 TiB of memory \(1,000,000,000,000 steps .*noise "
      r"and reference drawn up front, no traces\); the limit is"),
 ])
@@ -597,3 +601,57 @@ def test_one_ctrl_c_stops_a_campaign_with_its_rows_kept(tmp_path):
     assert last == f"fdi: campaign interrupted: {len(kept)} rows kept in {rows}; finish with --resume"
     assert 0 < len(kept) < 6000 and not bad
     assert not [k for k in kids if _alive(k)]
+
+
+def test_a_file_of_nothing_but_bad_lines_is_not_overwritten(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "rows.jsonl").write_bytes(b'{"id": "a", "status": "ok", "index": 0, "params": {}, "faulty": [],'
+                                     b' "latch_times": {"1": "x"}}\n\xff\xfe not text\n')
+    before = (out / "rows.jsonl").read_bytes()
+    f = _write(tmp_path, SMALL)
+    assert main(["campaign", str(f), "--out", str(out)]) == 2
+    assert "already holds 0 rows and 2 lines that are not rows; pass --resume" in capsys.readouterr().err
+    assert (out / "rows.jsonl").read_bytes() == before            # once truncated to nothing
+    assert main(["campaign", str(f), "--out", str(out), "--resume", "--workers", "1"]) == 0
+    aside = [json.loads(x) for x in (out / "rows.jsonl.bad").read_text().splitlines()]
+    assert aside[1]["text"] == "\\xff\\xfe not text" and aside[1]["reason"] == "not JSON (not UTF-8)"
+    assert len(read_rows(out / "rows.jsonl")[0]) == 10
+
+
+def test_rows_that_do_not_fit_the_campaign_are_set_aside(small_one_worker, tmp_path, capsys):
+    src, full = small_one_worker
+    lines = (src / "rows.jsonl").read_text().splitlines(keepends=True)
+    ok = [i for i, x in enumerate(lines) if json.loads(x)["status"] == "ok"]
+    row = json.loads(lines[ok[0]])
+    row["cross"] = [[1], [2], [3]]                   # 5 thresholds in this campaign
+    lines[ok[0]] = json.dumps(row) + "\n"
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "rows.jsonl").write_text("".join(lines))
+    assert main(["campaign", str(_write(tmp_path, SMALL)), "--out", str(out), "--resume", "--workers", "1"]) == 0
+    assert f"line {ok[0] + 1} (a row whose 'cross' is not 3 lists of 5 sample numbers" in capsys.readouterr().err
+    assert _strip(read_rows(out / "rows.jsonl")[0].values()) == _strip(full["rows"])
+
+
+def test_one_campaign_at_a_time_in_a_folder(tmp_path):
+    from fdi.studies.campaign import LOCK, _lock_folder
+    c = parse_campaign(SMALL)
+    with _lock_folder(tmp_path):
+        with pytest.raises(CampaignError, match=rf"{tmp_path} is in use by another fdi campaign \(pid {os.getpid()}\)"):
+            run_campaign(c, tmp_path, workers=1, progress=False)
+    assert not (tmp_path / "rows.jsonl").exists() and (tmp_path / LOCK).exists()
+    assert run_campaign(c, tmp_path, workers=1, progress=False)["missing"] == 0   # released
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_worker_killed_ends_the_campaign_in_one_line(tmp_path):
+    proc, kids, rows = _start_campaign(tmp_path)
+    os.kill(kids[0], signal.SIGKILL)                 # the OOM killer, say
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in err
+    assert err.replace("\r", "\n").strip().splitlines()[-1].startswith(
+        "fdi: error: a worker process died while running (")
+    assert "the rows written so far are kept: finish with --resume" in err
+    time.sleep(0.5)
+    assert not [k for k in kids if _alive(k)] and not read_rows(rows)[1]

@@ -146,6 +146,13 @@ def test_a_run_csv_larger_than_the_free_disk_is_refused_first(capsys, tmp_path, 
     (["--faults", "1", "--fault-time", "40"], "--fault-time 40.0 s is beyond --duration 35.0 s"),
     (["--trajectory", "line", "--tau-max", "0"], "--tau-max must be positive; got 0.0"),
     (["--window", "abc"], "--window must be a number; got 'abc'"),
+    # found beyond the list
+    (["--faults", "1", "--fault-time", "34.9995"], "--fault-time 34.9995 s is after the run's last sample (34.999 s"),
+    (["--duration", "1e308", "--step", "1e-308"], "duration 1e+308 s at step h 1e-308 s is inf steps, more than a "
+                                                  "run can count"),
+    (["--step", "1e-300"], "is 3.5e+301 steps, more than a run can count (1e+18)"),
+    (["--threshold", "-1e-3"], "--threshold must be positive; got -0.001"),     # a value, not an unknown option
+    (["--poles", "-1,-2,-3,nan"], "--poles: 'nan' is not finite"),
 ])
 def test_simulate_refuses_wrong_settings(args, msg, capsys, tmp_path, monkeypatch):
     import fdi.cli.simulate as command
@@ -168,6 +175,11 @@ def test_simulate_refuses_wrong_settings(args, msg, capsys, tmp_path, monkeypatc
     (["design", "--step", "0.001"], "--step exports the discretisation into the --json file"),
     (["campaign", "c.toml", "--workers", "100000"], "--workers 100000: more than 8 processes per core"),
     (["campaign", "c.toml", "--max-runs", "0"], "argument --max-runs: expected a positive integer"),
+    (["paper", "--duration", "3", "--fault-time", "2.9996"], "--fault-time 2.9996 s is after the run's last sample"),
+    (["validate", "--severities", "0.5,0.5"], "--severities lists a value twice"),
+    (["validate", "--only", ","], "--only ',': names no scenario; expected some of fault-free, fault 1"),
+    (["validate", "--only", "fault 4"], "--only 'fault 4': 'fault 4' is not a scenario; expected some of"),
+    (["demo", "--duration", "1e308", "--step", "1e-308"], "unrecognized arguments: --step 1e-308"),
 ])
 def test_other_commands_refuse_wrong_settings(argv, msg, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .._checks import fmt_bytes
+from ..evaluation import fault_step
 from ..exceptions import FDIError
 from ..fmi.master import ORDERS
 from ..model import STATE_NAMES, OperatingPoint
@@ -24,7 +25,7 @@ __all__ = ["CLIError", "finite", "positive_int", "parse_float_list", "add_point_
            "add_diagnoser_options", "add_trajectory_options", "scenario_from_args", "trajectory_from_args",
            "measure_matrix", "order_arg", "point_from_args", "poles_from_args", "TRAJECTORY_OPTIONS",
            "TRAJECTORY_DEFAULTS", "one_line_errors", "check_run_options", "prepare_out", "prepare_out_file",
-           "check_disk", "csv_bytes", "seed_arg"]
+           "check_disk", "csv_bytes", "seed_arg", "check_fault_time"]
 
 #: Trajectory options and, per trajectory kind, the parameter each sets (docs/moving.md).
 TRAJECTORY_OPTIONS = {
@@ -188,8 +189,9 @@ def add_diagnoser_options(p):
     p.add_argument("--no-stop", action="store_true", help="do not stop the robot after isolation")
 
 
-#: What argparse should take as a (negative) value, not an option: ``-1e-3``, ``-0.5``, ``-100,-120``, ``-3+4j``.
-NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.eE+\-,j]*$")
+#: What argparse should take as a (negative) value, not an option: ``-1e-3``, ``-0.5``, ``-100,-120,nan``,
+#: ``-3+4j``: anything that starts with a minus and a digit (no option of ``fdi`` does).
+NEGATIVE_VALUE = re.compile(r"^-\.?\d")
 
 
 def one_line_errors(parser):
@@ -274,6 +276,18 @@ def check_run_options(a, default_step=1e-3):
         raise CLIError(f"--fault-time must be non-negative; got {fault_time}")
 
 
+def check_fault_time(a, default_step=1e-3):
+    """Refuse a ``--fault-time`` at or after ``--duration``, or after the run's last sample (the fault would never
+    act, and every faulty run would be reported as a missed detection)."""
+    step = getattr(a, "step", None) or default_step
+    if a.fault_time >= a.duration:
+        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    steps = int(round(a.duration / step))
+    if fault_step(a.fault_time, step) >= steps:
+        raise CLIError(f"--fault-time {a.fault_time} s is after the run's last sample ({(steps - 1) * step:g} s at "
+                       f"--step {step:g} s): the fault would never act; expected an earlier --fault-time")
+
+
 def _folder_problem(folder):
     """Create ``folder`` and write a probe file into it; what stops that, in words, or None."""
     parent = folder
@@ -352,8 +366,8 @@ def scenario_from_args(a):
         raise CLIError(f"--severity must be in (0, 1]; got {a.severity}")
     if a.fault_time < 0:
         raise CLIError(f"--fault-time must be non-negative; got {a.fault_time}")
-    if a.faults and a.faults.strip().lower() not in ("", "none") and a.fault_time >= a.duration:
-        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    if a.faults and a.faults.strip().lower() not in ("", "none"):
+        check_fault_time(a)
     poles = poles_from_args(a)
     traj = trajectory_from_args(a)
     if traj is None and getattr(a, "stop_mode", None) == "hold":
@@ -414,3 +428,4 @@ def order_arg(s):
         raise argparse.ArgumentTypeError(f"--order must be {' or '.join(ORDERS)} or a comma-separated component "
                                          f"sequence; got {s!r}")
     return parts
+

@@ -6,8 +6,8 @@ from .._checks import check_fits, fmt_bytes
 from ..simulation import paper_scenarios
 from ..studies.demo import run_demo
 from ._options import (
-    CLIError,
     check_disk,
+    check_fault_time,
     check_run_options,
     csv_bytes,
     finite,
@@ -24,8 +24,7 @@ __all__ = ["register"]
 def run(a):
     """Check every option, the memory and the folders before the FMUs are built, then run the main job."""
     check_run_options(a)
-    if a.fault_time >= a.duration:
-        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    check_fault_time(a)
     scenarios = paper_scenarios(duration=a.duration, fault_time=a.fault_time, seed=a.seed)
     at_once = min(a.jobs or os.cpu_count() or 1, len(scenarios))
     sc = scenarios[0][1]  # a worker keeps one scenario's co-simulation record and its fdi simulate run at a time

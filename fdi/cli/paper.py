@@ -2,15 +2,23 @@
 
 from ..simulation import paper_scenarios, simulate
 from ..studies.report import scenario_table, verdict, write_json, write_simulation, write_text
-from ._options import CLIError, check_disk, check_run_options, csv_bytes, finite, one_line_errors, prepare_out, seed_arg
+from ._options import (
+    check_disk,
+    check_fault_time,
+    check_run_options,
+    csv_bytes,
+    finite,
+    one_line_errors,
+    prepare_out,
+    seed_arg,
+)
 
 __all__ = ["register"]
 
 
 def run(a):
     check_run_options(a)
-    if a.fault_time >= a.duration:
-        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    check_fault_time(a)
     kw = dict(duration=a.duration, seed=a.seed, window=a.window, threshold=a.threshold, stop=not a.no_stop,
               fault_time=a.fault_time)
     scenarios = paper_scenarios(**kw)

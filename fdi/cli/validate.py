@@ -29,6 +29,7 @@ from ._options import (
     add_diagnoser_options,
     add_point_options,
     check_disk,
+    check_fault_time,
     check_run_options,
     csv_bytes,
     finite,
@@ -118,8 +119,7 @@ def register(sub):
 
 def _base_from_args(a):
     check_run_options(a)
-    if a.fault_time >= a.duration:
-        raise CLIError(f"--fault-time {a.fault_time} s is beyond --duration {a.duration} s")
+    check_fault_time(a)
     poles = poles_from_args(a)
     return Scenario.from_options(duration=a.duration, phi=a.phi, vx=a.vx, vy=a.vy, window=a.window,
                                  threshold=a.threshold, stop=not a.no_stop, poles=poles,
@@ -129,6 +129,11 @@ def _base_from_args(a):
 def run(a):
     base = _base_from_args(a)
     scenarios = standard_campaign(base, a.fault_time, a.seeds, a.severities)   # refuses bad seeds, severities
+    only = None if a.only is None else [n.strip() for n in a.only.split(",") if n.strip()]
+    names = [n for n, _ in scenarios]
+    if only is not None and (not only or any(n not in names for n in only)):
+        what = "names no scenario" if not only else f"{next(n for n in only if n not in names)!r} is not a scenario"
+        raise CLIError(f"--only {a.only!r}: {what}; expected some of {', '.join(names)}")
     if a.sweep:
         base.check_size(True, "reference")
         need = base.footprint(True, "reference")["total"] * len(scenarios) * max(1, a.workers)
@@ -154,7 +159,7 @@ def run(a):
         rep = validate_plant(a.plant, out, base=base, fault_time=a.fault_time, seeds=a.seeds,
                              severities=a.severities, mapping=mapping, plant_parameters=params, fmu_dir=a.fmus,
                              order=a.order, plots=a.plots, progress=progress, build="stale",
-                             only=None if not a.only else [n.strip() for n in a.only.split(",") if n.strip()])
+                             only=only)
     except PlantContractError:
         print(f"report written to {out}/ (report.json, report.md)")
         raise

@@ -488,8 +488,8 @@ def _model_description(component, rows, deps, guid, sources, doc):
     canInterpolateInputs="false"
     canBeInstantiatedOnlyOncePerProcess="false"
     canNotUseMemoryManagementFunctions="false"
-    canGetAndSetFMUstate="false"
-    canSerializeFMUstate="false"
+    canGetAndSetFMUstate="true"
+    canSerializeFMUstate="true"
     providesDirectionalDerivative="false">
     <SourceFiles>
 {files}

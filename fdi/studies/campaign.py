@@ -48,7 +48,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .._checks import check_fits, fmt_bytes
-from ..evaluation import window_samples
+from ..evaluation import fault_step, window_samples
 from ..exceptions import FDIError
 from ..fmi.master import CoSimulation
 from ..model import RobotParams
@@ -439,6 +439,11 @@ def _check_run(params, index, origin):
     if params["faults"] and params["fault_time"] >= d:
         raise CampaignError(f"run {index}: {name('fault_time')} is not before {name('duration')}: the fault would "
                             "never happen and the run would be an error; expected fault_time < duration")
+    steps = round(d / h)
+    if params["faults"] and fault_step(params["fault_time"], h) >= steps:
+        raise CampaignError(f"run {index}: {name('fault_time')} is after the last sample of the run "
+                            f"({(steps - 1) * h:g} s at {name('h')}): the fault would never act and the run would "
+                            "be an error; expected fault_time <= duration - h")
 
 
 def _expansion_size(grid, samples, seeds):
@@ -869,7 +874,7 @@ def read_rows(path, check=None):
                 bad.append({"line": number, "reason": "empty line", "text": text.rstrip("\n")})
                 continue
             try:
-                row = json.loads(line)
+                row = json.loads(line.decode("utf-8"))   # rows are UTF-8 (json.loads would guess UTF-16)
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:
                 reason = (f"not JSON ({exc.msg} at column {exc.colno})" if isinstance(exc, json.JSONDecodeError)
                           else "not JSON (not UTF-8)")

@@ -453,6 +453,9 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
         base = base.with_(point=point)
     campaign = standard_campaign(base, fault_time, seeds, severities)
     if only is not None:
+        if not list(only):
+            raise PlantSwapError("only = []: names no scenario; expected some of "
+                                 + ", ".join(n for n, _ in campaign) + " (or None for all)")
         names = [n for n, _ in campaign]
         unknown = [n for n in only if n not in names]
         if unknown:

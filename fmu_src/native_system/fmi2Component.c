@@ -8,7 +8,8 @@
  * checked where the pythonfmu FMU checks them: parameters at initialisation (a bad one: fmi2Error, the
  * reason in the log) and inputs in fmi2DoStep (a non-finite one: fmi2Discard, outputs unchanged).
  * String values are copied with the environment's allocateMemory when they are set; fmi2DoStep never
- * allocates.  No FMU state, no directional derivatives.
+ * allocates.  The FMU state can be saved, restored and serialised (fmi2GetFMUstate and the rest); there are no
+ * directional derivatives.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -518,58 +519,246 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return fmi2OK;
 }
 
-/* ------------------------------------------ FMU state, derivatives (not supported) */
+/* ------------------------------------------ FMU state */
 
-static fmi2Status unsupported(fmi2Component c, const char *fn)
+/* A saved state is one block from allocateMemory: this header, then the Reals, Integers, Booleans, the
+ * component's state (no pointers in it) and the String values, each with its terminating NUL.  Serialised, it is
+ * that block byte for byte (same binary: the GUID and the sizes are checked when it is read back). */
+#define STATE_MAGIC "fdi-native-st 1"
+
+typedef struct {
+    char magic[16];
+    char guid[64];
+    size_t size;         /* bytes of the whole block */
+    size_t comp_size;
+    int mode;
+    int has_stop_time;
+    double start_time, stop_time, time;
+    size_t str_len[FDI_NSTR + 1];
+    int str_set[FDI_NSTR + 1];
+} saved;
+
+static size_t block_size(size_t strings)
 {
-    fdi_instance *inst = (fdi_instance *)c;
-    if (inst != NULL) {
-        fdi_log(inst, FDI_ERROR, "%s: not supported (canGetAndSetFMUstate, providesDirectionalDerivative and "
-                "canInterpolateInputs are false)", fn);
+    return sizeof(saved) + sizeof(double) * FDI_NREAL + sizeof(fmi2Integer) * FDI_NINT +
+           sizeof(fmi2Boolean) * FDI_NBOOL + fdi_comp_state_size() + strings;
+}
+
+static unsigned char *block_data(saved *b)
+{
+    return (unsigned char *)b + sizeof(saved);
+}
+
+static int state_allowed(fdi_instance *inst, const char *fn)
+{
+    if (!check_mode(inst, fn, (1u << M_INSTANTIATED) | (1u << M_INITIALIZATION) | (1u << M_STEP))) {
+        return 0;
     }
-    return fmi2Error;
+    return 1;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    (void)FMUstate;
-    return unsupported(c, "fmi2GetFMUstate");
+    fdi_instance *inst = (fdi_instance *)c;
+    size_t strings = 0, size;
+    saved *b;
+    unsigned char *p;
+    int i;
+    if (!state_allowed(inst, "fmi2GetFMUstate") || FMUstate == NULL) {
+        return fmi2Error;
+    }
+    for (i = 0; i < FDI_NSTR; ++i) {
+        strings += strlen(fdi_string(inst, i)) + 1;
+    }
+    size = block_size(strings);
+    b = (saved *)(*FMUstate != NULL ? *FMUstate : NULL);
+    if (b == NULL || b->size != size) {  /* a new block, or one of another size: replaced */
+        if (b != NULL) {
+            inst->cb->freeMemory(b);
+        }
+        b = (saved *)inst->cb->allocateMemory(1, size);
+        if (b == NULL) {
+            fdi_log(inst, FDI_ERROR, "fmi2GetFMUstate: out of memory (%u bytes)", (unsigned)size);
+            *FMUstate = NULL;
+            return fmi2Error;
+        }
+    }
+    memset(b, 0, sizeof *b);
+    memcpy(b->magic, STATE_MAGIC, sizeof STATE_MAGIC);
+    strncpy(b->guid, FDI_GUID, sizeof b->guid - 1);
+    b->size = size;
+    b->comp_size = fdi_comp_state_size();
+    b->mode = inst->mode;
+    b->has_stop_time = inst->has_stop_time;
+    b->start_time = inst->start_time;
+    b->stop_time = inst->stop_time;
+    b->time = inst->time;
+    p = block_data(b);
+    memcpy(p, inst->real, sizeof(double) * FDI_NREAL);
+    p += sizeof(double) * FDI_NREAL;
+    memcpy(p, inst->integer, sizeof(fmi2Integer) * FDI_NINT);
+    p += sizeof(fmi2Integer) * FDI_NINT;
+    memcpy(p, inst->boolean, sizeof(fmi2Boolean) * FDI_NBOOL);
+    p += sizeof(fmi2Boolean) * FDI_NBOOL;
+    memcpy(p, inst->state, b->comp_size);
+    p += b->comp_size;
+    for (i = 0; i < FDI_NSTR; ++i) {
+        const char *v = fdi_string(inst, i);
+        b->str_len[i] = strlen(v);
+        b->str_set[i] = inst->string[i] != NULL;
+        memcpy(p, v, b->str_len[i] + 1);
+        p += b->str_len[i] + 1;
+    }
+    *FMUstate = b;
+    return fmi2OK;
+}
+
+static int valid_block(fdi_instance *inst, const char *fn, const saved *b, size_t size)
+{
+    size_t strings = 0;
+    int i;
+    if (b == NULL || size < sizeof(saved) || memcmp(b->magic, STATE_MAGIC, sizeof STATE_MAGIC) != 0 ||
+        strncmp(b->guid, FDI_GUID, sizeof b->guid) != 0 || b->size != size ||
+        b->comp_size != fdi_comp_state_size()) {
+        fdi_log(inst, FDI_ERROR, "%s: not a state of this FMU (%s %s)", fn, FDI_MODEL_NAME, FDI_GUID);
+        return 0;
+    }
+    for (i = 0; i < FDI_NSTR; ++i) {
+        strings += b->str_len[i] + 1;
+    }
+    if (block_size(strings) != size) {
+        fdi_log(inst, FDI_ERROR, "%s: a state of this FMU with inconsistent sizes", fn);
+        return 0;
+    }
+    return 1;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
-    (void)FMUstate;
-    return unsupported(c, "fmi2SetFMUstate");
+    fdi_instance *inst = (fdi_instance *)c;
+    const saved *b = (const saved *)FMUstate;
+    const unsigned char *p;
+    int i;
+    if (!state_allowed(inst, "fmi2SetFMUstate") || !valid_block(inst, "fmi2SetFMUstate", b, b ? b->size : 0)) {
+        return fmi2Error;
+    }
+    p = (const unsigned char *)b + sizeof(saved);
+    for (i = 0; i < FDI_NSTR; ++i) {  /* the strings first: the only part that can fail (memory) */
+        const unsigned char *q = p + sizeof(double) * FDI_NREAL + sizeof(fmi2Integer) * FDI_NINT +
+                                 sizeof(fmi2Boolean) * FDI_NBOOL + b->comp_size;
+        size_t k, off = 0;
+        for (k = 0; k < (size_t)i; ++k) {
+            off += b->str_len[k] + 1;
+        }
+        if (b->str_set[i]) {
+            char *copy = (char *)inst->cb->allocateMemory(b->str_len[i] + 1, 1);
+            if (copy == NULL) {
+                fdi_log(inst, FDI_ERROR, "fmi2SetFMUstate: out of memory");
+                return fmi2Error;
+            }
+            memcpy(copy, q + off, b->str_len[i] + 1);
+            if (inst->string[i] != NULL) {
+                inst->cb->freeMemory(inst->string[i]);
+            }
+            inst->string[i] = copy;
+        } else if (inst->string[i] != NULL) {
+            inst->cb->freeMemory(inst->string[i]);
+            inst->string[i] = NULL;
+        }
+    }
+    memcpy(inst->real, p, sizeof(double) * FDI_NREAL);
+    p += sizeof(double) * FDI_NREAL;
+    memcpy(inst->integer, p, sizeof(fmi2Integer) * FDI_NINT);
+    p += sizeof(fmi2Integer) * FDI_NINT;
+    memcpy(inst->boolean, p, sizeof(fmi2Boolean) * FDI_NBOOL);
+    p += sizeof(fmi2Boolean) * FDI_NBOOL;
+    memcpy(inst->state, p, b->comp_size);
+    inst->mode = b->mode;
+    inst->has_stop_time = b->has_stop_time;
+    inst->start_time = b->start_time;
+    inst->stop_time = b->stop_time;
+    inst->time = b->time;
+    return fmi2OK;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    (void)FMUstate;
-    return unsupported(c, "fmi2FreeFMUstate");
+    fdi_instance *inst = (fdi_instance *)c;
+    if (inst == NULL || FMUstate == NULL) {
+        return fmi2Error;
+    }
+    if (*FMUstate != NULL) {
+        inst->cb->freeMemory(*FMUstate);
+        *FMUstate = NULL;
+    }
+    return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
 {
-    (void)FMUstate;
-    (void)size;
-    return unsupported(c, "fmi2SerializedFMUstateSize");
+    fdi_instance *inst = (fdi_instance *)c;
+    const saved *b = (const saved *)FMUstate;
+    if (inst == NULL || size == NULL || !valid_block(inst, "fmi2SerializedFMUstateSize", b, b ? b->size : 0)) {
+        return fmi2Error;
+    }
+    *size = b->size;
+    return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
 {
-    (void)FMUstate;
-    (void)serializedState;
-    (void)size;
-    return unsupported(c, "fmi2SerializeFMUstate");
+    fdi_instance *inst = (fdi_instance *)c;
+    const saved *b = (const saved *)FMUstate;
+    if (inst == NULL || serializedState == NULL ||
+        !valid_block(inst, "fmi2SerializeFMUstate", b, b ? b->size : 0)) {
+        return fmi2Error;
+    }
+    if (size < b->size) {
+        fdi_log(inst, FDI_ERROR, "fmi2SerializeFMUstate: %u bytes given; the state needs %u", (unsigned)size,
+                (unsigned)b->size);
+        return fmi2Error;
+    }
+    memcpy(serializedState, b, b->size);
+    return fmi2OK;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate)
 {
-    (void)serializedState;
-    (void)size;
-    (void)FMUstate;
-    return unsupported(c, "fmi2DeSerializeFMUstate");
+    fdi_instance *inst = (fdi_instance *)c;
+    saved head;
+    void *copy;
+    if (inst == NULL || serializedState == NULL || FMUstate == NULL) {
+        return fmi2Error;
+    }
+    if (size < sizeof head) {
+        fdi_log(inst, FDI_ERROR, "fmi2DeSerializeFMUstate: %u bytes are not a state of this FMU", (unsigned)size);
+        return fmi2Error;
+    }
+    memcpy(&head, serializedState, sizeof head);  /* the bytes need not be aligned */
+    if (!valid_block(inst, "fmi2DeSerializeFMUstate", &head, size)) {
+        return fmi2Error;
+    }
+    copy = inst->cb->allocateMemory(1, size);
+    if (copy == NULL) {
+        fdi_log(inst, FDI_ERROR, "fmi2DeSerializeFMUstate: out of memory (%u bytes)", (unsigned)size);
+        return fmi2Error;
+    }
+    memcpy(copy, serializedState, size);
+    *FMUstate = copy;
+    return fmi2OK;
+}
+
+/* ------------------------------------------ derivatives (not supported) */
+
+static fmi2Status unsupported(fmi2Component c, const char *fn)
+{
+    fdi_instance *inst = (fdi_instance *)c;
+    if (inst != NULL) {
+        fdi_log(inst, FDI_ERROR, "%s: not supported (providesDirectionalDerivative and canInterpolateInputs are "
+                "false)", fn);
+    }
+    return fmi2Error;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
