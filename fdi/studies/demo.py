@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..fmi.master import CosimError, CoSimulation
+from ..fmi.native_system import NATIVE_SSP, native_replacements, native_robot_system
 from ..fmi.ssp import DIAGNOSER_FMUS, pack_ssp, robot_system, scenario_file_name
 from ..simulation import paper_scenarios, simulate
 from .campaign import interrupt_guard, stop_pool, worker_init
@@ -104,7 +105,6 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     if system == "native":
-        from ..fmi.native_system import NATIVE_SSP, native_replacements, native_robot_system
         native_replacements(paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1], fmu_dir)
     else:
         ensure_system_fmus(fmu_dir)
