@@ -31,17 +31,17 @@ from fdi.simulation import Scenario, parse_faults, simulate
 
 TABLE = {  # the shared interface table of HELPERS.md: inputs, outputs, parameters
     "RobotPlant": (INPUT_NAMES, STATE_NAMES,
-                   ("X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "Rw", "M", "R", "Io", "IQ", "beta", "K")),
+                   ("X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "Rw", "M", "R", "Io", "IQ", "beta", "K", "h")),
     "Diagnoser": (STATE_NAMES + INPUT_NAMES, ("r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"),
                   ("op_phi", "op_VX", "op_VY", "op_tau1", "op_tau2", "op_tau3", "op_equilibrium", "Rw", "M", "R",
                    "Io", "IQ", "beta", "K", "pole1", "pole2", "pole3", "pole4", "window", "threshold", "h",
                    "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "decoupled")),
     "FaultInjection": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), INPUT_NAMES,
-                       ("fault_time1", "fault_time2", "fault_time3", "severity1", "severity2", "severity3")),
-    "SensorNoise": (tuple(n + "_true" for n in STATE_NAMES), STATE_NAMES, ("variance", "seed")),
+                       ("fault_time1", "fault_time2", "fault_time3", "severity1", "severity2", "severity3", "h")),
+    "SensorNoise": (tuple(n + "_true" for n in STATE_NAMES), STATE_NAMES, ("variance", "seed", "h")),
     "Supervisor": (("fault_detected",) + STATE_NAMES, INPUT_NAMES,
                    ("tau1_ref", "tau2_ref", "tau3_ref", "stop", "stop_delay", "trajectory", "stop_mode", "tau_max",
-                    "wn", "zeta", "Rw", "M", "R", "Io", "IQ", "beta", "K")),
+                    "wn", "zeta", "Rw", "M", "R", "Io", "IQ", "beta", "K", "h")),
 }
 H = 1e-3
 
@@ -148,7 +148,11 @@ def test_fmu_validates_and_follows_the_interface_table(fmus, name):
         doc = z.read("documentation/index.html").decode()
         files = z.namelist()
     assert "resources/fdi/model.py" in files and "resources/fdi/evaluation.py" in files
-    assert "numpy, scipy, control and pythonfmu" in doc and "Step convention" in doc
+    assert "Step convention" in doc and "What it needs at run time" in doc and 'id="requirements"' in doc
+    flat = " ".join(doc.split())
+    assert "CPython 3.10 or newer" in flat and "pythonfmu 0.7.0 (<code>resources/pythonfmu</code>" in flat
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.coSimulation.canHandleVariableCommunicationStepSize is False  # a constant multiple of h
     for n in by:
         assert f"<td>{n}</td>" in doc
 
@@ -361,14 +365,31 @@ def test_fixed_parameters_cannot_change_after_initialisation(fmus):
         assert unit.reals(("h",))[0] == 2 * H
 
 
-def test_diagnoser_refuses_a_step_size_other_than_h(fmus):
+def test_diagnoser_takes_whole_multiples_of_h_and_refuses_other_steps(fmus, recorded):
+    """do_step(t, n h) = n samples with the inputs held; any other step is refused with the reason."""
     assert read_model_description(str(fmus["Diagnoser"])).coSimulation.canHandleVariableCommunicationStepSize is False
+    res = recorded
+    inputs = diagnoser_inputs(res.y, res.u_cmd)
+    ref = _reference_diagnoser(res)
+    n, y_prev = 4, None
     with Unit(fmus["Diagnoser"], "d") as unit:
         unit.init()
-        with pytest.raises(FMICallException):
-            unit.fmu.doStep(0.0, 2 * H)
-        assert "communication step size 0.002 s at t = 0 s differs from the parameter h = 0.001 s" in unit.log_text()
-        unit.fmu.doStep(0.0, H)  # the instance is still usable
+        for k in range(0, len(res.t) - n, n):
+            unit.set_reals(STATE_NAMES + INPUT_NAMES, inputs[k])
+            unit.fmu.doStep(k * H, n * H)
+            y, u = inputs[k][:6], inputs[k][6:]
+            for _ in range(n):  # the engine's objects, the inputs of sample k held over the n samples
+                if y_prev is not None:
+                    ref.advance(y_prev, u)
+                rnorm, flags = ref.evaluate(y)
+                y_prev = y
+            np.testing.assert_allclose(unit.reals(("r1", "r2", "r3")), rnorm, rtol=1e-12, atol=1e-18)
+            np.testing.assert_array_equal(unit.booleans(("fault1", "fault2", "fault3")), flags)
+        with pytest.raises(FMICallException, match="fatal"):
+            unit.fmu.doStep(len(res.t) * H, 1.5 * H)
+        assert ("communication step size 0.0015 s at t = 0.7 s is not a whole multiple of the sample time "
+                "h = 0.001 s") in unit.log_text()
+        assert any(status == 3 for status, _ in unit.messages)
 
 
 @pytest.mark.parametrize("params,reason", [

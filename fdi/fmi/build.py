@@ -1,77 +1,135 @@
-"""Build the pythonfmu FMUs of ``fmu_src/`` (``fdi build``, ``build_fmu.py``).
+"""Build the pythonfmu FMUs of ``fmu_src/`` and the robot's ``.ssp`` archives (``fdi build``, ``build_fmu.py``).
 
 Every folder ``fmu_src/<Name>/`` holding a script ``<Name>.py`` that defines
 ``class <Name>(Fmi2Slave):`` is one FMU; it is built with pythonfmu's
 ``FmuBuilder`` into ``<out>/<Name>.fmu`` with
 
 * the ``fdi`` package that is imported here (its ``.py`` files) bundled in
-  ``resources/fdi``, so the FMU runs the exact code that was tested;
+  ``resources/fdi``, so the FMU runs the exact code that was tested, and
+  ``resources/_fdi_fmu_loader.py``, which the script uses to run that copy under a
+  name of its own (:mod:`fdi.fmi.bundle`);
+* ``resources/fdi_fmu.json`` (the manifest: the digests of the bundled package and of
+  the FMU, the modules it needs, the logger layout of the pythonfmu binary) and
+  ``resources/requirements.txt`` (for ``pythonfmu deploy`` or ``pip install -r``);
 * ``documentation/index.html``: what it computes (the script's docstring), its
-  variables with units, the step convention and what it needs at run time;
+  variables with units, the step convention, the errors and what it needs at run
+  time: the third-party modules it really loads, found by running the FMU in a child
+  Python (:mod:`fdi.fmi.cthost`), with the versions it was built and tested with;
 * a post-processed ``modelDescription.xml``: ``unit`` attributes and
   ``UnitDefinitions`` taken from the ``[unit]`` ending every variable's
   description, ``ModelStructure/InitialUnknowns`` (pythonfmu 0.7 writes none;
   FMPy's validation asks for them) with the dependencies a slave declares in
-  ``initial_dependencies``, and start values written with full precision
-  (pythonfmu rounds them to 16 digits).
+  ``initial_dependencies``, start values written with full precision (pythonfmu
+  rounds them to 16 digits), ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``
+  true (:mod:`fdi.fmi.slave` saves the whole state), a GUID derived from the content
+  and no build time (``generationDateAndTime`` only from ``SOURCE_DATE_EPOCH``).
 
-A slave class may set ``fmu_options`` (a dict of pythonfmu model options such as
-``{"canHandleVariableCommunicationStepSize": False}``).
+Builds are reproducible: the same sources and the same installed packages give
+byte-identical FMUs (fixed zip timestamps, order and permissions).  A slave class may
+set ``fmu_options`` (pythonfmu model options) and ``requirement_probes`` (start values
+the requirement probe runs besides the defaults).
 """
 
+import ast
+import hashlib
 import html
+import importlib.metadata
 import importlib.util
+import json
 import os
 import re
 import shutil
+import subprocess
 import sys
 import tempfile
+import time
+import uuid
 import warnings
 import xml.etree.ElementTree as ET
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import pythonfmu
 from pythonfmu import Boolean, FmuBuilder, Integer, Real, String
 
+from .. import __version__
 from ..exceptions import FDIError
+from . import cthost
+from .bundle import KNOWN_LOGGER_LAYOUT, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
 from .slave import UNITS, unit_of
+from .ssp import pack_ssp, robot_system
 
-__all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus", "NATIVE_NAME",
-           "STEP_CONVENTION", "RUNTIME_NEEDS"]
+__all__ = ["BuildError", "find_fmu_src", "discover", "build_fmus", "ensure_fmus", "NATIVE_NAME", "SYSTEM_SSP",
+           "STEP_CONVENTION", "runtime_needs", "zip_reproducibly", "zip_date", "PYTHON_MIN"]
 
 #: The rule pythonfmu's binary uses to find the slave class in the script.
 SLAVE_RE = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.MULTILINE)
 
 STEP_CONVENTION = (
-    "In do_step(t, dt) every FMU reads its inputs, the values at t. RobotPlant integrates one RK4 step and "
-    "outputs the state at t + dt (before the first step its outputs are the initial state). The other FMUs "
-    "are memoryless or discrete-time blocks that compute their outputs at t from their inputs at t inside "
-    "do_step: SensorNoise y = x_true + v_k with one draw of 6 per step; Diagnoser first completes the previous "
-    "sample, OnlineDiagnoser.advance(y(t - dt), u read now: the command computed from y(t - dt) when it steps "
-    "before the Supervisor), then evaluate(y(t)); Supervisor the command at t (the operating-point torques, or "
-    "the tracking controller's from the measured state and the reference at t); FaultInjection the applied "
-    "torques at t, a fault being active when t >= fault_time (within 1e-9 steps). A Gauss-Seidel master "
-    "stepping, per macro step k, RobotPlant outputs x_k -> SensorNoise -> Diagnoser (u from the previous macro "
-    "step) -> Supervisor -> FaultInjection -> RobotPlant reproduces fdi simulate's latch times, commands, states "
-    "and residuals.")
-
-RUNTIME_NEEDS = (
-    "pythonfmu FMUs embed no Python interpreter: the FMU's binary runs the Python of the process that loads "
-    "it (an FMPy master, for instance), which needs numpy, scipy, control and pythonfmu installed (the fdi "
-    "package itself is bundled in resources/fdi and put first on sys.path). A C host must preload libpython "
-    "(LD_PRELOAD) and set PYTHONHOME/PYTHONPATH. Every FMU loaded into one process shares that interpreter, so "
-    "the first fdi imported is the one every FMU uses.")
+    "Every FMU has a sample time h (parameter h, 1 ms by default; the Diagnoser's filters are discretised at it) "
+    "and every communication step must be a whole multiple n h of it. In do_step(t, h) every FMU reads its "
+    "inputs, the values at t. RobotPlant integrates one RK4 step and outputs the state at t + h (before the first "
+    "step its outputs are the initial state). The other FMUs are memoryless or discrete-time blocks that compute "
+    "their outputs at t from their inputs at t inside do_step: SensorNoise y = x_true + v_k with one draw of 6 per "
+    "sample; Diagnoser first completes the previous sample, OnlineDiagnoser.advance(y(t - h), u read now: the "
+    "command computed from y(t - h) when it steps before the Supervisor), then evaluate(y(t)); Supervisor the "
+    "command at t (the operating-point torques, or the tracking controller's from the measured state and the "
+    "reference at t); FaultInjection the applied torques at t, a fault being active when t >= fault_time (within "
+    "1e-9 samples). do_step(t, n h) takes the n samples t, t + h, ..., t + (n - 1) h with the inputs held at their "
+    "values at t, and the outputs are those of the last sample (the plant's: the state at t + n h), i.e. what n "
+    "steps of h with the same inputs would give. A Gauss-Seidel master stepping at h, per macro step k, RobotPlant "
+    "outputs x_k -> SensorNoise -> Diagnoser (u from the previous macro step) -> Supervisor -> FaultInjection -> "
+    "RobotPlant reproduces fdi simulate's latch times, commands, states and residuals.")
 
 ERRORS = (
-    "Bad input never produces garbage outputs. A non-finite input, a step size that is not positive (or, for "
-    "the Diagnoser, differs from h) makes do_step log an error message naming the variable and its value and "
-    "return fmi2Discard (pythonfmu 0.7 has no way to return fmi2Error from do_step); the outputs keep their "
-    "previous values. Invalid parameters, or a design that is impossible, make fmi2ExitInitializationMode fail "
-    "(fmi2Fatal) with the reason in the FMU log. pythonfmu 0.7 passes log messages, errors included, to the "
-    "host only when the instance was created with loggingOn = true (fmi2Instantiate; fmpy simulate "
-    "--debug-logging).")
+    "Bad input never produces garbage outputs. A non-finite input makes do_step log an error message naming the "
+    "variable and its value and return fmi2Discard; the outputs keep their previous values. A communication step "
+    "that is not a positive whole multiple of h is refused with an error message naming the step and h, and the "
+    "status fmi2Fatal (pythonfmu 0.7's binary has no way to return fmi2Error from fmi2DoStep: a Python exception is "
+    "fmi2Fatal, and fmi2Discard comes with a request to terminate that FMPy takes as a normal end); the outputs keep "
+    "their previous values. Invalid parameters, or a design that is impossible, make fmi2ExitInitializationMode "
+    "fail (fmi2Fatal) with the reason in the FMU log. Error messages reach the host's logger with or without debug "
+    "logging (fmi2Instantiate's loggingOn); other messages only with it.")
+
+#: The oldest Python the bundled fdi runs on (pyproject's requires-python).
+PYTHON_MIN = (3, 10)
+
+#: pythonfmu binaries whose C++ logger layout fdi.fmi.bundle.FmiLogger was checked against (SHA-256 -> layout).
+_KNOWN_BINARIES = {"4be156a552c16f30eb4395805c59855d8d4086056d0f165442565f6c5fbac0c9": KNOWN_LOGGER_LAYOUT}
+
+#: The robot's SSP archives the build packs next to the FMUs, per diagnoser (fdi.fmi.ssp.DIAGNOSER_FMUS).
+SYSTEM_SSP = {"python": "RobotSystem.ssp", "native": "RobotSystemNative.ssp"}
+
+#: resources/_fdi_fmu_loader.py of every FMU (fdi.fmi.bundle explains why it exists and looks at sys.path[0]).
+LOADER = '''"""Loads fdi/fmi/bundle.py from the resources folder of the fdi FMU being instantiated (standard library only).
+
+pythonfmu's binary puts that folder first on sys.path before it runs the FMU's script.  This module may
+have been imported by another FMU (it stays imported), so it looks there at every call, and returns None
+when sys.path[0] is no FMU's resources folder (a script imported by the builder, in a process that ran FMUs).
+"""
+import hashlib
+import importlib.util
+import os
+import sys
+
+
+def load():
+    path = os.path.join(sys.path[0], "fdi", "fmi", "bundle.py") if sys.path else ""
+    if not (os.path.isfile(path) and os.path.isfile(os.path.join(sys.path[0], "slavemodule.txt"))):
+        return None
+    with open(path, "rb") as f:
+        name = "_fdi_bundle_" + hashlib.sha256(f.read()).hexdigest()[:16]
+    module = sys.modules.get(name)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return module
+'''
 
 
 #: The native (C, no Python) diagnoser FMU that build_fmus also builds (fdi.fmi.codegen; not a pythonfmu folder).
@@ -143,15 +201,29 @@ def _fdi_package():
 
 
 def _stage_fdi(stage):
+    """Copy the fdi package's ``.py`` files to ``stage/fdi``; returns ``{path inside resources/: bytes}``."""
     pkg = _fdi_package()
     dest = stage / "fdi"
-    for f in pkg.rglob("*.py"):
+    files = {}
+    for f in sorted(pkg.rglob("*.py")):
         if "__pycache__" in f.parts:
             continue
-        target = dest / f.relative_to(pkg)
+        rel = f.relative_to(pkg)
+        target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(f, target)
-    return dest
+        shutil.copyfile(f, target)
+        files[(Path("fdi") / rel).as_posix()] = f.read_bytes()
+    return files
+
+
+def _digest(files):
+    """SHA-256 of ``{name: bytes}``, names and contents, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(files):
+        data = files[name]
+        h.update(f"{name}\0{len(data)}\0".encode())
+        h.update(data)
+    return h.hexdigest()
 
 
 def _load_slave(name, script):
@@ -176,7 +248,143 @@ def _variables(slave):
     return rows
 
 
-def _documentation(name, module, slave):
+# ---------------------------------------------------------------------------------------------------------
+# what an FMU needs at run time
+
+def _imported_tops(files):
+    """Top-level names of the absolute imports in the Python files of ``{name: bytes}`` (what fdi imports itself)."""
+    tops = set()
+    for name, data in files.items():
+        if not name.endswith(".py"):
+            continue
+        for node in ast.walk(ast.parse(data)):
+            if isinstance(node, ast.Import):
+                tops.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                tops.add(node.module.split(".")[0])
+    return tops
+
+
+def _requires_closure(dist):
+    """Distributions ``dist`` brings when pip installs it (its requirements, recursively; no extras)."""
+    seen, todo = set(), [dist]
+    while todo:
+        d = todo.pop()
+        try:
+            reqs = importlib.metadata.requires(d) or []
+        except importlib.metadata.PackageNotFoundError:
+            continue
+        for r in reqs:
+            if "extra ==" in r:
+                continue
+            m = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", r)
+            n = m.group(1).lower().replace("_", "-") if m else None
+            if n and n not in seen:
+                seen.add(n)
+                todo.append(n)
+    return seen
+
+
+def _cache_dir():
+    base = os.environ.get("FDI_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME") or
+                                                           os.path.join(Path.home(), ".cache"), "fdi")
+    return Path(base) / "fmu-requirements"
+
+
+def _environment_key():
+    dists = sorted(f"{d.metadata['Name']}=={d.version}" for d in importlib.metadata.distributions()
+                   if d.metadata["Name"])
+    return hashlib.sha256("\n".join([sys.executable, sys.version] + dists).encode()).hexdigest()
+
+
+def _probe(name, unzipdir, probes, key):
+    """The third-party modules the FMU loads, from a child Python running it (:mod:`fdi.fmi.cthost`); cached."""
+    cache = _cache_dir() / f"{key}.json"
+    try:
+        return json.loads(cache.read_text())
+    except (OSError, ValueError):
+        pass
+    # cthost.py run as a script, without its folder (fdi/fmi) or the working directory on sys.path
+    cmd = [sys.executable, "-c", "import runpy, sys; sys.path.pop(0); sys.argv = sys.argv[1:]; "
+           "runpy.run_path(sys.argv[0], run_name='__main__')", cthost.__file__, "probe", str(unzipdir)]
+    cmd += [json.dumps(p) for p in probes]
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "PYTHONSTARTUP")}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=unzipdir, check=False, timeout=600)
+    if res.returncode:
+        raise BuildError(f"building {name}: running the FMU to find what it needs failed (exit {res.returncode}):\n"
+                         + (res.stderr or res.stdout)[-3000:])
+    found = json.loads(res.stdout.strip().splitlines()[-1])
+    try:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
+        tmp.write_text(json.dumps(found))
+        os.replace(tmp, cache)
+    except OSError:
+        pass
+    return found
+
+
+def _requirements(found, direct_tops):
+    """What the FMU needs, from a probe's ``modules``: ``(requires, optional)``, each a sorted list of
+    ``{module, distribution, version, direct, brought_by}``.  Needed: what the FMU's own code imports (direct)
+    and what those distributions require (brought_by); optional: the rest it loaded, which some package
+    imports only when it is installed (numba and PyYAML, say)."""
+    rows = [{"module": m, "distribution": d, "version": v, "direct": m in direct_tops}
+            for m, (d, v) in sorted(found["modules"].items())]
+    direct = sorted({r["distribution"] for r in rows if r["direct"]}, key=str.lower)
+    closure = {d: _requires_closure(d) for d in direct}
+    requires, optional = [], []
+    for r in rows:
+        key = r["distribution"].lower().replace("_", "-")
+        r["brought_by"] = [] if r["direct"] else [d for d in direct if key in closure[d]]
+        (requires if r["direct"] or r["brought_by"] else optional).append(r)
+    return requires, optional
+
+
+def runtime_needs(requires, python_min=PYTHON_MIN):
+    """The text parts of the documentation's run-time section: ``(pins, direct, brought)``."""
+    dists = {}
+    for r in requires:
+        dists.setdefault(r["distribution"], r)
+    pins = [f"{d}=={r['version']}" for d, r in sorted(dists.items(), key=lambda kv: kv[0].lower())]
+    direct = [d for d, r in dists.items() if r["direct"]]
+    return pins, sorted(direct, key=str.lower), {d: r["brought_by"] for d, r in dists.items() if not r["direct"]}
+
+
+def _runtime_html(name, requires, optional):
+    pins, direct, brought = runtime_needs(requires)
+    rows = []
+    everything = requires + optional
+    for d, r in sorted({r["distribution"]: r for r in everything}.items(), key=lambda kv: kv[0].lower()):
+        mods = ", ".join(sorted(x["module"] for x in everything if x["distribution"] == d))
+        why = ("imported by fdi" if r["direct"] else "required by " + ", ".join(r["brought_by"]) if r["brought_by"]
+               else "optional: imported when installed, not needed")
+        rows.append(f"<tr><td>{html.escape(d)}</td><td>{html.escape(r['version'])}</td><td>{html.escape(mods)}</td>"
+                    f"<td>{html.escape(why)}</td></tr>")
+    items = "".join(f"<li><code>{html.escape(p)}</code></li>" for p in pins)
+    py = ".".join(map(str, PYTHON_MIN))
+    built = ".".join(map(str, sys.version_info[:3]))
+    return f"""<h2>What it needs at run time</h2>
+<p>The FMU embeds no Python interpreter: its binary (<code>binaries/linux64</code>, <code>binaries/win64</code>, 64-bit,
+from pythonfmu {html.escape(pythonfmu.__version__)}) runs in the Python of the process that loads it:
+<b>CPython {py} or newer</b>, 64-bit (built and tested with CPython {built}). FMPy and libcosim's Python binding load it
+directly; a C host must preload libpython (<code>LD_PRELOAD</code>) and set <code>PYTHONHOME</code>/<code>PYTHONPATH</code>.</p>
+<p>Bundled, nothing to install: the <code>fdi</code> package it was built from (<code>resources/fdi</code>, run under a
+name of its own, so other FMUs and the host's own <code>fdi</code> do not interfere) and pythonfmu
+{html.escape(pythonfmu.__version__)} (<code>resources/pythonfmu</code>, pure Python).</p>
+<p>That Python needs exactly these packages, which are what running the FMU loads ({html.escape(", ".join(direct))}
+directly, the others because those import them); the versions are those it was built and tested with
+(<code>resources/requirements.txt</code>; <code>pip install -r requirements.txt</code> or
+<code>pythonfmu deploy -f {html.escape(name)}.fmu</code>):</p>
+<ul id="requirements">{items}</ul>
+<table><tr><th>distribution</th><th>version</th><th>modules</th><th>why</th></tr>
+{chr(10).join(rows)}
+</table>
+<p>If any is missing, fmi2Instantiate fails (returns NULL) and logs, with status error and whether or not logging is
+on, every missing module at once and the command that installs them.</p>"""
+
+
+def _documentation(name, module, slave, requires, optional):
     doc = (module.__doc__ or "").strip()
     paras = [p.strip() for p in doc.split("\n\n") if p.strip()]
     title = paras[0].splitlines()[0] if paras else name
@@ -203,14 +411,22 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:left;vertical-align:top}
 </table>
 <h2>Step convention</h2>
 <p>{html.escape(STEP_CONVENTION)}</p>
+<h2>FMU state</h2>
+<p>fmi2GetFMUstate, fmi2SetFMUstate and their serialisation save and restore the whole internal state (filters,
+moving-average buffers, latches, the noise generator, the plant's state, the controller and its reference), not only
+the variables: a run restored to a saved state and replayed gives the same outputs bit for bit. A serialised state is
+read back only by this FMU (the same content digest).</p>
 <h2>Errors</h2>
 <p>{html.escape(ERRORS)}</p>
-<h2>What it needs at run time</h2>
-<p>{html.escape(RUNTIME_NEEDS)}</p>
-<p>Built by fdi (fdi/fmi/build.py) with pythonfmu; FMI 2.0 co-simulation.</p>
+{_runtime_html(name, requires, optional)}
+<p>Built by fdi {html.escape(__version__)} (fdi/fmi/build.py) with pythonfmu {html.escape(pythonfmu.__version__)};
+FMI 2.0 co-simulation.</p>
 </body></html>
 """
 
+
+# ---------------------------------------------------------------------------------------------------------
+# modelDescription.xml and the archive
 
 def _unit_element(name):
     unit = ET.Element("Unit", {"name": name})
@@ -218,8 +434,20 @@ def _unit_element(name):
     return unit
 
 
-def _fix_model_description(xml_bytes, slave):
+def zip_date():
+    """The timestamp of every file in a built archive: ``SOURCE_DATE_EPOCH`` if set, else 1980-01-01 00:00."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    if epoch:
+        return time.gmtime(max(int(epoch), 315532800))[:6]
+    return (1980, 1, 1, 0, 0, 0)
+
+
+def _fix_model_description(xml_bytes, slave, guid=""):
     root = ET.fromstring(xml_bytes)
+    root.set("guid", guid)
+    root.attrib.pop("generationDateAndTime", None)
+    if os.environ.get("SOURCE_DATE_EPOCH"):
+        root.set("generationDateAndTime", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(int(os.environ["SOURCE_DATE_EPOCH"]))))
     rows = {r["vr"]: r for r in _variables(slave)}
     svs = root.find("ModelVariables").findall("ScalarVariable")
     units = []
@@ -266,34 +494,53 @@ def _fix_model_description(xml_bytes, slave):
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite_zip(tmp_fmu, final, md_bytes):
-    with zipfile.ZipFile(tmp_fmu) as zin, zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as zout:
-        for item in zin.infolist():
-            data = md_bytes if item.filename == "modelDescription.xml" else zin.read(item.filename)
-            zout.writestr(item.filename, data)
+def zip_reproducibly(path, files, stored=()):
+    """Write ``{name: bytes}`` as a zip archive whose bytes depend on nothing else: names in order, one
+    timestamp (:func:`zip_date`), fixed permissions (0755 under ``binaries/``, else 0644); ``stored`` names
+    are not compressed.  Written to a temporary name, then renamed."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    date = zip_date()
+    try:
+        with zipfile.ZipFile(tmp, "w") as z:
+            for name in sorted(files):
+                info = zipfile.ZipInfo(name, date_time=date)
+                info.create_system = 3
+                info.external_attr = (0o100755 if name.startswith("binaries/") else 0o100644) << 16
+                info.compress_type = zipfile.ZIP_STORED if name in stored else zipfile.ZIP_DEFLATED
+                z.writestr(info, files[name], compresslevel=9 if name not in stored else None)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
 
 
-def _build_one(name, script, out_dir, stage):
+def _guid(digest):
+    return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "fdi-pythonfmu-fmu:" + digest)) + "}"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# one FMU
+
+#: Model options of every fdi pythonfmu FMU (a slave's fmu_options may add to them).
+FMU_OPTIONS = {"canHandleVariableCommunicationStepSize": False, "canGetAndSetFMUstate": True,
+               "canSerializeFMUstate": True}
+
+
+def _pythonfmu_build(name, script, out_dir, stage, fdi_files):
+    """pythonfmu's build of one FMU, and what the rest of the build needs: ``(files, slave, module, manifest)``."""
     saved_path = list(sys.path)
     for mod in (name, f"_fdi_build_{name}"):
         sys.modules.pop(mod, None)
     try:
         module, slave = _load_slave(name, script)
-        docdir = stage / f"doc-{name}"
-        docdir.mkdir()
-        (docdir / "index.html").write_text(_documentation(name, module, slave), encoding="utf-8")
-        options = dict(getattr(type(slave), "fmu_options", {}))
-        tmp = out_dir / f".{name}-{os.getpid()}.fmu"
-        built = Path(FmuBuilder.build_FMU(script, dest=tmp, project_files=[stage / "fdi"],
-                                          documentation_folder=docdir, **options))
+        options = {**FMU_OPTIONS, **dict(getattr(type(slave), "fmu_options", {}))}
+        tmp = stage / f"{name}.fmu"
+        built = Path(FmuBuilder.build_FMU(script, dest=tmp, project_files=[stage / "fdi"], **options))
         with zipfile.ZipFile(built) as z:
-            md = _fix_model_description(z.read("modelDescription.xml"), slave)
-        final_tmp = out_dir / f".{name}-{os.getpid()}.final.fmu"
-        _rewrite_zip(built, final_tmp, md)
+            files = {i.filename: z.read(i.filename) for i in z.infolist() if not i.is_dir()}
         built.unlink()
-        final = out_dir / f"{name}.fmu"
-        os.replace(final_tmp, final)
-        return final
     except BuildError:
         raise
     except Exception as exc:
@@ -302,10 +549,42 @@ def _build_one(name, script, out_dir, stage):
         sys.path[:] = saved_path
         for mod in (name, f"_fdi_build_{name}"):
             sys.modules.pop(mod, None)
+    files = {n: d for n, d in files.items() if "__pycache__" not in n and not n.startswith("documentation/")}
+    files["resources/_fdi_fmu_loader.py"] = LOADER.encode()
+    binary = files.get(f"binaries/linux64/{name}.so", b"")
+    manifest = {"model": name, "fdi": _digest(fdi_files), "python_min": list(PYTHON_MIN),
+                "logger": _KNOWN_BINARIES.get(hashlib.sha256(binary).hexdigest())}
+    files["modelDescription.xml"] = _fix_model_description(files["modelDescription.xml"], slave)
+    return files, slave, module, manifest
 
 
-def build_fmus(out_dir="fmus", names=None, src=None):
-    """Build the FMUs of ``fmu_src/`` into ``out_dir``.
+def _write_tree(root, files):
+    for n, data in files.items():
+        p = root / n
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+
+
+def _finish(name, out_dir, files, slave, module, manifest, needs):
+    """The FMU's last files (manifest, requirements, documentation, GUID) and the archive."""
+    requires, optional = needs
+    files = dict(files)
+    manifest = {**manifest, "requires": requires}
+    pins, _, _ = runtime_needs(requires)
+    files["resources/requirements.txt"] = ("".join(f"{p}\n" for p in pins)).encode()
+    files["documentation/index.html"] = _documentation(name, module, slave, requires, optional).encode()
+    md_blank = files.pop("modelDescription.xml")
+    digest = _digest({**files, "modelDescription.xml": md_blank, MANIFEST: json.dumps(manifest, sort_keys=True).encode()})
+    guid = _guid(digest)
+    root = ET.fromstring(md_blank)
+    root.set("guid", guid)
+    files["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    files[f"resources/{MANIFEST}"] = (json.dumps({**manifest, "fmu": digest}, indent=1, sort_keys=True) + "\n").encode()
+    return zip_reproducibly(out_dir / f"{name}.fmu", files)
+
+
+def build_fmus(out_dir="fmus", names=None, src=None, ssp=True):
+    """Build the FMUs of ``fmu_src/`` into ``out_dir``, and the robot's ``.ssp`` archives.
 
     Parameters
     ----------
@@ -315,11 +594,15 @@ def build_fmus(out_dir="fmus", names=None, src=None):
         Only these FMUs (all that :func:`discover` finds by default).
     src : str or Path, optional
         The ``fmu_src`` folder (see :func:`find_fmu_src`).
+    ssp : bool
+        Also pack ``RobotSystem.ssp`` and ``RobotSystemNative.ssp`` (:data:`SYSTEM_SSP`:
+        the robot's system with the pythonfmu or the native Diagnoser, every FMU inside)
+        when ``out_dir`` then holds every FMU of that system.
 
     Returns
     -------
     dict
-        ``{Name: Path}`` of the FMUs built.
+        ``{Name: Path}`` of the FMUs built (and of the archives packed, by their stem).
 
     Raises
     ------
@@ -342,14 +625,44 @@ def build_fmus(out_dir="fmus", names=None, src=None):
     built = {}
     with tempfile.TemporaryDirectory(prefix="fdi-build-") as tmp:
         stage = Path(tmp)
-        _stage_fdi(stage)
-        for name, script in scripts.items():
-            built[name] = _build_one(name, script, out_dir, stage)
+        fdi_files = _stage_fdi(stage)
+        parts = {n: _pythonfmu_build(n, script, out_dir, stage, fdi_files) for n, script in scripts.items()}
+        env_key = _environment_key() if parts else ""
+
+        def probe(name):
+            files, slave, module, manifest = parts[name]
+            probe_files = {**files, f"resources/{MANIFEST}": json.dumps({**manifest, "requires": [],
+                                                                         "fmu": "probe-" + _digest(files)}).encode()}
+            unzipdir = stage / f"probe-{name}"
+            _write_tree(unzipdir, probe_files)
+            probes = [dict(p) for p in getattr(type(slave), "requirement_probes", [{}])]
+            key = hashlib.sha256(f"{_digest(probe_files)}\0{json.dumps(probes, sort_keys=True)}\0{env_key}".encode())
+            found = _probe(name, unzipdir, probes, key.hexdigest())
+            loaded = {f"resources/{f}" for f in found["bundled"]}  # the FMU's own Python files it ran
+            return _requirements(found, _imported_tops({n: d for n, d in files.items() if n in loaded}))
+
+        with ThreadPoolExecutor(max_workers=max(1, min(len(parts), os.cpu_count() or 1))) as pool:
+            requires = dict(zip(parts, pool.map(probe, parts)))
+        for n in parts:
+            built[n] = _finish(n, out_dir, *parts[n], requires[n])
     if native:
         path = _build_native(out_dir, required=names is not None)
         if path is not None:
             built[NATIVE_NAME] = path
+    if ssp:
+        built.update(_pack_systems(out_dir))
     return built
+
+
+def _pack_systems(out_dir):
+    """``RobotSystem.ssp`` / ``RobotSystemNative.ssp`` in ``out_dir`` for each diagnoser whose system's FMUs are all
+    there; ``{stem: path}``."""
+    out = {}
+    for diagnoser, archive in SYSTEM_SSP.items():
+        system = robot_system(diagnoser=diagnoser)
+        if all((out_dir / Path(c.source).name).is_file() for c in system.components.values()):
+            out[Path(archive).stem] = pack_ssp(out_dir / archive, out_dir, system=system)
+    return out
 
 
 def _build_native(out_dir, required):

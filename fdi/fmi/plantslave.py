@@ -1,19 +1,20 @@
 """The plant side of the FMUs: ports of the plant contract over a plant of :mod:`fdi.plants` (FMI only).
 
-Every plant FMU in ``fmu_src/`` (``RobotPlantLinear``, ``RobotPlantHiFi``) is
-the same adapter: inputs ``tau1..3`` [N.m], outputs the true state ``X .. Vphi``,
+Every plant FMU in ``fmu_src/`` (``RobotPlant``, ``RobotPlantLinear``, ``RobotPlantHiFi``)
+is the same adapter: inputs ``tau1..3`` [N.m], outputs the true state ``X .. Vphi``,
 parameters ``X0 .. Vphi0`` and the Table I parameters ``Rw .. K`` (docs/theory.md
-§6), plus its own parameters; ``do_step(t, dt)`` takes one step of a
-plant object (``initial``, ``step``, ``output``, see :mod:`fdi.plants`) with
-the torques at ``t`` and outputs the state at ``t + dt``; before the first step
-the outputs are the initial state.  :class:`PlantPorts` does that; a slave
-registers its own parameters, says how to build its plant, and forwards
+§6), plus its own parameters and, last, the integration step ``h``;
+``do_step(t, n h)`` takes ``n`` steps of ``h`` of a plant object (``initial``,
+``step``, ``output``, see :mod:`fdi.plants`) with the torques at ``t`` held, and
+outputs the state at ``t + n h``; before the first step the outputs are the initial
+state.  :class:`PlantPorts` does that; a slave registers its own parameters, says
+how to build its plant, calls :meth:`PlantPorts.register_step` last, and forwards
 ``exit_initialization_mode`` and ``do_step`` to it.
 
-Errors follow :mod:`fdi.fmi.slave`: a non-finite input, a bad step or a state
-that becomes non-finite is a :class:`fdi.fmi.slave.StepError` (``fmi2Discard``,
-message in the FMU log, outputs unchanged); invalid parameters fail the
-initialisation.
+Errors follow :mod:`fdi.fmi.slave`: a non-finite input or a state that becomes
+non-finite is a :class:`fdi.fmi.slave.StepError` (``fmi2Discard``, message in the
+FMU log, outputs unchanged); a step that is not a whole multiple of ``h`` is a
+:class:`fdi.fmi.slave.StepSizeError`; invalid parameters fail the initialisation.
 """
 
 import numpy as np
@@ -29,6 +30,8 @@ from .slave import (
     check_step,
     finite_inputs,
     reals,
+    sample_time,
+    sample_time_parameter,
     torque_descriptions,
 )
 
@@ -53,6 +56,9 @@ class PlantPorts:
         What the Table I parameters mean for this plant (prefix of their descriptions).
     """
 
+    #: fdi.fmi.slave.set_state restores this object's attributes in place (the setters hold its methods)
+    fmi_state_in_place = True
+
     def __init__(self, slave, make_plant, params_description=None):
         self.slave = slave
         self.make_plant = make_plant
@@ -71,6 +77,12 @@ class PlantPorts:
         slave.initial_dependencies = {n: [n0] for n, n0 in zip(STATE_NAMES, X0_NAMES)}
         self.plant = None
         self.s = None
+        self.h = None
+
+    def register_step(self):
+        """Register the integration step ``h`` [s] (call it last in the slave's ``__init__``)."""
+        self.h = sample_time_parameter(self.slave, "integration step: each communication step n h is n steps of h "
+                                       "with the torques held [s]")
 
     def invalidate(self):
         """Rebuild the plant at the next step (a parameter changed)."""
@@ -86,23 +98,27 @@ class PlantPorts:
 
     def start(self):
         """``exit_initialization_mode``: check the parameters, build the plant, outputs = initial state."""
+        sample_time(self.h[0])
         finite_inputs(X0_NAMES, self.x0, 0.0, what="parameter")
         self._plant()
         self.x[:] = self.x0
         self.s = None
 
     def step(self, t, dt):
-        """``do_step``: one plant step with the torques at ``t``; the outputs become the state at ``t + dt``."""
-        check_step(t, dt)
+        """``do_step``: ``n = dt / h`` plant steps of ``h`` with the torques at ``t``; the outputs become the
+        state at ``t + dt``."""
+        h = float(self.h[0])
+        n = check_step(t, dt, h)
         finite_inputs(INPUT_NAMES, self.u, t)
         try:
             plant = self._plant()
         except ValueError as exc:
             raise StepError(f"robot parameters changed to invalid values: {exc}") from None
-        if self.s is None:  # the plant's internal state starts at x0 with the first torques (fdi.plants)
-            self.s = plant.initial(self.x0, self.u)
+        s0 = self.s if self.s is not None else plant.initial(self.x0, self.u)  # starts at x0 with the first torques
+        s, u = s0, self.u.copy()
         with np.errstate(over="ignore", invalid="ignore"):  # a state that blows up is refused just below
-            s = plant.step(self.s, self.u.copy(), dt)
+            for _ in range(n):
+                s = plant.step(s, u, h)
         x = plant.output(s)
         if not np.isfinite(x).all():
             raise StepError(f"the state became non-finite over the step from t = {t:.9g} s: {x.tolist()} "

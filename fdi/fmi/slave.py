@@ -8,22 +8,48 @@ here instead and are decorated with :func:`fmi_boundary`.
 Errors at the FMI boundary (measured with pythonfmu 0.7.0 under FMPy 0.3.32):
 
 * ``do_step`` returning ``False`` gives ``fmi2Discard``; the instance stays usable.  A
-  :class:`StepError` raised inside ``do_step`` (non-finite input, wrong step size, ...)
-  is logged with status error and turned into that return value.
+  :class:`StepError` raised inside ``do_step`` (a non-finite input, a state that blows
+  up, ...) is logged with status error and turned into that return value.
 * Any other exception escaping a callback gives ``fmi2Fatal``, with the messages
   queued by ``self.log`` delivered to the host's logger.  pythonfmu's wrapper then
   drops one reference to the slave, its class and its log queue and drops them once
   more when the instance is freed; without compensation that frees live objects and
   crashes the host a few calls later (segmentation fault).  :func:`fmi_boundary`
   compensates by adding exactly one reference to each before re-raising, so the host
-  survives and the instance is still freed normally.
+  survives and the instance is still freed normally.  pythonfmu 0.7's ``fmi2DoStep``
+  has no way to return ``fmi2Error`` (a Python exception is ``fmi2Fatal``, ``False`` is
+  ``fmi2Discard`` with a request to terminate, which FMPy takes as the end of the run),
+  so a communication step the FMU cannot take (not a whole multiple of the sample time
+  ``h``, not positive) is a :class:`StepSizeError`: logged, then ``fmi2Fatal``.
+* Messages with status error (or worse) reach the host's logger whether or not the
+  instance was created with logging on (FMI 2.0 allows them always): when pythonfmu
+  would not forward them, :func:`log` calls the host's logger itself
+  (:class:`fdi.fmi.bundle.FmiLogger`).
+
+Sampled data (:func:`sample_times`): every FMU has a sample time ``h``; ``do_step(t, n h)``
+takes ``n`` samples ``t, t + h, ..., t + (n - 1) h`` with the inputs held at their values
+at ``t``, and its outputs are those of the last sample (for the plant, the state at
+``t + n h``): what the FMU would output at the end of the step had the master stepped it
+``n`` times at ``h`` with the same inputs.
+
+FMU state (:func:`fmi_boundary` adds pythonfmu's ``_get_fmu_state`` hooks): the whole
+internal state of the slave, not only its variables: every attribute that is not FMI
+plumbing or a function (filters, moving-average buffers, latches, the noise generator,
+the plant's state, the controller, the reference), deep-copied; a variable's array is
+restored in place, so the variables keep reading it.  Serialised with :mod:`pickle`
+behind a header naming the FMU, and read back only by an unpickler that accepts numpy,
+scipy's interpolants and the FMU's own ``fdi`` classes.
 """
 
+import copy
 import ctypes
 import functools
+import io
 import json
 import math
+import pickle
 import re
+import types
 from pathlib import Path
 
 import numpy as np
@@ -38,13 +64,17 @@ from pythonfmu import (
 )
 from pythonfmu.enums import Fmi2Status
 
+from .._checks import finite_scalar
 from ..exceptions import FDIError, ScenarioError
 from ..trajectory import make_trajectory
+from .bundle import FmiLogger, read_manifest
 
-__all__ = ["StepError", "fmi_boundary", "log", "reals", "boolean", "integer", "string", "finite_inputs", "unit_of",
-           "check_step", "log_warnings", "torque_descriptions", "trajectory_parameter", "parse_trajectory_parameter",
-           "ReferenceSampler", "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS",
-           "ROBOT_PARAM_NAMES"]
+__all__ = ["StepError", "StepSizeError", "fmi_boundary", "log", "reals", "boolean", "integer", "string",
+           "finite_inputs", "unit_of", "check_step", "sample_times", "sample_time", "sample_time_parameter",
+           "log_warnings",
+           "torque_descriptions", "trajectory_parameter", "parse_trajectory_parameter", "ReferenceSampler",
+           "get_state", "set_state", "state_to_bytes", "state_from_bytes", "FMU_STATE_MAGIC", "SAMPLE_TIME",
+           "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS", "ROBOT_PARAM_NAMES"]
 
 #: Units that may appear in a description ``"text [unit]"``, with their SI base-unit exponents.
 #: ``"-"`` marks a variable without a single physical unit (Booleans, integers, mixed residuals).
@@ -84,7 +114,11 @@ _UNIT_RE = re.compile(r"\[([^\[\]]+)\]\s*$")
 
 
 class StepError(FDIError, RuntimeError):
-    """A communication step that cannot be taken (reported as ``fmi2Discard``)."""
+    """A communication step that cannot be taken with these inputs (reported as ``fmi2Discard``)."""
+
+
+class StepSizeError(FDIError, RuntimeError):
+    """A communication step size the FMU cannot take (reported with status error, then ``fmi2Fatal``)."""
 
 
 def unit_of(description):
@@ -108,13 +142,24 @@ def unit_of(description):
 
 
 def log(slave, message, status=Fmi2Status.ok):
-    """Queue ``message`` for the host's logger, written so that it arrives as it reads.
+    """Send ``message`` to the host's logger, written so that it arrives as it reads.
 
     An FMI 2.0 logger takes the message as a ``printf`` format (FMPy's logger proxy
     and libcosim format it in C): a ``%`` in the text, as in "80 % usable", would be a
     conversion that reads an argument that is not there.  Every ``%`` is doubled.
+    Messages are queued for pythonfmu, which forwards them only with debug logging on;
+    an error (or worse) without it goes to the host's logger directly.
     """
-    slave.log(str(message).replace("%", "%%"), status)
+    text = str(message).replace("%", "%%")
+    direct = slave.__dict__.get("_fmi_logger")
+    if status in (Fmi2Status.error, Fmi2Status.fatal) and direct is not None:
+        try:
+            if not direct.debug_logging:
+                direct(int(status), f"logStatus{status.name.capitalize()}", text)
+                return
+        except (OSError, ValueError):
+            pass
+    slave.log(text, status)
 
 
 def _survive_fatal(slave):
@@ -150,16 +195,154 @@ def _guard(name, method):
     return guarded
 
 
+def _direct_logger(kwargs):
+    """The host's logger behind pythonfmu's (None outside an FMU, or for a pythonfmu binary of unknown layout)."""
+    resources = kwargs.get("resources")
+    if not kwargs.get("logger") or not resources:
+        return None
+    try:
+        layout = read_manifest(resources).get("logger")
+        return FmiLogger(kwargs["logger"], kwargs.get("instance_name", ""), layout)
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _init(init):
+    @functools.wraps(init)
+    def __init__(self, **kwargs):
+        self.__dict__["_fmi_logger"] = _direct_logger(kwargs)
+        init(self, **kwargs)
+    return __init__
+
+
 def fmi_boundary(cls):
-    """Class decorator: make every FMI callback of a pythonfmu slave fail safely.
+    """Class decorator: make every FMI callback of a pythonfmu slave fail safely, and its state gettable.
 
     :class:`StepError` in ``do_step`` -> error message in the log, ``fmi2Discard``;
-    any other exception -> error message in the log, ``fmi2Fatal``, host unharmed.
-    ``do_step`` before a successful ``exit_initialization_mode`` is a :class:`StepError`.
+    any other exception (a :class:`StepSizeError`, say) -> error message in the log,
+    ``fmi2Fatal``, host unharmed.  ``do_step`` before a successful
+    ``exit_initialization_mode`` is a :class:`StepError`.  Error messages reach the host
+    with logging on or off.  ``fmi2GetFMUstate``, ``fmi2SetFMUstate`` and their
+    serialisation save and restore the slave's whole internal state (:func:`get_state`).
     """
     for name in _CALLBACKS:
         setattr(cls, name, _guard(name, getattr(cls, name)))
+    cls.__init__ = _init(cls.__init__)
+    cls._get_fmu_state = _guard("get_fmu_state", get_state)
+    cls._set_fmu_state = _guard("set_fmu_state", set_state)
+    cls._fmu_state_to_bytes = staticmethod(state_to_bytes)
+    cls._fmu_state_from_bytes = staticmethod(state_from_bytes)
     return cls
+
+
+# ---------------------------------------------------------------------------------------------------------
+# FMU state
+
+#: Attributes of a slave that are FMI plumbing, never state (pythonfmu's and ours).
+_PLUMBING = frozenset({"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
+                       "version", "copyright", "modelName", "description", "default_experiment", "_fmi_logger",
+                       "_fmi_arrays", "initial_dependencies"})
+
+#: First bytes of a serialised state.
+FMU_STATE_MAGIC = b"fdi-fmu-state 1\n"
+
+
+def _structural(value):
+    return isinstance(value, (types.FunctionType, types.MethodType, types.BuiltinFunctionType, functools.partial,
+                              type, types.ModuleType))
+
+
+def _state_tree(obj, arrays, skip):
+    """``{name: value}`` of ``obj``'s state: registered arrays by index, in-place containers by their own tree."""
+    out = {}
+    for k, v in obj.__dict__.items():
+        if k in skip or _structural(v) or v is arrays.get("slave"):
+            continue
+        if isinstance(v, np.ndarray) and id(v) in arrays:
+            out[k] = ("array", arrays[id(v)])
+        elif getattr(v, "fmi_state_in_place", False):
+            out[k] = ("tree", _state_tree(v, arrays, ()))
+        else:
+            out[k] = ("value", v)
+    return out
+
+
+def get_state(slave):
+    """The slave's whole internal state, as a new object independent of the slave (``_get_fmu_state``)."""
+    live = slave.__dict__.get("_fmi_arrays", [])
+    arrays = {id(a): i for i, a in enumerate(live)}
+    arrays["slave"] = slave
+    tree = _state_tree(slave, arrays, _PLUMBING)
+    values = [a.copy() for a in live]
+    return {"fmu": _identity(slave), "arrays": values, "tree": copy.deepcopy(tree, {id(slave): slave})}
+
+
+def _restore(obj, tree, live, memo):
+    for k, (kind, v) in tree.items():
+        if kind == "array":
+            obj.__dict__[k] = live[v]
+        elif kind == "tree":
+            _restore(obj.__dict__[k], v, live, memo)
+        else:
+            obj.__dict__[k] = copy.deepcopy(v, memo)
+
+
+def set_state(slave, state):
+    """Restore a state of :func:`get_state` (``_set_fmu_state``); the state stays usable for another restore."""
+    if not isinstance(state, dict) or state.get("fmu") != _identity(slave):
+        raise ValueError(f"this FMU state is not one of {slave.modelName} ({_identity(slave)}); got one of "
+                         f"{state.get('fmu') if isinstance(state, dict) else type(state).__name__}")
+    live = slave.__dict__.get("_fmi_arrays", [])
+    if len(live) != len(state["arrays"]):
+        raise ValueError(f"this FMU state has {len(state['arrays'])} variable arrays; {slave.modelName} has {len(live)}")
+    for a, v in zip(live, state["arrays"]):
+        a[...] = v
+    _restore(slave, state["tree"], live, {id(slave): slave})
+    return None
+
+
+def _identity(slave):
+    """What a state must come from: the FMU's content digest inside an FMU, else the class."""
+    digest = type(slave).__dict__.get("_fmi_digest")
+    if digest is None:
+        resources = slave.resources
+        try:
+            digest = read_manifest(resources)["fmu"] if resources else None
+        except (OSError, ValueError, KeyError):
+            digest = None
+        digest = f"{slave.modelName}:{digest or type(slave).__qualname__}"
+        type.__setattr__(type(slave), "_fmi_digest", digest)
+    return digest
+
+
+def state_to_bytes(state):
+    """The bytes of ``fmi2SerializeFMUstate``: a header and the pickled state."""
+    return FMU_STATE_MAGIC + pickle.dumps(state, protocol=4)
+
+
+class _StateUnpickler(pickle.Unpickler):
+    """Reads what :func:`state_to_bytes` writes and nothing that could run code: numpy arrays and generators,
+    scipy's interpolants, the FMU's own fdi classes and plain containers."""
+
+    _BUILTINS = frozenset({"set", "frozenset", "complex", "slice", "range", "bytearray", "object"})
+
+    def find_class(self, module, name):
+        top = module.split(".")[0]
+        fdi_pkg = __name__.split(".")[0]
+        ok = (top == "numpy" or module.startswith("scipy.interpolate") or top == fdi_pkg
+              or (module == "builtins" and name in self._BUILTINS) or (module, name) == ("copyreg", "_reconstructor")
+              or (module == "collections" and name in ("OrderedDict", "deque")))
+        if not ok:
+            raise pickle.UnpicklingError(f"an FMU state may not hold {module}.{name}")
+        return super().find_class(module, name)
+
+
+def state_from_bytes(data):
+    """The state of ``fmi2DeSerializeFMUstate`` (checked by :func:`set_state` when it is restored)."""
+    data = bytes(data)
+    if not data.startswith(FMU_STATE_MAGIC):
+        raise ValueError("these bytes are not a serialised fdi FMU state (no header)")
+    return _StateUnpickler(io.BytesIO(data[len(FMU_STATE_MAGIC):])).load()
 
 
 def _frozen(slave, name, variability, value):
@@ -223,6 +406,7 @@ def reals(slave, names, descriptions, causality, start=None, variability=None, o
         setter = _setter(slave, name, variability, arr, i, on_set) if settable else _refuse(slave, name)
         slave.register_variable(Real(name, causality=causality, variability=variability, description=desc,
                                      getter=functools.partial(arr.item, i), setter=setter))
+    slave.__dict__.setdefault("_fmi_arrays", []).append(arr)  # restored in place by set_state
     return arr
 
 
@@ -269,13 +453,49 @@ def finite_inputs(names, values, t, what="input"):
                             "(the step was not taken and the outputs keep their previous values)")
 
 
-def check_step(t, dt, h=None):
-    """Raise :class:`StepError` for a non-positive step, or one that differs from ``h``."""
+def check_step(t, dt, h):
+    """The number of samples ``n`` in ``do_step(t, dt)``: ``dt = n h`` within 1e-9 relative.
+
+    Raises
+    ------
+    StepSizeError
+        ``dt`` is not positive and finite, or not a whole multiple of ``h``.
+    """
     if not (math.isfinite(dt) and dt > 0):
-        raise StepError(f"communication step size {dt} at t = {t:.9g} s; expected a positive finite number")
-    if h is not None and abs(dt - h) > 1e-9 * h:
-        raise StepError(f"communication step size {dt!r} s at t = {t:.9g} s differs from the parameter "
-                        f"h = {h!r} s the filters were discretised at; set h to the master's step")
+        raise StepSizeError(f"communication step size {dt!r} s at t = {t:.9g} s; expected a positive whole "
+                            f"multiple of the sample time h = {h!r} s")
+    n = round(dt / h)
+    if n < 1 or abs(dt - n * h) > 1e-9 * max(dt, h):
+        raise StepSizeError(f"communication step size {dt!r} s at t = {t:.9g} s is not a whole multiple of the "
+                            f"sample time h = {h!r} s; step with h (or n h: n samples with the inputs held), or "
+                            "set the parameter h to the master's step")
+    return n
+
+
+def sample_times(t, dt, h):
+    """The sample times of ``do_step(t, dt)``: ``[t, t + h, ..., t + (n - 1) h]`` with ``n = dt / h``
+    (:func:`check_step`); ``(k + j) h`` when ``t = k h`` exactly, as a master stepping ``t_k = k h`` counts."""
+    n = check_step(t, dt, h)
+    k = round(t / h)
+    if k * h == t:
+        return [(k + j) * h for j in range(n)]
+    return [t + j * h for j in range(n)]
+
+
+def sample_time(value):
+    """The sample-time parameter ``h``, checked at initialisation (positive and finite)."""
+    return finite_scalar("h (sample time)", value, low=0.0, low_open=True)
+
+
+#: Description of the sample-time parameter ``h`` of the FMUs other than the Diagnoser.
+SAMPLE_TIME = ("sample time: every communication step must be a whole multiple n h of it (n samples, inputs held) "
+               "[s]")
+
+
+def sample_time_parameter(slave, description=SAMPLE_TIME, start=1e-3):
+    """Register the fixed parameter ``h`` (register it last: the other value references stay as they were)."""
+    return reals(slave, ("h",), [description], Fmi2Causality.parameter, start=(start,),
+                 variability=Fmi2Variability.fixed)
 
 
 def log_warnings(slave, records):

@@ -18,48 +18,52 @@ exactly as fdi does, with one of two schemes chosen by the Boolean parameter `de
 A design that is impossible (unisolable faults, poles that cannot be placed, h not positive,
 invalid robot parameters) makes initialisation fail with the reason in the FMU log.
 
-Each do_step(t, dt) first completes the previous sample: it advances the filters with the
-measurement it evaluated at t - dt and the torque input read now, which a master stepping the
+Each do_step(t, h) first completes the previous sample: it advances the filters with the
+measurement it evaluated at t - h and the torque input read now, which a master stepping the
 Diagnoser before the Supervisor (Gauss-Seidel along the loop, or Jacobi) delivers as the command
-held over [t - dt, t).  It then evaluates the measured state y at t (residuals r_i = M_i w_i -
+held over [t - h, t).  It then evaluates the measured state y at t (residuals r_i = M_i w_i -
 H_i y, moving average over `window` seconds, norm, flag i latched the first time the norm
 exceeds `threshold`) and outputs the result *at t*.  So the filters see each measurement with
 the command computed from it, as in fdi simulate, even when the command changes every step (the
 tracking controller).  Before the first step r1..r3 are 0 and the flags false; the first step
-advances nothing.  The step size must equal h (the filters are discretised at h): another step
-size is an error, not a silent re-discretisation.
+advances nothing.  A communication step n h takes the n samples t, t + h, ..., t + (n - 1) h
+with the inputs held at their values at t (each sample completes the one before it with the torque
+input, then evaluates y) and outputs those of the last.  A step that is not a whole multiple of h
+is an error (the filters are discretised at h), not a silent re-discretisation.
 """
 
-import sys
-from pathlib import Path
+import warnings
+from typing import ClassVar
 
-_RESOURCES = str(Path(__file__).resolve().parent)
-if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
-    sys.path.insert(0, _RESOURCES)
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 
-import warnings  # noqa: E402
-from typing import ClassVar  # noqa: E402
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/ runs the fdi bundled there (docs/fmus.md)
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # building from fmu_src/: the fdi that builds it
+    from fdi.fmi import bundle
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
-
-from fdi._checks import finite_scalar  # noqa: E402
-from fdi.decoupling import MovingOnlineDiagnoser, design_moving_bank  # noqa: E402
-from fdi.design import default_poles, design_bank  # noqa: E402
-from fdi.evaluation import OnlineDiagnoser  # noqa: E402
-from fdi.fmi.slave import (  # noqa: E402
-    DEFAULT_EXPERIMENT,
-    ROBOT_PARAM_NAMES,
-    ROBOT_PARAMETERS,
-    STATE_DESCRIPTIONS,
-    boolean,
-    check_step,
-    finite_inputs,
-    fmi_boundary,
-    log_warnings,
-    reals,
-    torque_descriptions,
-)
-from fdi.model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize  # noqa: E402
+with bundle.bundled_fdi():
+    from fdi._checks import finite_scalar
+    from fdi.decoupling import MovingOnlineDiagnoser, design_moving_bank
+    from fdi.design import default_poles, design_bank
+    from fdi.evaluation import OnlineDiagnoser
+    from fdi.fmi.slave import (
+        DEFAULT_EXPERIMENT,
+        ROBOT_PARAM_NAMES,
+        ROBOT_PARAMETERS,
+        STATE_DESCRIPTIONS,
+        boolean,
+        check_step,
+        finite_inputs,
+        fmi_boundary,
+        log_warnings,
+        reals,
+        torque_descriptions,
+    )
+    from fdi.model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize
 
 FIXED = Fmi2Variability.fixed
 PARAM = Fmi2Causality.parameter
@@ -78,8 +82,8 @@ class Diagnoser(Fmi2Slave):
                    "of fdi.decoupling with decoupled = true), designed at initialisation from the parameters, with "
                    "moving-average evaluation and latched flags (fdi.evaluation.OnlineDiagnoser)")
     default_experiment = DEFAULT_EXPERIMENT
-    #: the filters are discretised at h: the communication step must stay h
-    fmu_options: ClassVar[dict] = {"canHandleVariableCommunicationStepSize": False}
+    #: what fdi.fmi.build runs to find the modules the FMU needs (start values; both schemes)
+    requirement_probes: ClassVar[list] = [{}, {"decoupled": True}]
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -111,7 +115,8 @@ class Diagnoser(Fmi2Slave):
                            PARAM, start=default_poles(linearize(point, params), 4), variability=FIXED)
         self.eval = reals(self, ("window", "threshold", "h"),
                           ["moving-average window [s]", "threshold on ||rbar_i|| [-]",
-                           "sample time the filters are discretised at; must equal the communication step [s]"],
+                           "sample time the filters are discretised at; every communication step must be a whole "
+                           "multiple n h of it (n samples, inputs held) [s]"],
                           PARAM, start=(0.1, 8e-4, 1e-3), variability=FIXED)
         self.x0 = reals(self, X0_NAMES, [f"initial estimate of the {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
                         PARAM, start=point.state(), variability=FIXED)
@@ -143,14 +148,18 @@ class Diagnoser(Fmi2Slave):
         self.y_prev = None
 
     def do_step(self, current_time, step_size):
-        check_step(current_time, step_size, self.h)
+        n = check_step(current_time, step_size, self.h)
         finite_inputs(STATE_NAMES, self.y, current_time)
         finite_inputs(INPUT_NAMES, self.u, current_time)
-        if self.y_prev is not None:  # complete sample k-1 with the command computed from it
-            self.diag.advance(self.y_prev, self.u)
-        rnorm, flags = self.diag.evaluate(self.y)
-        self.y_prev = self.y.copy()
+        for _ in range(n):  # the samples of this step, inputs held
+            if self.y_prev is not None:  # complete the sample before with the command computed from it
+                self.diag.advance(self.y_prev, self.u)
+            rnorm, flags = self.diag.evaluate(self.y)
+            self.y_prev = self.y.copy()
         self.r[:] = rnorm
         self.fault1, self.fault2, self.fault3 = flags.tolist()
         self.fault_detected = self.fault1 or self.fault2 or self.fault3
         return True
+
+
+bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

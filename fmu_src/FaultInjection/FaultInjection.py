@@ -4,33 +4,39 @@ Each actuator i has a fault time fault_time_i and a severity rho_i in [0, 1] (0:
 default; 1: complete failure).  From t >= fault_time_i on (within 1e-9 communication steps, the
 rule of fdi.evaluation.FaultInjector) actuator i delivers (1 - rho_i) of its commanded torque,
 tau_i = (1 - rho_i) tau_i_cmd, i.e. the fault mode m_i = -rho_i u_i of docs/theory.md §3; several
-actuators may fail at once.  Memoryless: do_step(t, dt) outputs the applied torques at t from
-the commands at t; before the first step the outputs are those of the start time.  The fault
-times and severities are tunable.
+actuators may fail at once.  Memoryless: do_step(t, h) outputs the applied torques at t from
+the commands at t; a communication step n h outputs those of its last sample, t + (n - 1) h,
+from the commands at t.  Before the first step the outputs are those of the start time.  The
+fault times and severities are tunable.
 """
 
-import sys
-from pathlib import Path
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 
-_RESOURCES = str(Path(__file__).resolve().parent)
-if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
-    sys.path.insert(0, _RESOURCES)
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/ runs the fdi bundled there (docs/fmus.md)
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # building from fmu_src/: the fdi that builds it
+    from fdi.fmi import bundle
 
-import numpy as np  # noqa: E402
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
+with bundle.bundled_fdi():
+    import numpy as np
 
-from fdi._checks import finite_scalar  # noqa: E402
-from fdi.evaluation import STEP_SLACK, Fault  # noqa: E402
-from fdi.fmi.slave import (  # noqa: E402
-    DEFAULT_EXPERIMENT,
-    StepError,
-    check_step,
-    finite_inputs,
-    fmi_boundary,
-    reals,
-    torque_descriptions,
-)
-from fdi.model import INPUT_NAMES  # noqa: E402
+    from fdi._checks import finite_scalar
+    from fdi.evaluation import STEP_SLACK, Fault
+    from fdi.fmi.slave import (
+        DEFAULT_EXPERIMENT,
+        StepError,
+        finite_inputs,
+        fmi_boundary,
+        reals,
+        sample_time,
+        sample_time_parameter,
+        sample_times,
+        torque_descriptions,
+    )
+    from fdi.model import INPUT_NAMES
 
 CMD_NAMES = tuple(n + "_cmd" for n in INPUT_NAMES)
 TIME_NAMES = ("fault_time1", "fault_time2", "fault_time3")
@@ -65,6 +71,7 @@ class FaultInjection(Fmi2Slave):
                                      zip(INPUT_NAMES, CMD_NAMES, TIME_NAMES, SEVERITY_NAMES)}
         self.gain = None
         self.start_time = 0.0
+        self.h = sample_time_parameter(self)
 
     def _changed(self):
         self.gain = None
@@ -81,23 +88,28 @@ class FaultInjection(Fmi2Slave):
             self.gain = gain
         return self.gain
 
-    def _apply(self, t, dt):
-        active = t >= self.fault_time - STEP_SLACK * dt
+    def _apply(self, t, slack):
+        active = t >= self.fault_time - STEP_SLACK * slack
         self.tau[:] = np.where(active, self._gain_after() * self.cmd, self.cmd)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.start_time = start_time
 
     def exit_initialization_mode(self):
+        sample_time(self.h[0])
         self._gain_after()
         finite_inputs(CMD_NAMES, self.cmd, self.start_time)
         self._apply(self.start_time, 0.0)
 
     def do_step(self, current_time, step_size):
-        check_step(current_time, step_size)
+        h = float(self.h[0])
+        last = sample_times(current_time, step_size, h)[-1]
         finite_inputs(CMD_NAMES, self.cmd, current_time)
         try:
-            self._apply(current_time, step_size)
+            self._apply(last, h)
         except ValueError as exc:
             raise StepError(f"fault parameters changed to invalid values: {exc}") from None
         return True
+
+
+bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

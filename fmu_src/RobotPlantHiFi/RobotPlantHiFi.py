@@ -6,25 +6,27 @@ T dtau_a/dt = tau - tau_a with T = actuator_lag (0: torques act at once; the cur
 steady state with the first applied torques); and Coulomb friction Fc tanh(w_i / w_s) on each
 wheel (Fc = coulomb, w_s = coulomb_speed), with the wheel speeds w_i = (-sin(theta_i + phi) VX +
 cos(theta_i + phi) VY + R Vphi) / Rw, theta_i = 30, 150, 270 degrees (fdi.plants.wheel_jacobian).
-Each do_step(t, dt) integrates over one communication step with `substeps` RK4 steps, the applied
-torques held at their values at t; the outputs are the true state at t + dt (before the first step
-X0..Vphi0).  The defaults model a plausible real robot (20 % heavier, 10 % more body inertia,
+Each do_step(t, n h) integrates over the communication step with n steps of h, each `substeps` RK4
+steps, the applied torques held at their values at t; the outputs are the true state at t + n h
+(before the first step X0..Vphi0).  The defaults model a plausible real robot (20 % heavier, 10 % more body inertia,
 5 % more viscous friction, 3 ms motor lag, 1 mN.m Coulomb friction); every effect is settable, and
 with lag 0, Coulomb 0 and factors 1 this is RobotPlant.  Pure physics: no faults, no noise inside.
 """
 
-import sys
-from pathlib import Path
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 
-_RESOURCES = str(Path(__file__).resolve().parent)
-if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
-    sys.path.insert(0, _RESOURCES)
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/ runs the fdi bundled there (docs/fmus.md)
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # building from fmu_src/: the fdi that builds it
+    from fdi.fmi import bundle
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
-
-from fdi.fmi.plantslave import PlantPorts  # noqa: E402
-from fdi.fmi.slave import DEFAULT_EXPERIMENT, fmi_boundary, integer, reals  # noqa: E402
-from fdi.plants import HiFi, HiFiPlant  # noqa: E402
+with bundle.bundled_fdi():
+    from fdi.fmi.plantslave import PlantPorts
+    from fdi.fmi.slave import DEFAULT_EXPERIMENT, fmi_boundary, integer, reals
+    from fdi.plants import HiFi, HiFiPlant
 
 #: The defaults of this FMU (a plausible real robot); fdi.plants.HiFi() is the nominal robot.
 DEFAULTS = HiFi(M_factor=1.2, IQ_factor=1.1, beta_factor=1.05, actuator_lag=0.003, coulomb=0.001)
@@ -57,6 +59,7 @@ class RobotPlantHiFi(Fmi2Slave):
                           on_set=self.ports.invalidate)
         integer(self, "substeps", "RK4 steps per communication step (raise for actuator_lag below 2 steps) [1]",
                 Fmi2Causality.parameter, start=DEFAULTS.substeps, variability=Fmi2Variability.fixed)
+        self.ports.register_step()
 
     def _make_plant(self, params):
         hifi = HiFi(**dict(zip(HIFI_PARAMETERS, self.hifi.tolist())), substeps=self.substeps)
@@ -67,3 +70,6 @@ class RobotPlantHiFi(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         return self.ports.step(current_time, step_size)
+
+
+bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

@@ -3,25 +3,28 @@
 At initialisation the robot (Rw..K) is linearised with fdi.model.linearize at the design point
 (op_phi, op_VX, op_VY with the torques op_tau1..3, or the equilibrium torques there when
 op_equilibrium is true): the same parameters, with the same defaults, as the Diagnoser's, so that
-on this plant the residual generators are exact.  Each do_step(t, dt) advances the affine model over
-one communication step with the applied torques held at their values at t (fdi.plants.LinearPlant):
-exactly (zero-order hold, matrix exponential) when zoh is true, else with one classical RK4 step like
-RobotPlant.  The outputs are the state at t + dt; before the first step they are X0..Vphi0.
+on this plant the residual generators are exact.  Each do_step(t, n h) advances the affine model
+over the communication step in n steps of h with the applied torques held at their values at t
+(fdi.plants.LinearPlant): exactly (zero-order hold, matrix exponential) when zoh is true, else with
+classical RK4 steps like RobotPlant.  The outputs are the state at t + n h; before the first step
+they are X0..Vphi0.
 Pure physics: no faults, no noise inside.
 """
 
-import sys
-from pathlib import Path
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 
-_RESOURCES = str(Path(__file__).resolve().parent)
-if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
-    sys.path.insert(0, _RESOURCES)
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/ runs the fdi bundled there (docs/fmus.md)
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # building from fmu_src/: the fdi that builds it
+    from fdi.fmi import bundle
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
-
-from fdi.fmi.plantslave import PlantPorts, point_parameters  # noqa: E402
-from fdi.fmi.slave import DEFAULT_EXPERIMENT, boolean, fmi_boundary  # noqa: E402
-from fdi.plants import LinearPlant  # noqa: E402
+with bundle.bundled_fdi():
+    from fdi.fmi.plantslave import PlantPorts, point_parameters
+    from fdi.fmi.slave import DEFAULT_EXPERIMENT, boolean, fmi_boundary
+    from fdi.plants import LinearPlant
 
 
 @fmi_boundary
@@ -39,6 +42,7 @@ class RobotPlantLinear(Fmi2Slave):
         self.point = point_parameters(self, "linearisation point")
         boolean(self, "zoh", "true: exact zero-order-hold step (matrix exponential); false: one RK4 step [-]",
                 Fmi2Causality.parameter, start=True, variability=Fmi2Variability.fixed)
+        self.ports.register_step()
 
     def _make_plant(self, params):
         return LinearPlant(self.point(), params, "zoh" if self.zoh else "rk4")
@@ -48,3 +52,6 @@ class RobotPlantLinear(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         return self.ports.step(current_time, step_size)
+
+
+bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

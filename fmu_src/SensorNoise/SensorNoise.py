@@ -1,33 +1,39 @@
 """SensorNoise: seeded Gaussian measurement noise on the six states.
 
-do_step(t, dt) outputs y = x_true + v_k at t, with v_k one draw of 6 values from
-fdi.evaluation.SensorNoise (numpy default_rng(seed).normal(0, sqrt(variance), 6)) per step: the
+do_step(t, h) outputs y = x_true + v_k at t, with v_k one draw of 6 values from
+fdi.evaluation.SensorNoise (numpy default_rng(seed).normal(0, sqrt(variance), 6)) per sample: the
 same stream fdi simulate draws for the same seed, so co-simulation sees the same noise sample
-by sample.  Before the first step the outputs are the true inputs without noise (no draw is
-spent).  Reset or re-instantiation restarts the stream.
+by sample.  A communication step n h takes n samples (n draws) with x_true held and outputs the
+last, x_true + v_(k+n-1): the stream stays that of the samples.  Before the first step the
+outputs are the true inputs without noise (no draw is spent).  Reset or re-instantiation
+restarts the stream.
 """
 
-import sys
-from pathlib import Path
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 
-_RESOURCES = str(Path(__file__).resolve().parent)
-if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
-    sys.path.insert(0, _RESOURCES)
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/ runs the fdi bundled there (docs/fmus.md)
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # building from fmu_src/: the fdi that builds it
+    from fdi.fmi import bundle
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
-
-from fdi.evaluation import SensorNoise as Noise  # noqa: E402
-from fdi.exceptions import ScenarioError  # noqa: E402
-from fdi.fmi.slave import (  # noqa: E402
-    DEFAULT_EXPERIMENT,
-    STATE_DESCRIPTIONS,
-    check_step,
-    finite_inputs,
-    fmi_boundary,
-    integer,
-    reals,
-)
-from fdi.model import STATE_NAMES  # noqa: E402
+with bundle.bundled_fdi():
+    from fdi.evaluation import SensorNoise as Noise
+    from fdi.exceptions import ScenarioError
+    from fdi.fmi.slave import (
+        DEFAULT_EXPERIMENT,
+        STATE_DESCRIPTIONS,
+        check_step,
+        finite_inputs,
+        fmi_boundary,
+        integer,
+        reals,
+        sample_time,
+        sample_time_parameter,
+    )
+    from fdi.model import STATE_NAMES
 
 TRUE_NAMES = tuple(n + "_true" for n in STATE_NAMES)
 
@@ -55,15 +61,22 @@ class SensorNoise(Fmi2Slave):
         #: ModelStructure/InitialUnknowns: before the first step y = x_true.
         self.initial_dependencies = {n: [t] for n, t in zip(STATE_NAMES, TRUE_NAMES)}
         self.noise = None
+        self.h = sample_time_parameter(self)
 
     def exit_initialization_mode(self):
+        sample_time(self.h[0])
         if self.seed < 0:
             raise ScenarioError(f"seed must be a non-negative integer; got {self.seed}")
         self.noise = Noise(self.var[0], self.seed, len(STATE_NAMES))
         self.y[:] = self.x
 
     def do_step(self, current_time, step_size):
-        check_step(current_time, step_size)
+        n = check_step(current_time, step_size, float(self.h[0]))
         finite_inputs(TRUE_NAMES, self.x, current_time)
+        for _ in range(n - 1):  # the samples before the last: their draws are spent, their outputs not seen
+            self.noise.sample()
         self.y[:] = self.x + self.noise.sample()
         return True
+
+
+bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

@@ -20,45 +20,54 @@ refused at initialisation, with the reason in the log, if it is malformed or if 
 torques exceed 80 % of tau_max over the experiment (startTime to stopTime); a master that gives
 no stop time gets that check over one lap (or the whole path) as a warning instead.
 
-The stop is latched; the extra output `stopped` tells whether it is in force.  Before the first
+A communication step n h takes the n samples t, t + h, ..., t + (n - 1) h with the inputs held at
+their values at t (fault_detected seen from t on, the measurement of t) and outputs the command of
+the last one.  The stop is latched; the extra output `stopped` tells whether it is in force.  Before the first
 step the outputs are tau_ref, or the reference's feedforward torques at the start with a
 trajectory.  tau_ref, stop and stop_delay are tunable; the trajectory and the controller's
 parameters (stop_mode, tau_max, wn, zeta, Rw..K: the model it inverts) are fixed.
 """
 
-import sys
-from pathlib import Path
+from typing import ClassVar
 
-_RESOURCES = str(Path(__file__).resolve().parent)
-if sys.path[:1] != [_RESOURCES]:  # run the fdi bundled in resources/, the code that was tested
-    sys.path.insert(0, _RESOURCES)
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
+from pythonfmu.enums import Fmi2Status
 
-import numpy as np  # noqa: E402
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability  # noqa: E402
-from pythonfmu.enums import Fmi2Status  # noqa: E402
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/ runs the fdi bundled there (docs/fmus.md)
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # building from fmu_src/: the fdi that builds it
+    from fdi.fmi import bundle
 
-from fdi._checks import finite_scalar  # noqa: E402
-from fdi.evaluation import STEP_SLACK  # noqa: E402
-from fdi.exceptions import ScenarioError  # noqa: E402
-from fdi.fmi.slave import (  # noqa: E402
-    DEFAULT_EXPERIMENT,
-    ROBOT_PARAM_NAMES,
-    ROBOT_PARAMETERS,
-    STATE_DESCRIPTIONS,
-    ReferenceSampler,
-    StepError,
-    boolean,
-    check_step,
-    finite_inputs,
-    fmi_boundary,
-    log,
-    parse_trajectory_parameter,
-    reals,
-    string,
-    torque_descriptions,
-)
-from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES, OperatingPoint, RobotParams  # noqa: E402
-from fdi.trajectory import STOP_MODES, TrackingController, check_feasible, required_torques  # noqa: E402
+with bundle.bundled_fdi():
+    import numpy as np
+
+    from fdi._checks import finite_scalar
+    from fdi.evaluation import STEP_SLACK
+    from fdi.exceptions import ScenarioError
+    from fdi.fmi.slave import (
+        DEFAULT_EXPERIMENT,
+        ROBOT_PARAM_NAMES,
+        ROBOT_PARAMETERS,
+        STATE_DESCRIPTIONS,
+        ReferenceSampler,
+        StepError,
+        boolean,
+        finite_inputs,
+        fmi_boundary,
+        log,
+        parse_trajectory_parameter,
+        reals,
+        sample_time,
+        sample_time_parameter,
+        sample_times,
+        string,
+        torque_descriptions,
+    )
+    from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES, OperatingPoint, RobotParams
+    from fdi.trajectory import STOP_MODES, TrackingController, check_feasible, required_torques
 
 REF_NAMES = tuple(n + "_ref" for n in INPUT_NAMES)
 TUNABLE = Fmi2Variability.tunable
@@ -87,6 +96,8 @@ class Supervisor(Fmi2Slave):
                    "tracking controller (fdi.trajectory.TrackingController, fdi.evaluation.TrackingSupervisor); "
                    "stops the robot stop_delay after the first fault_detected")
     default_experiment = DEFAULT_EXPERIMENT
+    #: what fdi.fmi.build runs to find the modules the FMU needs (start values): constant torques, a trajectory
+    requirement_probes: ClassVar[list] = [{}, {"trajectory": '{"name": "circle", "radius": 0.2, "speed": 0.02}'}]
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -126,12 +137,14 @@ class Supervisor(Fmi2Slave):
         self.ctl = None
         self.reference = None
         self.mode = "zero-torque"
+        self.h = sample_time_parameter(self)
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.t_start = float(start_time or 0.0)
         self.t_stop = None if stop_time is None else float(stop_time)
 
     def exit_initialization_mode(self):
+        sample_time(self.h[0])
         finite_inputs(REF_NAMES, self.ref, 0.0, what="parameter")
         finite_scalar("stop_delay", self.delay[0], low=0.0)
         traj = parse_trajectory_parameter(self.trajectory, self.resources)
@@ -166,7 +179,8 @@ class Supervisor(Fmi2Slave):
         self.tau[:] = u0 * min(1.0, self.ctl.tau_max / max(np.abs(u0).max(), 1e-300))
 
     def do_step(self, current_time, step_size):
-        check_step(current_time, step_size)
+        h = float(self.h[0])
+        times = sample_times(current_time, step_size, h)
         finite_inputs(REF_NAMES, self.ref, current_time, what="parameter")
         try:
             delay = finite_scalar("stop_delay", self.delay[0], low=0.0)
@@ -174,15 +188,22 @@ class Supervisor(Fmi2Slave):
             raise StepError(str(exc)) from None
         if self.ctl is not None:
             finite_inputs(STATE_NAMES, self.y, current_time)
+        for t in times:  # the samples of this step, inputs held
+            self._sample(t, h, delay)
+        return True
+
+    def _sample(self, t, h, delay):
         if self.fault_detected and self.t_flag is None:
-            self.t_flag = current_time
+            self.t_flag = t
         if not self.stopped and self.stop and self.t_flag is not None:
-            self.stopped = current_time - self.t_flag >= delay - STEP_SLACK * step_size
+            self.stopped = t - self.t_flag >= delay - STEP_SLACK * h
             if self.stopped and self.ctl is not None:
                 self.ctl.stop(self.y, self.mode)
         if self.ctl is None:
             self.tau[:] = 0.0 if self.stopped else self.ref
-            return True
-        pos, vel, acc = self.reference.at(current_time - self.t_start, step_size)
+            return
+        pos, vel, acc = self.reference.at(t - self.t_start, h)
         self.tau[:] = self.ctl.command(self.y, pos, vel, acc)
-        return True
+
+
+bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

@@ -1,0 +1,399 @@
+"""Run a pythonfmu FMU's bundled ``fdi``, whatever else the process runs (FMI plumbing; standard library only).
+
+Every pythonfmu FMU of ``fmu_src/`` carries the ``fdi`` package it was built from in
+``resources/fdi`` and a manifest ``resources/fdi_fmu.json`` (written by
+:mod:`fdi.fmi.build`: the digest of that package, the FMU's content digest, the
+third-party modules it needs).  What pythonfmu 0.7.0's binary does, measured here
+(``tests/test_fmu_hygiene.py``), and what this module does about it:
+
+* On every ``fmi2Instantiate`` the binary inserts the FMU's ``resources`` folder at
+  ``sys.path[0]``, imports the slave script as the module ``<Name>`` (once per process:
+  the module stays in ``sys.modules``) and executes the script's source once more in
+  that module's namespace, with a fresh dictionary for the locals, before calling the
+  class it finds there.  So (a) ``sys.path`` grows by one entry per instance, (b) a
+  second copy of an FMU (another extraction, another build) runs its script in the
+  first copy's namespace, where ``__file__`` names the first copy's file (which may be
+  gone), (c) every ``import fdi`` after the first returns the first copy's package,
+  whose folder may be gone: ``No module named 'fdi.fmi.plantslave'`` for the second FMU
+  of a process, and (d) the binary keeps a reference to the ``__mro__`` list of every
+  class left in those locals (the class itself, with its methods: 33 kB per
+  instantiation for the Diagnoser) and releases the module's namespace dictionary once
+  too often per instantiation.
+* :func:`bundled_fdi` (a ``with`` block around the script's imports) loads the bundled
+  package under a name of its own, ``_fdi_<digest>``: FMUs built from the same sources
+  share one copy, FMUs from other sources get theirs, and the process's own ``fdi`` (a
+  master written with ``fdi``) is left alone.  Inside the block ``fdi`` and ``fdi.*``
+  resolve to that copy; after it, ``sys.modules`` holds what it held before.  Before
+  loading, it checks every third-party module the manifest lists and, if any is
+  missing (or the package fails to import), lets the script run to its end on stand-ins
+  so that the FMU can report *all* of it at instantiation (below).
+* :func:`finish` (the script's last statement) leaves the class the binary must use:
+  one class per FMU content digest (the binary leaks nothing new per instance), defined
+  in a namespace of its own; it takes the FMU's folder out of ``sys.path`` again and
+  compensates the extra release of the namespace dictionary.
+* An FMU that cannot run (a missing module, a Python too old, a failing import) gets a
+  class whose constructor reports every problem at once, with status error, through the
+  host's FMI logger whether or not logging is on, and then fails: ``fmi2Instantiate``
+  returns NULL and the host carries on.
+
+:class:`FmiLogger` is that direct line to the host's logger: pythonfmu 0.7.0 passes the
+address of its C++ logger object to the slave's constructor (``logger=``) and forwards
+messages only with debug logging on; for the binary the builder checked (its SHA-256 is
+recorded in the manifest, ``"logger": "pythonfmu-0.7.0-linux64"``), the object's layout
+is known: the debug flag at offset 8, the instance name (a ``std::string``) at 16, the
+``fmi2CallbackFunctions*`` at 72.  The name is compared with the instance's before
+anything is called.
+"""
+
+import ctypes
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+import types
+
+from pythonfmu import Fmi2Slave  # standard library only, and bundled in every FMU
+
+__all__ = ["bundled_fdi", "finish", "fmu_resources", "read_manifest", "missing_requirements", "FmiLogger",
+           "report_error", "MANIFEST", "KNOWN_LOGGER_LAYOUT", "private_name"]
+
+#: The manifest pythonfmu FMUs of fdi carry in resources/ (fdi.fmi.build writes it).
+MANIFEST = "fdi_fmu.json"
+
+#: The layout of pythonfmu's C++ logger object this module knows (the manifest's ``"logger"``).
+KNOWN_LOGGER_LAYOUT = "pythonfmu-0.7.0-linux64"
+
+_SHARED = "_fdi_fmu_shared"  # a module in sys.modules: what every copy of this file shares in a process
+
+
+def _shared():
+    m = sys.modules.get(_SHARED)
+    if m is None:
+        m = types.ModuleType(_SHARED, "state shared by every fdi pythonfmu FMU in this process (fdi/fmi/bundle.py)")
+        m.classes = {}       # FMU content digest -> the slave class pythonfmu instantiates
+        m.failures = {}      # FMU content digest -> the reason it cannot run (the stand-in class reports it)
+        m.unavailable = {}   # FMU content digest -> the class that reports it
+        sys.modules[_SHARED] = m
+    return m
+
+
+def fmu_resources():
+    """This FMU's ``resources`` folder while pythonfmu's binary runs its script (``sys.path[0]`` holding
+    ``slavemodule.txt`` and the manifest), else None (the builder importing the script from ``fmu_src``)."""
+    first = sys.path[0] if sys.path else ""
+    if first and os.path.isfile(os.path.join(first, "slavemodule.txt")) and \
+            os.path.isfile(os.path.join(first, MANIFEST)):
+        return first
+    return None
+
+
+def read_manifest(resources):
+    with open(os.path.join(resources, MANIFEST), encoding="utf-8") as f:
+        return json.load(f)
+
+
+def private_name(manifest):
+    """The module name of the bundled package: ``_fdi_<first 16 hex digits of its digest>``."""
+    return "_fdi_" + manifest["fdi"][:16]
+
+
+def missing_requirements(manifest):
+    """What this process lacks to run the FMU: ``(lines, modules)``, one line per missing module (and one for
+    a Python too old), and the names of the missing modules."""
+    out, modules = [], []
+    need = tuple(manifest.get("python_min", (3, 10)))
+    if sys.version_info[:len(need)] < need:
+        out.append(f"Python {'.'.join(map(str, need))} or newer (this process runs "
+                   f"{'.'.join(map(str, sys.version_info[:3]))})")
+    for req in manifest.get("requires", ()):
+        try:
+            found = importlib.util.find_spec(req["module"]) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            modules.append(req["module"])
+            out.append(f"the module {req['module']!r} (pip install {req['distribution']}=={req['version']})")
+    return out, modules
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the bundled package under its private name
+
+def _load_package(resources, manifest):
+    name = private_name(manifest)
+    folder = os.path.join(resources, "fdi")
+    pkg = sys.modules.get(name)
+    if pkg is None:
+        spec = importlib.util.spec_from_file_location(name, os.path.join(folder, "__init__.py"),
+                                                      submodule_search_locations=[folder])
+        pkg = importlib.util.module_from_spec(spec)
+        sys.modules[name] = pkg
+        try:
+            spec.loader.exec_module(pkg)
+        except BaseException:
+            for k in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+                del sys.modules[k]
+            raise
+    else:  # loaded by another copy of these sources: look for modules not loaded yet in folders that still exist
+        for mod_name, mod in list(sys.modules.items()):
+            if mod_name != name and not mod_name.startswith(name + "."):
+                continue
+            path = getattr(mod, "__path__", None)
+            if path is None:
+                continue
+            rel = mod_name[len(name):].lstrip(".").split(".") if mod_name != name else []
+            mine = os.path.join(folder, *rel)
+            keep = [p for p in path if p != mine and os.path.isdir(p)]
+            for gone in set(path) - set(keep) - {mine}:
+                sys.path_importer_cache.pop(gone, None)
+            path[:] = [mine] + keep
+    importlib.import_module(name + ".fmi.slave")  # what every slave imports first: fails here, or not at all
+    return name
+
+
+class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """``fdi`` and ``fdi.*`` -> the private copy (or stand-ins) while a script's imports run."""
+
+    def __init__(self, private, standins):
+        self.private = private
+        self.standins = standins  # module names to replace by stand-ins (a copy that cannot run), or None
+
+    def _target(self, fullname):
+        if fullname == "fdi" or fullname.startswith("fdi."):
+            return self.private + fullname[3:] if self.private else None
+        return None
+
+    def find_spec(self, fullname, path=None, target=None):
+        top = fullname.split(".")[0]
+        if self.standins is not None and (top == "fdi" or top in self.standins):
+            return importlib.machinery.ModuleSpec(fullname, self, is_package=True)
+        if self._target(fullname) is not None:
+            return importlib.machinery.ModuleSpec(fullname, self, is_package=True)
+        return None
+
+    def create_module(self, spec):
+        if self.standins is not None:
+            return _StandIn(spec.name)
+        module = importlib.import_module(self._target(spec.name))
+        self.spec = module.__spec__  # the import system replaces it with the alias's spec: put it back
+        return module
+
+    def exec_module(self, module):
+        if not isinstance(module, _StandIn):
+            module.__spec__ = self.spec
+
+
+class _Missing:
+    """Whatever a script does at module level with a name it could not import: nothing, quietly."""
+
+    def __call__(self, *a, **k):
+        return self
+
+    def __getattr__(self, name):
+        if name.startswith("__") and name.endswith("__"):
+            raise AttributeError(name)
+        return self
+
+    def __iter__(self):
+        return iter(())
+
+    def __getitem__(self, key):
+        return self
+
+    def __bool__(self):
+        return False
+
+    def __len__(self):
+        return 0
+
+    __add__ = __radd__ = __sub__ = __rsub__ = __mul__ = __rmul__ = __truediv__ = __neg__ = __call__
+
+
+class _StandIn(types.ModuleType):
+    def __init__(self, name):
+        super().__init__(name)
+        self.__path__ = []
+
+    def __getattr__(self, name):
+        if name.startswith("__") and name.endswith("__"):
+            raise AttributeError(name)
+        return _Missing()
+
+
+class bundled_fdi:
+    """``with bundled_fdi():`` around a slave script's imports: ``fdi`` is the copy in the FMU's resources.
+
+    Outside an FMU (:func:`fmu_resources` is None: the builder importing the script
+    from ``fmu_src``) it does nothing: the script imports the ``fdi`` that builds it.
+    """
+
+    def __init__(self):
+        self.resources = fmu_resources()
+        self.finder = None
+        self.saved = {}
+        self.failure = None
+        self.key = None
+
+    def __enter__(self):
+        if self.resources is None:
+            return self
+        manifest = read_manifest(self.resources)
+        self.key = manifest["fmu"]
+        problems, missing = missing_requirements(manifest)
+        private = None
+        if not problems:
+            try:
+                private = _load_package(self.resources, manifest)
+            except Exception as exc:  # e.g. an installed numpy too old for the bundled code
+                problems = [f"the bundled fdi, which failed to import: {type(exc).__name__}: {exc}"]
+        shared = _shared()
+        if problems:
+            shared.failures[self.key] = problems
+        else:
+            shared.failures.pop(self.key, None)
+        self.failure = problems or None
+        self.saved = {k: sys.modules.pop(k) for k in list(sys.modules) if k == "fdi" or k.startswith("fdi.")}
+        if private is not None:  # what is loaded already: no import machinery needed
+            sys.modules.update({"fdi" + k[len(private):]: m for k, m in list(sys.modules.items())
+                                if k == private or k.startswith(private + ".")})
+        self.finder = _Alias(private, set(missing) if problems else None)
+        sys.meta_path.insert(0, self.finder)
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.finder is None:
+            return False
+        sys.meta_path.remove(self.finder)
+        for k in [k for k in sys.modules if k == "fdi" or k.startswith("fdi.") or
+                  (self.finder.standins is not None and k.split(".")[0] in self.finder.standins)]:
+            del sys.modules[k]
+        sys.modules.update(self.saved)
+        self.saved = {}
+        if exc_type is not None and self.failure is not None:
+            return True  # the stand-in class reports the reason at instantiation
+        return False
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the class pythonfmu instantiates
+
+def finish(g, l):
+    """Make the script's namespace hold the slave class pythonfmu must use: the script's last statement,
+    ``bundle.finish(globals(), locals())``; returns that class (None outside an FMU: nothing to do there).
+
+    ``g`` and ``l`` are the script's globals and locals: the same dictionary when the
+    script is imported (the first instance in a process), two when pythonfmu's binary
+    runs it again in the module's namespace (every instance).  The class is the one
+    named after the FMU (the manifest's ``model``).
+    """
+    resources = fmu_resources()
+    if resources is None:
+        return None
+    manifest = read_manifest(resources)
+    name, key = manifest["model"], manifest["fmu"]
+    shared = _shared()
+    if key in shared.failures:
+        cls = _unavailable(name, key, shared.failures[key], manifest)
+    elif g is l:  # imported: this namespace is the module's own
+        cls = shared.classes.setdefault(key, l[name])
+    else:
+        cls = shared.classes.get(key)
+        if cls is None:  # the module in sys.modules is another copy's: define this one's in a module of its own
+            cls = _define(resources, name, key)
+    if g is not l:  # pythonfmu's second run: it takes the module's attribute named as a class left in these locals
+        l.clear()  # and keeps the __mro__ of every class left here: leave it only the one it uses
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))  # it releases this dictionary once too often
+        while resources in sys.path:  # it inserted the folder for this instance only
+            sys.path.remove(resources)
+        sys.path_importer_cache.pop(resources, None)
+    g[name] = l[name] = cls
+    return cls
+
+
+def _define(resources, name, key):
+    path = os.path.join(resources, f"{name}.py")
+    module = types.ModuleType(f"_fmu_{name}_{key[:16]}")
+    module.__file__ = path
+    sys.modules[module.__name__] = module
+    with open(path, encoding="utf-8") as f:
+        code = compile(f.read(), path, "exec")
+    exec(code, module.__dict__)  # the FMU's own script, run as pythonfmu imports it; its finish() registers the class
+    return getattr(module, name)
+
+
+def _unavailable(name, key, problems, manifest):
+    shared = _shared()
+    cls = shared.unavailable.get(key)
+    if cls is not None:
+        return cls
+    layout = (manifest or {}).get("logger")
+    needs = ", ".join(f"{r['distribution']}=={r['version']}" for r in (manifest or {}).get("requires", ()))
+    text = (f"{name} cannot run in this Python ({sys.executable}): it needs " + "; ".join(problems) +
+            (f". The FMU's documentation lists what it needs: {needs} "
+             f"(pip install {' '.join(needs.split(', '))}, or pythonfmu deploy -f {name}.fmu)" if needs else ""))
+
+    def __init__(self, **kwargs):
+        Fmi2Slave.__init__(self, **kwargs)
+        report_error(kwargs.get("logger"), kwargs.get("instance_name", ""), layout, text)
+        raise ImportError(text)
+
+    def do_step(self, current_time, step_size):
+        return False
+
+    cls = type(name, (Fmi2Slave,), {"__init__": __init__, "do_step": do_step, "__doc__": text,
+                                    "__module__": f"_fmu_{name}_{key[:16]}"})
+    shared.unavailable[key] = cls
+    return cls
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the host's FMI logger, reached directly
+
+_LOGGER_PROTO = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                                 ctypes.c_char_p)
+
+
+class FmiLogger:
+    """The host's ``fmi2CallbackLogger`` behind pythonfmu 0.7.0's logger object at ``address``.
+
+    Raises ValueError when the object does not hold ``instance_name`` where the known
+    layout puts it (then nothing is called).
+    """
+
+    def __init__(self, address, instance_name, layout):
+        if layout != KNOWN_LOGGER_LAYOUT or not address or sys.platform != "linux" or ctypes.sizeof(ctypes.c_void_p) != 8:
+            raise ValueError("unknown logger layout")
+        self.address = int(address)
+        ptr = ctypes.c_void_p.from_address(self.address + 16).value
+        size = ctypes.c_size_t.from_address(self.address + 24).value
+        name = instance_name.encode("utf-8")
+        if not ptr or size != len(name) or ctypes.string_at(ptr, size) != name:
+            raise ValueError("the logger object does not hold this instance's name")
+        callbacks = ctypes.c_void_p.from_address(self.address + 72).value
+        if not callbacks:
+            raise ValueError("no callback functions")
+        fn = ctypes.c_void_p.from_address(callbacks).value
+        if not fn:
+            raise ValueError("no logger callback")
+        self.env = ctypes.c_void_p.from_address(callbacks + 32).value
+        self.fn = _LOGGER_PROTO(fn)
+        self.name = name
+
+    @property
+    def debug_logging(self):
+        """Whether pythonfmu forwards messages itself (fmi2Instantiate's loggingOn, fmi2SetDebugLogging)."""
+        return bool(ctypes.c_bool.from_address(self.address + 8).value)
+
+    def __call__(self, status, category, message):
+        """Call the host's logger; ``message`` is a printf format, so its ``%`` must already be doubled."""
+        self.fn(self.env, self.name, int(status), category.encode("utf-8"), message.encode("utf-8", "replace"))
+
+
+def report_error(address, instance_name, layout, message):
+    """``message`` (plain text) to the host's logger with status error; to stderr if it cannot be reached."""
+    try:
+        FmiLogger(address, instance_name, layout)(3, "logStatusError", message.replace("%", "%%"))
+    except (ValueError, OSError):
+        sys.stderr.write(f"[ERROR] {instance_name}: {message}\n")
