@@ -25,10 +25,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import fmpy
 import numpy as np
 
 from fdi.fmi.master import CoSimulation
 from fdi.fmi.native_system import native_replacements, native_robot_system
+from fdi.fmi.ssp import fault_parameter_set, pack_ssp
 from fdi.simulation import Scenario, parse_faults
 from fdi.studies.cosim import cosim_scenario, default_system, ensure_system_fmus
 from fdi.trajectory import FigureEight
@@ -55,10 +57,7 @@ def _c_master(sc, fmus, n):
     if gcc is None or sc.trajectory is not None or len(sc.faults) == 0:
         return None
     sys.path.insert(0, str(ROOT / "tests"))
-    import fmpy
-
-    from fdi.fmi.ssp import fault_parameter_set, pack_ssp
-    from test_native_system import _host_config
+    from test_native_system import _host_config  # the C master's configuration, written by its test
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         ps = fault_parameter_set("bench", sc.faults)

@@ -4,6 +4,7 @@ import argparse
 import time
 
 from ..fmi.build import NATIVE_NAME, build_fmus
+from ..fmi.native_system import build_native_system
 from ._options import CLIError
 
 __all__ = ["register"]
@@ -12,7 +13,6 @@ __all__ = ["register"]
 def run(a):
     t0 = time.perf_counter()
     if a.native:
-        from ..fmi.native_system import build_native_system
         if a.only or a.src:
             raise CLIError("--native builds the five native FMUs and their .ssp; it takes no --only or --src")
         built = build_native_system(a.out)

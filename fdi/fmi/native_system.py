@@ -41,10 +41,15 @@ from pathlib import Path
 
 import fmpy
 import numpy as np
+from pythonfmu import Boolean, Integer, Real, String
 
 from .. import __version__
 from ..exceptions import FDIError
+from .build import ensure_fmus, find_fmu_src
+from .codegen import NATIVE_MODEL_NAME, spec_from_options, spec_from_scenario
+from .native import build_native_fmu, native_fmu_for
 from .slave import UNITS, unit_of
+from .ssp import Component, pack_ssp, robot_system
 
 __all__ = ["NativeSystemError", "NATIVE_COMPONENTS", "SYSTEM_FMUS", "NATIVE_SSP", "SOURCE_DIR", "source_dir",
            "component_variables", "component_sources", "build_component", "build_native_system",
@@ -115,7 +120,6 @@ def source_dir():
 
 def _load_slave(component):
     """Instantiate the pythonfmu slave of ``component`` (as pythonfmu's builder does); sys.path restored."""
-    from .build import find_fmu_src
     script = find_fmu_src() / component / f"{component}.py"
     if not script.is_file():
         raise NativeSystemError(f"the pythonfmu source of {component} ({script}) is missing; the native FMU takes "
@@ -147,7 +151,6 @@ def component_variables(component):
     doc : str
         The slave script's docstring.
     """
-    from pythonfmu import Boolean, Integer, Real, String
     if component not in NATIVE_COMPONENTS:
         raise NativeSystemError(f"no native component {component!r}; expected one of {', '.join(NATIVE_COMPONENTS)}")
     module, slave, script = _load_slave(component)
@@ -627,7 +630,6 @@ def build_component(component, out, compile=True):
 # the system
 
 def _stale_inputs(component):
-    from .build import find_fmu_src
     paths = [source_dir(), Path(__file__), Path(__file__).with_name("slave.py"),
              Path(__file__).with_name("plantslave.py"), find_fmu_src() / component]
     newest = 0.0
@@ -646,9 +648,6 @@ def build_native_system(out_dir="fmus", components=None, ssp=True, compile=True)
     dict
         ``{name: Path}`` of what was written (model names, and ``"ssp"``).
     """
-    from .codegen import NATIVE_MODEL_NAME, spec_from_options
-    from .native import build_native_fmu
-    from .ssp import pack_ssp
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     built = {}
@@ -664,7 +663,6 @@ def build_native_system(out_dir="fmus", components=None, ssp=True, compile=True)
 def ensure_native_system(out_dir="fmus"):
     """The Python-free system's five FMUs in ``out_dir``, building those missing or older than their sources;
     returns ``{component: Path}``."""
-    from .build import ensure_fmus
     out_dir = Path(out_dir)
     stale = [c for c, m in NATIVE_COMPONENTS.items()
              if not (out_dir / f"{m}.fmu").is_file() or (out_dir / f"{m}.fmu").stat().st_mtime < _stale_inputs(c)]
@@ -677,7 +675,6 @@ def ensure_native_system(out_dir="fmus"):
 def to_native(system):
     """A copy of an SSP :class:`fdi.fmi.ssp.SystemStructure` of the robot whose components' sources are the native
     FMUs (``resources/RobotPlantNative.fmu``, ..., ``resources/DiagnoserNative.fmu``)."""
-    from .ssp import Component
     comps = {}
     for name, c in system.components.items():
         src = f"resources/{SYSTEM_FMUS[name]}" if name in SYSTEM_FMUS else c.source
@@ -688,7 +685,6 @@ def to_native(system):
 
 def native_robot_system(binding="fault-free", parameter_sets=None, stop_time=35.0, step_size=1e-3):
     """:func:`fdi.fmi.ssp.robot_system` with the native FMUs (``pack_ssp(path, fmu_dir, system=...)`` packs it)."""
-    from .ssp import robot_system
     return to_native(robot_system(binding, parameter_sets, stop_time, step_size))
 
 
@@ -705,10 +701,12 @@ def check_scenario(scenario):
 def native_replacements(scenario, fmu_dir="fmus"):
     """``{component: FMU path}`` running ``scenario`` on the Python-free system (for ``CoSimulation(replace=...)``):
     the four native FMUs of ``fmu_dir`` (built if missing or stale) and the native diagnoser of the scenario's
-    design (:func:`fdi.studies.cosim.native_diagnoser`)."""
-    from ..studies.cosim import native_diagnoser
+    design (as :func:`fdi.studies.cosim.native_diagnoser` finds or builds it)."""
     check_scenario(scenario)
     fmus = ensure_native_system(fmu_dir)
     out = {c: p for c, p in fmus.items() if c != "Diagnoser"}
-    out["Diagnoser"] = native_diagnoser(scenario, fmu_dir)
+    # the diagnoser's design is fixed in its FMU (not its threshold and initial estimate, which are parameters):
+    # DiagnoserNative.fmu for the default design, else a DiagnoserNative-<id>.fmu (fdi.studies.cosim.native_diagnoser)
+    design = scenario.with_(threshold=type(scenario)().threshold, x0=None)
+    out["Diagnoser"] = native_fmu_for(spec_from_scenario(design), Path(fmu_dir))
     return out

@@ -19,6 +19,7 @@ from ..fmi.build import ensure_fmus
 from ..fmi.codegen import spec_from_scenario
 from ..fmi.master import CosimError, CosimResult, CoSimulation
 from ..fmi.native import native_fmu_for
+from ..fmi.native_system import native_replacements
 from ..fmi.slave import trajectory_parameter
 from ..fmi.ssp import COMPONENTS, SSP_DIR, ParameterSet, robot_system, scenario_file_name
 from ..model import STATE_NAMES, linearize
@@ -227,7 +228,6 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         if diagnoser == "native":
             replace["Diagnoser"] = native_diagnoser(scenario, fmus)
         if all_native:
-            from ..fmi.native_system import native_replacements
             replace = {**native_replacements(scenario, fmus if fmus is not None else "fmus"), **replace}
         cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
                              mapping={"RobotPlant": mapping} if mapping else None, timeout=timeout)
