@@ -577,3 +577,20 @@ def test_fmu_state_saves_restores_and_serialises(live, component):
     with pytest.raises(FMICallException):
         unit.slave.setFMUstate(unit.slave.deSerializeFMUstate(bytes(len(blob))))
     assert "not a state of this FMU" in unit.messages()
+
+
+def test_a_scenario_bound_native_system_runs_from_its_archive_alone(native_dir, tmp_path):
+    """to_native(scenario_system(...)): every parameter (the trajectory as a String) bound in the .ssp; our master runs
+    it with no parameter given and gives cosim_scenario's run."""
+    from fdi.fmi.native_system import to_native
+    from fdi.studies.cosim import scenario_system
+    sc = Scenario.from_options(trajectory=Circle(0.3, 0.03), faults="3", fault_time=0.5, duration=0.8)
+    fmus = native_replacements(sc, native_dir)  # the decoupled design has a native diagnoser of its own
+    assert fmus["Diagnoser"].name.startswith("DiagnoserNative-")
+    system = to_native(scenario_system(sc, "circle fault 3"), fmus["Diagnoser"])
+    ssp = pack_ssp(tmp_path / "circle.ssp", native_dir, system=system)
+    with CoSimulation(ssp) as cs:
+        data = cs.run(record=["Diagnoser.fault3", "RobotPlant.X"]).data
+    ref = cosim_scenario(sc, fmu_dir=native_dir, system="native")
+    assert int(np.argmax(data["Diagnoser.fault3"])) - 1 == ref.latch_steps[2]
+    assert np.array_equal(data["RobotPlant.X"][:-1], ref.x[:, 0])

@@ -672,12 +672,23 @@ def ensure_native_system(out_dir="fmus"):
     return {c: out_dir / f for c, f in SYSTEM_FMUS.items()}
 
 
-def to_native(system):
+def to_native(system, diagnoser=None):
     """A copy of an SSP :class:`fdi.fmi.ssp.SystemStructure` of the robot whose components' sources are the native
-    FMUs (``resources/RobotPlantNative.fmu``, ..., ``resources/DiagnoserNative.fmu``)."""
+    FMUs (``resources/RobotPlantNative.fmu``, ..., ``resources/DiagnoserNative.fmu``).
+
+    ``diagnoser``: the native diagnoser FMU of another design (a path or file name, e.g.
+    ``native_replacements(scenario, fmu_dir)["Diagnoser"]``, a ``DiagnoserNative-<id>.fmu``) as the Diagnoser's source;
+    default ``DiagnoserNative.fmu``, the default design's.  For a scenario bound to every component::
+
+        fmus = native_replacements(scenario, "fmus")
+        pack_ssp("run.ssp", "fmus", system=to_native(scenario_system(scenario, "run"), fmus["Diagnoser"]))
+    """
+    sources = dict(SYSTEM_FMUS)
+    if diagnoser is not None:
+        sources["Diagnoser"] = Path(diagnoser).name
     comps = {}
     for name, c in system.components.items():
-        src = f"resources/{SYSTEM_FMUS[name]}" if name in SYSTEM_FMUS else c.source
+        src = f"resources/{sources[name]}" if name in sources else c.source
         comps[name] = Component(c.name, src, list(c.connectors), list(c.bindings), c.type)
     return _replace(system, components=comps, ssv_files=dict(system.ssv_files),
                     description=(system.description or "") + " (native C FMUs, no Python at run time)")

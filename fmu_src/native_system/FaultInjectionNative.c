@@ -2,8 +2,9 @@
  * FaultInjectionNative.c -- the FaultInjection FMU in C: actuator faults between the commanded and the applied
  * torques.  From t >= fault_time_i (within 1e-9 communication steps, fdi.evaluation.STEP_SLACK) actuator i
  * delivers (1 - severity_i) of its command: tau_i = (1 - rho_i) tau_i_cmd.  Memoryless: fmi2DoStep(t, dt)
- * outputs the applied torques at t from the commands at t; before the first step, those of the start time.
- * The fault times and severities are tunable (checked when next used: fmi2Discard if invalid).
+ * outputs the applied torques at t from the commands at t (with the sample-time parameter h, a step of n h
+ * outputs those of its last sample, t + (n - 1) h); before the first step, those of the start time.  The fault
+ * times and severities are tunable (checked when next used: fmi2Discard if invalid).
  */
 #include <stdio.h>
 

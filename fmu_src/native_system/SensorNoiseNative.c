@@ -4,7 +4,8 @@
  * fmi2DoStep(t, dt) outputs y = x_true + v_k at t, v_k the next six draws of
  * numpy.random.default_rng(seed).normal(0, sqrt(variance)) (fdi_rng.c: SeedSequence, PCG64, numpy's ziggurat,
  * bit for bit), the stream fdi.evaluation.SensorNoise and fdi simulate draw for the same seed.  Before the
- * first step the outputs are the true inputs without noise (no draw is spent).  fmi2Reset restarts the stream.
+ * first step the outputs are the true inputs without noise (no draw is spent).  With the sample-time parameter
+ * h, a step of n h draws the n samples (x_true held) and outputs the last.  fmi2Reset restarts the stream.
  */
 #include <math.h>
 #include <stdio.h>

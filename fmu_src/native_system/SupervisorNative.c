@@ -10,7 +10,8 @@
  * rest at the pose measured at the stop, "zero-torque" commands zero.  Before the first step the outputs are
  * tau_ref, or the reference's feedforward torques at the start (scaled to tau_max).  A trajectory whose
  * feedforward torques exceed 80 % of tau_max over the experiment is refused; without a stop time that is
- * checked over one lap (or 1 s) and only logged as a warning.
+ * checked over one lap (or 1 s) and only logged as a warning.  With the sample-time parameter h, a step of n h
+ * takes the samples t, t + h, ..., t + (n - 1) h with the inputs held and outputs the command of the last.
  */
 #include <math.h>
 #include <stdio.h>
