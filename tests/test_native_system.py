@@ -594,3 +594,35 @@ def test_a_scenario_bound_native_system_runs_from_its_archive_alone(native_dir, 
     ref = cosim_scenario(sc, fmu_dir=native_dir, system="native")
     assert int(np.argmax(data["Diagnoser.fault3"])) - 1 == ref.latch_steps[2]
     assert np.array_equal(data["RobotPlant.X"][:-1], ref.x[:, 0])
+
+
+def test_a_host_in_a_decimal_comma_locale_gets_the_same_run(native_dir, tmp_path):
+    """A host that switched to de_DE (decimal comma): the FMUs still read the trajectory's JSON numbers as JSON
+    (strtod follows the locale; the C code swaps the point for the locale's), so the run is the same to the bit."""
+    if shutil.which("localedef") is None or not Path("/usr/share/i18n/locales/de_DE").exists():
+        pytest.skip("needs localedef and the de_DE locale source to make a decimal-comma locale")
+    loc = tmp_path / "locales"
+    loc.mkdir()
+    made = subprocess.run(["localedef", "-i", "de_DE", "-f", "UTF-8", str(loc / "de_DE.UTF-8")],
+                          capture_output=True, text=True)
+    if not (loc / "de_DE.UTF-8").exists():
+        pytest.skip(f"localedef failed: {made.stderr[-300:]}")
+    from fdi.fmi.native_system import to_native
+    from fdi.studies.cosim import scenario_system
+    sc = Scenario.from_options(trajectory=Circle(0.25, 0.025, heading=0.0), faults="1", fault_time=0.3, duration=0.5)
+    fmus = native_replacements(sc, native_dir)
+    ssp = pack_ssp(tmp_path / "circle.ssp", native_dir,
+                   system=to_native(scenario_system(sc, "circle"), fmus["Diagnoser"]))
+    exe = tmp_path / "host"
+    res = subprocess.run([GCC, *CFLAGS, f"-I{FMI_HEADERS}", str(HERE / "native_system" / "host.c"), "-o", str(exe),
+                          "-ldl"], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    record = [("Supervisor", f"tau{i}") for i in (1, 2, 3)] + [("RobotPlant", "X"), ("Diagnoser", "r1")]
+    cfg = _host_config(ssp, tmp_path / "x", tmp_path / "host.cfg", 500, record)
+    runs = {}
+    for name, env in (("C", {}), ("de", {"FDI_HOST_LOCALE": "de_DE.UTF-8", "LOCPATH": str(loc)})):
+        run = subprocess.run([str(exe), str(cfg)], capture_output=True, text=True, env=env)
+        assert run.returncode == 0, run.stderr[-2000:]
+        runs[name] = np.loadtxt(run.stdout.replace(",", ".").splitlines())
+    assert np.array_equal(runs["de"], runs["C"])
+    assert abs(runs["C"][1, 3] - 0.025 * 1e-3) < 1e-6 and runs["C"][-1, 4] > 0  # it moved along the circle

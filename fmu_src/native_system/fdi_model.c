@@ -3,6 +3,7 @@
  * Each expression keeps the operand order of the Python it mirrors (fdi/model.py, fdi/trajectory.py):
  * C and Python both evaluate a * b * c as (a * b) * c, so with contraction off the doubles are the same.
  */
+#include <locale.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -27,6 +28,14 @@ const char *fdi_num(double v, char *buf)
         sprintf(buf, "%.*g", p, v);
         if (strtod(buf, NULL) == v) {
             break;
+        }
+    }
+    {  /* a '.' whatever the host's locale */
+        const char *point = localeconv()->decimal_point;
+        char *q;
+        if (point != NULL && point[0] != '\0' && point[0] != '.' && point[1] == '\0' &&
+            (q = strchr(buf, point[0])) != NULL) {
+            *q = '.';
         }
     }
     if (strpbrk(buf, ".e") == NULL) {  /* as Python's repr: 2.0, not 2 */

@@ -4,6 +4,7 @@
  * fdi.trajectory.make_trajectory, sampling them with the operations of their _sample methods, and the
  * feasibility check of fdi.trajectory.check_feasible.  No heap: the JSON is read in place.
  */
+#include <locale.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -128,10 +129,40 @@ static int read_string(reader *r, char *out, size_t n, int *trunc)
     return 1;
 }
 
+/* strtod of the n characters at p written with a '.' (JSON, Python's float()), whatever the host's locale: the
+ * C library reads the locale's decimal point, so the '.' is swapped for it.  1 if all n were read. */
+static int c_strtod(const char *p, size_t n, double *v)
+{
+    char buf[512], *end;
+    const char *point = localeconv()->decimal_point;
+    size_t k;
+    if (n >= sizeof buf) {
+        return 0;
+    }
+    memcpy(buf, p, n);
+    buf[n] = '\0';
+    if (point != NULL && point[0] != '\0' && !(point[0] == '.' && point[1] == '\0')) {
+        char local[sizeof buf + 8];
+        size_t m = 0, pl = strlen(point);
+        for (k = 0; k < n && m + pl < sizeof local; ++k) {
+            if (buf[k] == '.') {
+                memcpy(local + m, point, pl);
+                m += pl;
+            } else {
+                local[m++] = buf[k];
+            }
+        }
+        local[m] = '\0';
+        *v = strtod(local, &end);
+        return *end == '\0';
+    }
+    *v = strtod(buf, &end);  /* correctly rounded, as Python's float() */
+    return *end == '\0';
+}
+
 static int read_number(reader *r, double *v)
 {
     const char *p = r->s + r->i;
-    char *end;
     size_t j = 0;
     /* JSON's grammar: -?(0|[1-9][0-9]*)(.[0-9]+)?([eE][+-]?[0-9]+)?, and Python's NaN, Infinity, -Infinity */
     if (strncmp(p, "NaN", 3) == 0) {
@@ -179,7 +210,9 @@ static int read_number(reader *r, double *v)
             j++;
         }
     }
-    *v = strtod(p, &end);  /* correctly rounded, as Python's float() */
+    if (!c_strtod(p, j, v)) {
+        return fail(r);
+    }
     r->i += j;
     return 1;
 }
@@ -405,18 +438,15 @@ static void value_repr(const member *m, char *buf, size_t n)
 
 static int str_number(const char *s, double *v)
 {
-    char *end;
+    size_t n;
     while (*s == ' ' || *s == '\t' || *s == '\n' || *s == '\r') {
         s++;
     }
-    if (*s == '\0') {
-        return 0;
+    n = strlen(s);
+    while (n > 0 && (s[n - 1] == ' ' || s[n - 1] == '\t' || s[n - 1] == '\n' || s[n - 1] == '\r')) {
+        n--;
     }
-    *v = strtod(s, &end);
-    while (*end == ' ' || *end == '\t' || *end == '\n' || *end == '\r') {
-        end++;
-    }
-    return *end == '\0';
+    return n > 0 && c_strtod(s, n, v);
 }
 
 /* fdi._checks.finite_scalar: float(value) in the interval */

@@ -9,10 +9,12 @@
      rec r|b I VR                                 a recorded output
      run H N                                      N steps of H from t = 0
 
-   Initialisation as fdi.fmi.master: every component enters initialisation mode, then, starting with the last
+   With FDI_HOST_LOCALE set, the master switches to that locale (e.g. de_DE.UTF-8: a decimal comma) after reading
+   the configuration, as a host application may.  Initialisation as fdi.fmi.master: every component enters initialisation mode, then, starting with the last
    component (the one closing the loop) and in order after it, each gets its inputs, exits initialisation mode. */
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
+#include <locale.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -206,6 +208,12 @@ int main(int argc, char **argv)
         }
     }
     fclose(f);
+    if (getenv("FDI_HOST_LOCALE") != NULL) {  /* a host in another locale (decimal comma): before initialisation */
+        if (setlocale(LC_ALL, getenv("FDI_HOST_LOCALE")) == NULL) {
+            fprintf(stderr, "locale %s is not available\n", getenv("FDI_HOST_LOCALE"));
+            return 2;
+        }
+    }
     for (i = 0; i < nu; ++i) {
         if (u[i].setup(u[i].c, fmi2False, 0.0, 0.0, fmi2True, n * h) != fmi2OK ||
             u[i].enter(u[i].c) != fmi2OK) {
