@@ -27,9 +27,11 @@ a4 VX Vphi + a2 VY, -b2 Vphi)`` and ``Bv`` invertible at every heading, so a
 reference is followed exactly by ``u = Bv(phi)^-1 (acc - f0(pos, vel))``
 (:func:`required_torques`), and :func:`check_feasible` refuses a reference
 whose torques exceed the usable part of the limit before anything is run.
-:class:`TrackingController` closes the loop by feedback linearization through
-the same map; its arithmetic is the compiled :func:`track_command`, which the
-Numba engine can call from inside its loop.
+:class:`TrackingController` follows a reference with the same map: the drift
+cancelled at the *reference* velocity (feedforward) and a PD correction of the
+measured pose error, mapped to torques by ``Bv(phi)^-1`` at the measured heading
+(gains per axis: :func:`tracking_gains`); its arithmetic is the compiled
+:func:`track_command`, which the Numba engine can call from inside its loop.
 
 Torque budget with viscous friction only (Table I): holding a speed ``v`` needs
 ``4.96 v`` N m on the most loaded wheel when travelling along the body x axis
@@ -54,7 +56,7 @@ from .model import RobotParams
 __all__ = ["Line", "Circle", "FigureEight", "Spin", "Waypoints", "Recorded", "TRAJECTORIES",
            "make_trajectory", "required_torques", "check_feasible", "max_speed", "sample_reference",
            "TrackingController", "STOP_MODES", "stop_reference", "track_command", "hold_command",
-           "inverse_torques", "wrap_angle"]
+           "inverse_torques", "wrap_angle", "tracking_gains"]
 
 SQRT3 = sqrt(3.0)
 TWO_PI = 2.0 * pi
@@ -977,10 +979,12 @@ def inverse_torques(coef, phi, vx, vy, vp, ax, ay, ap, out):
 
 @njit(cache=True)
 def _track(coef, y, px, py, pp, vx, vy, vp, ax, ay, ap, kp, kd, tau_max, out):
+    # the drift f0 is cancelled at the reference velocity (vx, vy, vp), not at the measured one y[3:]:
+    # the plant's friction then damps the error, and a failed wheel's command keeps its feedforward value
     adx = ax + kd[0] * (vx - y[3]) + kp[0] * (px - y[0])
     ady = ay + kd[1] * (vy - y[4]) + kp[1] * (py - y[1])
     adp = ap + kd[2] * (vp - y[5]) + kp[2] * wrap_angle(pp - y[2])
-    inverse_torques(coef, y[2], y[3], y[4], y[5], adx, ady, adp, out)
+    inverse_torques(coef, y[2], vx, vy, vp, adx, ady, adp, out)
     peak = max(abs(out[0]), abs(out[1]), abs(out[2]))
     if peak > tau_max:
         g = tau_max / peak
@@ -995,8 +999,10 @@ def track_command(coef, y, pos_ref, vel_ref, acc_ref, kp, kd, tau_max, out):
     """Tracking torques for the measurement ``y`` and the reference sample; written into ``out``.
 
     ``a_d = acc_ref + kd (vel_ref - v) + kp (pos_ref - pos)`` (heading error
-    wrapped to ``(-pi, pi]``), ``u = Bv(phi)^-1 (a_d - f0(y))``, then the
-    whole vector is scaled down if a wheel exceeds ``tau_max``.
+    wrapped to ``(-pi, pi]``), ``u = Bv(phi)^-1 (a_d - f0(vel_ref))`` with
+    ``Bv`` at the measured heading and the drift ``f0`` at the reference
+    velocity, then the whole vector is scaled down if a wheel exceeds
+    ``tau_max``.
 
     Parameters
     ----------
@@ -1007,7 +1013,7 @@ def track_command(coef, y, pos_ref, vel_ref, acc_ref, kp, kd, tau_max, out):
     pos_ref, vel_ref, acc_ref : ndarray
         Reference pose, velocity and acceleration (3,) at this step.
     kp, kd : ndarray
-        Position and velocity gains per axis (3,) [1/s^2, 1/s].
+        Position and velocity gains per axis (3,) [1/s^2, 1/s] (:func:`tracking_gains`).
     tau_max : float
         Torque limit per wheel [N m].
     out : ndarray
@@ -1024,9 +1030,69 @@ def track_command(coef, y, pos_ref, vel_ref, acc_ref, kp, kd, tau_max, out):
 
 @njit(cache=True)
 def hold_command(coef, y, hold_pos, kp, kd, tau_max, out):
-    """:func:`track_command` toward rest at ``hold_pos`` (zero reference velocity and acceleration)."""
+    """:func:`track_command` toward rest at ``hold_pos`` (zero reference velocity and acceleration).
+
+    The reference velocity is zero, so no drift is cancelled: ``u = Bv(phi)^-1 (kp e - kd v)``.
+    """
     return _track(coef, y, hold_pos[0], hold_pos[1], hold_pos[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                   kp, kd, tau_max, out)
+
+
+def tracking_gains(coef, wn=4.0, zeta=1.0):
+    """Position and velocity gains ``kp, kd`` (3,) per axis ``(X, Y, phi)`` of the tracking law.
+
+    With the drift cancelled at the reference velocity (:func:`track_command`),
+    the error ``e = ref_pos - pos`` obeys, per axis and without saturation,
+
+        e'' + (kd + f) e' + kp e = 0,      f = -a2 (X, Y),  f = b2 (phi),
+
+    because the plant's viscous friction ``f`` acts on the velocity error.
+    ``(wn, zeta)`` ask for the error dynamics ``s^2 + 2 zeta wn s + wn^2``:
+
+    * where ``2 zeta wn >= f`` they are met exactly: ``kp = wn^2``,
+      ``kd = 2 zeta wn - f``;
+    * where the friction alone damps more (``2 zeta wn < f``; with Table I and
+      the defaults on every axis) the friction is kept as the damping,
+      ``kd = 0``, and ``kp = p (f - p)`` puts the slower error pole at ``p``,
+      the decay rate of the requested dynamics (``wn (zeta - sqrt(zeta^2 - 1))``,
+      or ``zeta wn`` below critical damping); the other pole is ``f - p``.
+
+    ``kd`` is never negative: a negative ``kd`` is positive feedback of the
+    measured velocity, which is what cancelling the friction at the measured
+    velocity amounts to, and it takes the command off a wheel that stops
+    delivering torque (see :class:`TrackingController`).
+
+    Parameters
+    ----------
+    coef : array_like
+        ``[a1, a2, a4, b1, b2]`` of the model.
+    wn, zeta : float
+        Requested natural frequency [rad/s] and damping ratio, positive.
+
+    Returns
+    -------
+    kp, kd : ndarray
+        (3,) each [1/s^2, 1/s].
+
+    Examples
+    --------
+    >>> kp, kd = tracking_gains(RobotParams().coefficients().as_array())
+    >>> np.round(kp, 1), kd
+    (array([141.3, 141.3, 292.2]), array([0., 0., 0.]))
+    """
+    wn = finite_scalar("tracking wn", wn, low=0.0, low_open=True)
+    zeta = finite_scalar("tracking zeta", zeta, low=0.0, low_open=True)
+    coef = np.asarray(coef, dtype=float)
+    c = 2.0 * zeta * wn
+    p = wn * (zeta - sqrt(zeta * zeta - 1.0)) if zeta >= 1.0 else zeta * wn
+    kp, kd = np.empty(3), np.empty(3)
+    for j, f in enumerate((-coef[1], -coef[1], coef[4])):
+        f = max(float(f), 0.0)
+        if c >= f:
+            kp[j], kd[j] = wn * wn, c - f
+        else:
+            kp[j], kd[j] = p * (f - p), 0.0
+    return kp, kd
 
 
 def stop_reference(y):
@@ -1041,53 +1107,83 @@ def stop_reference(y):
 
 
 class TrackingController:
-    """Trajectory tracking by feedback linearization through the torque map.
+    """Trajectory tracking: the model inverted at the reference, a PD correction, the torque map at the measured phi.
 
     With ``e = ref_pos - pos`` (heading error wrapped to ``(-pi, pi]``)::
 
-        a_d = ref_acc + Kd (ref_vel - v) + Kp e,     Kp = wn^2,  Kd = 2 zeta wn
-        u   = Bv(phi)^-1 (a_d - f0(y))
+        a_d = ref_acc + Kd (ref_vel - v) + Kp e
+        u   = Bv(phi)^-1 (a_d - f0(ref_vel))
 
-    computed from the **measured** state ``y`` (all six states, ``C = I``),
-    so the error obeys ``e'' + Kd e' + Kp e = 0`` on each of X, Y, phi as long
-    as the model is right and no wheel saturates.  The arithmetic is the
-    compiled :func:`track_command` (and :func:`hold_command` after a stop), so
-    this class and the Numba engine give identical torques.
+    ``Bv`` is inverted at the **measured** heading and the drift ``f0`` (viscous
+    friction, gyroscopic terms) is cancelled at the **reference** velocity: a
+    feedforward, not a feedback.  The plant's own friction then acts on the
+    velocity error, so as long as the model is right and no wheel saturates the
+    error obeys, on each of X, Y and phi,
+
+        e'' + (Kd + f) e' + Kp e = 0,      f = |a2| = 39.3 1/s (X, Y),  f = b2 = 77.1 1/s (phi)
+
+    (plus the gyroscopic ``a4`` terms of the error, ``a4 = 0.048``).  The gains
+    per axis come from ``(wn, zeta)`` (:func:`tracking_gains`).  With the
+    defaults ``wn = 4 rad/s``, ``zeta = 1`` the friction damps more than asked,
+    so no velocity feedback is added: ``Kd = 0``, ``Kp = 4 (f - 4) = 141.3``
+    (X, Y) and ``292.2 1/s^2`` (phi), error poles at 4 and 35.3 (X, Y), 4 and
+    73.1 rad/s (phi), damping ratios 1.65 and 2.25: no overshoot, errors within
+    2 % after 1.0 s (the critically damped ``wn = 4`` of the law before took
+    1.46 s).
+
+    Why the drift is not cancelled at the measured velocity (the law before,
+    ``u = Bv^-1 (a_d - f0(y))`` with ``Kp = 16``, ``Kd = 8``): that makes the
+    command depend on the measured velocity as ``+(f - Kd) v``, a positive
+    feedback.  When a wheel fails, the robot slows along the direction that
+    wheel drove, and within ``1 / f = 25 ms`` this feedback takes the failed
+    wheel's command down to ``Kd / f = 20 %`` of its value, so its fault
+    signature ``-rho u_i`` all but vanishes (with two failed wheels the less
+    loaded one was often never isolated).  Here the command depends on the
+    measured velocity only through ``-Kd v``: a failed wheel's command keeps
+    its feedforward value, ``(1 + Kd / f)`` times it after 25 ms, and then
+    grows as ``Kp e`` while the robot falls behind.  ``Kd`` is therefore
+    never negative.  A positive ``Kd`` (``2 zeta wn > f``) raises the failed
+    wheel's command further, but for the same 1 s settling it needs a larger
+    ``Kp = 4 (f + Kd - 4)`` and adds the velocity noise: ``Kd = 0`` gives the
+    least torque noise for the settling time.
+
+    Noise: measurement noise enters the command only through ``Kp`` on the pose
+    (and ``Kd`` on the velocity, zero here), and ``Bv^-1`` spreads it evenly:
+    ``(sigma / 3) sqrt((Kp^2 + Kd^2)_X / a1^2 + (Kp^2 + Kd^2)_phi / b1^2)``
+    on every wheel.  Measured with noise of variance 1e-6 on every state
+    (``sigma = 1e-3``, h = 1 ms) on a circle, a figure eight and a spin: the
+    torque noise is 1.8e-2 N m rms on each wheel (3.6 % of the 0.5 N m limit;
+    2.8e-2 with ``Kd = 20`` on X, Y; 4.6e-3 with the law before, whose pose
+    gain was 16), and the tracking error is 0.037 mm rms (0.12 mm peak) per
+    position axis and 0.042 mrad rms (0.11 mrad peak) in heading (0.066 mm,
+    0.19 mm, 0.12-0.15 mrad and 0.25-0.35 mrad before): the velocity noise no
+    longer enters the command through the friction term.  Without noise the
+    only error is the zero-order hold of the torque over a step, a bias of
+    about ``(h / 2) b2 |phi''_ref| / Kp`` (6e-6 rad on a figure eight).
 
     Saturation scales the whole torque vector by ``tau_max / max|u_i|``
     instead of clipping wheels one by one: the three torques together set the
     body force and moment, and clipping one wheel turns a translation command
     into an unwanted rotation (and vice versa); scaling keeps the direction of
-    the commanded acceleration and only slows it.
-
-    Defaults ``wn = 4 rad/s``, ``zeta = 1`` (``Kp = 16 1/s^2``, ``Kd = 8 1/s``):
-    critically damped, errors settle in about ``4 / wn = 1 s`` with no
-    overshoot; the bandwidth is far above the references' content (laps of
-    tens of seconds) and far below the 1 kHz sampling.  The choice also
-    nearly minimizes the torque noise.  Measurement noise enters ``a_d -
-    f0(y)`` through ``Kp`` on the pose and, on the velocity, through ``Kd``
-    *and* the drift cancellation, with weights ``|a2| - Kd = 31`` (translation)
-    and ``b2 - Kd = 69`` (rotation): the friction terms dominate, and the
-    translation weight ``Kp^2 + (|a2| - Kd)^2`` is smallest near ``wn = 3.2``
-    and within 4 % of that at ``wn = 4``.  Measured with noise of variance
-    1e-6 on every state (``sigma = 1e-3``, h = 1 ms) the torque noise is
-    4.7e-3 N m rms on each wheel, under 1 % of the 0.5 N m limit (5.0e-3 at
-    ``wn = 2``, 8.7e-3 at ``wn = 8``); the closed-loop tracking error of a
-    circle, a figure-eight or a spin is then 0.08 mm rms (0.2 mm peak) in
-    position and 0.09 mrad rms (0.25 mrad peak) in heading.  Without noise
-    the only error is the zero-order hold of the torque over a step, a bias
-    of about ``(h / 2) b2 |phi''_ref| / Kp`` (1e-4 rad on a figure-eight).
+    the commanded acceleration and only slows it.  The arithmetic is the
+    compiled :func:`track_command` (and :func:`hold_command` after a stop), so
+    this class and the Numba engine give identical torques.
 
     Parameters
     ----------
     params : RobotParams, optional
         Model used for the inversion; Table I by default.
     wn : float
-        Natural frequency of the error dynamics [rad/s].
+        Requested natural frequency of the error dynamics [rad/s] (see :func:`tracking_gains`).
     zeta : float
-        Damping ratio.
+        Requested damping ratio.
     tau_max : float
         Torque limit per wheel [N m].
+
+    Attributes
+    ----------
+    kp, kd : ndarray
+        Gains per axis ``(X, Y, phi)`` (3,) [1/s^2, 1/s].
 
     Notes
     -----
@@ -1100,7 +1196,7 @@ class TrackingController:
     not deliver its share, and viscous friction brings the uncontrolled
     direction to rest.  Simulated from a circle at 0.04 m/s with noise of
     variance 1e-6, any one wheel failed, the robot comes to rest within about
-    1 mm and 9 mrad of the hold pose (0.2 mm and 0.2 mrad with all wheels).
+    1 mm and 3 mrad of the hold pose (0.03 mm and 0.04 mrad with all wheels).
     """
 
     def __init__(self, params=None, wn=4.0, zeta=1.0, tau_max=0.5):
@@ -1109,8 +1205,7 @@ class TrackingController:
         self.zeta = finite_scalar("tracking zeta", zeta, low=0.0, low_open=True)
         self.tau_max = finite_scalar("tracking tau_max", tau_max, low=0.0, low_open=True)
         self.coef = self.params.coefficients().as_array()
-        self.kp = np.full(3, self.wn ** 2)
-        self.kd = np.full(3, 2.0 * self.zeta * self.wn)
+        self.kp, self.kd = tracking_gains(self.coef, self.wn, self.zeta)
         self.mode = None
         self.hold_pos = None
         self.scale = 1.0

@@ -4,10 +4,10 @@ Checked here: the compiled and the reference engines agree (figure-eight with th
 the fixed one, the paper's scenario); on a path where the model is linear (heading 0, no rotation) the decoupled
 diagnoser gives today's residuals; no flag in 60 s with noise along every kind of trajectory; every single and
 concurrent complete failure isolated during a straight run, a turn in place and a turn while moving, with no wrong
-flag within 1 s; the stop modes; partial measurements (decoupled works with phi, VX, VY, Vphi; the tracking
-controller needs all six states, and X, Y, phi alone is refused); and the fixed scheme's false alarms on the same
-paths (the comparison).
-"""
+flag within 1 s; a wheel carrying no torque is not seen, a lightly loaded one is, and two loaded wheels failing
+together are both isolated (the tracking law keeps their commands up); the stop modes; partial measurements
+(decoupled works with phi, VX, VY, Vphi; the tracking controller needs all six states, and X, Y, phi alone is
+refused); and the fixed scheme's false alarms on the same paths (the comparison)."""
 
 import numpy as np
 import pytest
@@ -191,16 +191,51 @@ def test_complete_failures_isolated_on_straight_runs_and_in_turns(where, faults)
 
 
 def test_a_wheel_without_torque_cannot_be_seen():
-    """The limit of any diagnoser that compares commanded and delivered torque: on a circle at 0.05 m/s facing
-    the direction of travel, wheels 1 and 2 carry 0.012 N m each (translation and rotation cancel), so their
-    failure changes nothing measurable and is not detected; wheel 3 carries 0.39 N m and is isolated at once."""
+    """The limit of any diagnoser that compares commanded and delivered torque: on a straight run at 0.05 m/s along
+    30 degrees at heading 0, wheel 1 carries no torque at all (it rolls along), so its failure changes nothing and is
+    never detected; wheel 3 carries 0.21 N m and is isolated at once."""
+    line = Line(0.05, direction=np.pi / 6, heading=0.0)
+    tau = required_torques(line, [10.0])[0]
+    assert abs(tau[0]) < 1e-12 and tau[2] > 0.2
+    miss = simulate(Scenario(trajectory=line, faults=parse_faults("1", 10.0), duration=20.0, seed=5)).summary
+    hit = simulate(Scenario(trajectory=line, faults=parse_faults("3", 10.0), duration=11.5, seed=5)).summary
+    assert miss["missed"] == [1] and miss["false_alarms"] == []
+    assert hit["isolated"] and hit["isolation_delay"] < 0.02
+
+
+def test_a_lightly_loaded_wheel_is_seen():
+    """On a circle at 0.05 m/s facing the direction of travel, wheels 1 and 2 carry 0.012 N m each (translation and
+    rotation cancel on them).  The tracking law keeps a failed wheel's command at its feedforward value, and as the
+    robot falls behind the correction adds to it, so wheel 1's failure is isolated within 0.1 s (measured 71-96 ms
+    over seeds 0-4).  With the drift cancelled at the measured velocity (the law before) its command fell to a fifth
+    of that within 25 ms and the failure was missed."""
     c = Circle(0.3, 0.05)
     tau = required_torques(c, [10.0])[0]
     assert abs(tau[0]) < 0.02 and abs(tau[1]) < 0.02 and tau[2] > 0.35
-    miss = simulate(Scenario(trajectory=c, faults=parse_faults("1", 10.0), duration=11.5, seed=5)).summary
-    hit = simulate(Scenario(trajectory=c, faults=parse_faults("3", 10.0), duration=11.5, seed=5)).summary
-    assert miss["missed"] == [1] and miss["false_alarms"] == []
-    assert hit["isolated"] and hit["isolation_delay"] < 0.02
+    for seed in (5, 6):
+        s = simulate(Scenario(trajectory=c, faults=parse_faults("1", 10.0), duration=11.5, seed=seed)).summary
+        assert s["isolated"] and s["wrong_flags_within"] == {} and s["isolation_delay"] < 0.15, s
+
+
+def test_two_loaded_wheels_failing_together_are_both_isolated():
+    """The campaign's half-isolated concurrent failures (docs/moving.md §4), made deterministic: a straight run at
+    0.05 m/s along 45 degrees at heading 0 loads wheels 1 and 3 with 0.064 and 0.175 N m, and both fail at 10 s.
+    With the drift cancelled at the measured velocity the feedback took both commands down (to 0.004 and 0.033 N m
+    within 30 ms) and only flag 3 latched, on every seed.  Cancelled at the reference velocity, the commands of the
+    failed wheels stay at their feedforward values and then grow as the robot falls behind: both flags latch,
+    within 26 ms."""
+    line = Line(0.05, direction=np.pi / 4, heading=0.0)
+    tau = required_torques(line, [10.0])[0]
+    np.testing.assert_allclose(tau, [0.0642, -0.2394, 0.1753], atol=1e-4)
+    k_f = 10000
+    for seed in range(3):
+        res = simulate(Scenario(trajectory=line, faults=parse_faults("1,3", 10.0), duration=11.5, seed=seed))
+        s = res.summary
+        assert s["isolated"] and s["wrong_flags_within"] == {} and s["false_alarms"] == [], s
+        assert s["latch_times"]["2"] is None and s["isolation_delay"] < 0.04 and s["stopped"]
+        # the failed wheels' commands, averaged over 10 ms (the torque noise is 0.018 N m rms), do not drop
+        u = res.u_cmd[k_f:k_f + 100].reshape(10, 10, 3).mean(axis=1)
+        assert np.all(u[:, 0] > 0.9 * tau[0]) and np.all(u[:, 2] > 0.9 * tau[2])
 
 
 # ------------------------------------------------------------------------------------------------------ stops
@@ -210,7 +245,9 @@ def test_hold_brings_the_robot_to_rest_near_the_stop_pose():
     res = simulate(sc)
     k = res.stop_step
     assert res.summary["isolated"] and k is not None
-    assert np.sqrt(np.mean(res.x[-1000:, 3:] ** 2)) < 1e-3                             # at rest (noise-driven)
+    # at rest, shaken by the torque noise: 0.9e-3 m/s, rad/s rms measured over seeds 2-5 (0.4-0.6e-3 with the drift
+    # cancelled at the measured velocity and kp = 16; the pose noise now enters through kp = 141, 292), so 2e-3
+    assert np.sqrt(np.mean(res.x[-1000:, 3:] ** 2)) < 2e-3
     assert np.hypot(*(res.x[-1, :2] - res.y[k, :2])) < 5e-3                           # near the hold pose
     zero = simulate(sc.with_(stop_mode="zero-torque"))
     assert zero.stop_step == k and np.all(zero.u_cmd[k:] == 0.0)

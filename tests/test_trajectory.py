@@ -25,6 +25,7 @@ from fdi.trajectory import (
     sample_reference,
     stop_reference,
     track_command,
+    tracking_gains,
     wrap_angle,
 )
 
@@ -250,9 +251,11 @@ def test_feasibility_limits():
 
 # ----------------------------------------------------------------------------- controller
 
-def test_class_and_numba_agree_bit_for_bit():
+@pytest.mark.parametrize("wn", [4.0, 30.0], ids=["default gains (kd = 0)", "wn 30 (kd > 0 on X, Y)"])
+def test_class_and_numba_agree_bit_for_bit(wn):
     rng = np.random.default_rng(3)
-    ctl = TrackingController(tau_max=0.5)
+    ctl = TrackingController(wn=wn, tau_max=0.5)
+    assert (ctl.kd > 0).any() == (wn > 20)
     coef = RobotParams().coefficients().as_array()
     robot = Robot()
 
@@ -267,6 +270,8 @@ def test_class_and_numba_agree_bit_for_bit():
     n = 200
     Y = rng.normal(0, [0.3, 0.3, 3, 0.05, 0.05, 0.3], (n, 6))
     P, V, A = (rng.normal(0, s, (n, 3)) for s in (0.3, 0.05, 0.05))
+    # pose errors from 1 mm (within the limit) to 1 m (saturated): the gains are 16 to 1400 1/s^2
+    Y[:, :3] = P + rng.normal(0, [0.3, 0.3, 3], (n, 3)) * 10.0 ** rng.uniform(-3.5, 0, (n, 1))
     Y[0, 2], P[0, 2] = np.pi - 0.01, -np.pi + 0.01          # heading error across the wrap
     out = np.zeros((n, 3))
     engine(coef, Y, P, V, A, ctl.kp, ctl.kd, 0.5, out)
@@ -275,48 +280,103 @@ def test_class_and_numba_agree_bit_for_bit():
         u = ctl.command(Y[k], P[k], V[k], A[k])
         np.testing.assert_array_equal(u, out[k])
         saturated += ctl.scale < 1
-        # independent check: solve Bv(phi) u = a_d - f0(y) with the model's own B, then scale
+        # independent check: solve Bv(phi) u = a_d - f0(vel_ref) with the model's own B at the measured heading
+        # and its drift at the reference velocity, then scale
         e = P[k] - Y[k, :3]
         e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
         a_d = A[k] + ctl.kd * (V[k] - Y[k, 3:]) + ctl.kp * e
         _, B = robot.jacobians(Y[k], np.zeros(3))
-        ref = np.linalg.solve(B[3:], a_d - robot.f(Y[k], np.zeros(3))[3:])
+        ref = np.linalg.solve(B[3:], a_d - robot.f(np.r_[Y[k, :3], V[k]], np.zeros(3))[3:])
         ref *= min(1.0, 0.5 / np.abs(ref).max())
         np.testing.assert_allclose(u, ref, rtol=1e-10, atol=1e-13)
         assert np.abs(u).max() <= 0.5 + 1e-15
-    assert 0 < saturated < n
+    assert 0.1 * n < saturated < 0.9 * n
     # the wrapped heading error is small, not 2 pi - 0.02
     assert abs(out[0] - ctl.command(Y[0], P[0], V[0], A[0])).max() == 0.0
     assert wrap_angle(np.pi) == np.pi and wrap_angle(-np.pi) == np.pi
     assert wrap_angle(7.0) == pytest.approx(7.0 - 2 * np.pi, abs=1e-15)
 
 
+def test_tracking_gains_place_the_error_poles():
+    """The error obeys e'' + (kd + f) e' + kp e = 0 per axis, f the plant's friction (|a2| on X, Y; b2 on phi)."""
+    k = RobotParams().coefficients()
+    coef = k.as_array()
+    fr = np.array([-k.a2, -k.a2, k.b2])
+    # defaults: no velocity feedback, the friction damps, the slower pole at 4 rad/s (errors settle in about 1 s)
+    kp, kd = tracking_gains(coef)
+    assert np.all(kd == 0.0)
+    for j in range(3):
+        np.testing.assert_allclose(np.sort(np.roots([1.0, kd[j] + fr[j], kp[j]])), [-(fr[j] - 4.0), -4.0],
+                                   rtol=1e-12)
+    np.testing.assert_array_equal(TrackingController().kp, kp)
+    # more damping than the friction gives: the requested dynamics exactly, with kd > 0 on that axis only
+    kp, kd = tracking_gains(coef, wn=30.0, zeta=1.0)
+    np.testing.assert_allclose(kp[:2], 900.0)
+    np.testing.assert_allclose(kd[:2], 60.0 - fr[:2])
+    assert kd[2] == 0.0 and np.sort(np.roots([1.0, fr[2], kp[2]]))[1] == pytest.approx(-30.0)
+    # overdamped and underdamped requests: the slower decay rate is kept
+    for zeta, rate in ((3.0, 4.0 * (3.0 - np.sqrt(8.0))), (0.7, 2.8)):
+        kp, kd = tracking_gains(coef, 4.0, zeta)
+        assert np.all(kd == 0.0)
+        assert max(np.roots([1.0, fr[0], kp[0]]).real) == pytest.approx(-rate, rel=1e-9)
+    # a model without friction: the classical computed-torque gains
+    kp, kd = tracking_gains(np.array([k.a1, 0.0, k.a4, k.b1, 0.0]))
+    np.testing.assert_array_equal(kp, [16.0, 16.0, 16.0])
+    np.testing.assert_array_equal(kd, [8.0, 8.0, 8.0])
+    with pytest.raises(ScenarioError, match="tracking zeta must be greater than 0.0; got -1.0"):
+        tracking_gains(coef, 4.0, -1.0)
+
+
 @pytest.mark.parametrize("key", ["figure8", "circle", "spin"])
 def test_closed_loop_tracking_with_noise(key):
     traj = KINDS[key]
-    P, X, U, _ = closed_loop(traj, 10.0, sigma=1e-3, seed=7)
+    P, X, U, ctl = closed_loop(traj, 10.0, sigma=1e-3, seed=7)
     _, X0, U0, _ = closed_loop(traj, 10.0, sigma=0.0)
     after = slice(2000, None)                                  # after a 2 s transient
     err = np.abs(X[after, :3] - P[after])
-    assert err[:, :2].max() < 1e-3                             # position [m], measured 0.2 mm
-    assert err[:, 2].max() < 1e-3                              # heading [rad], measured 0.25 mrad
+    # bounds halved from 1e-3 with the drift cancelled at the reference velocity: the velocity noise no longer
+    # enters the command, and the pose noise is filtered by error dynamics that settle at 4 rad/s
+    assert err[:, :2].max() < 5e-4                             # position [m], measured 0.12 mm (0.19 mm before)
+    assert err[:, 2].max() < 5e-4                              # heading [rad], measured 0.11 mrad (0.35 mrad before)
     assert np.abs(U).max() <= 0.5
-    # torque noise: rms of the difference to the noise-free run, measured 4.7e-3 N m
+    # torque noise: rms of the difference to the noise-free run, measured 1.8e-2 N m on every wheel (3.6 % of
+    # the limit; 4.6e-3 before).  It is the pose noise through kp, (sigma / 3) sqrt((kp_t / a1)^2 + (kp_phi / b1)^2)
+    # with kd = 0: the gains are larger than before (141, 292 instead of 16) because the friction is no longer
+    # cancelled by feedback and settling in about 1 s against it takes a stiffer spring.  Within 5 % of that.
+    k = RobotParams().coefficients()
+    assert np.all(ctl.kd == 0.0)
+    expected = 1e-3 / 3.0 * np.hypot(ctl.kp[0] / k.a1, ctl.kp[2] / k.b1)
     noise_rms = np.sqrt(np.mean((U - U0) ** 2, axis=0))
-    assert np.all(noise_rms < 0.01) and np.all(noise_rms > 0.002)
-    # noise-free: only the ZOH bias is left
-    assert np.abs(X0[:, :3] - P).max() < 3e-4
+    np.testing.assert_allclose(noise_rms, expected, rtol=0.05)
+    assert np.all(noise_rms < 0.025)
+    # noise-free: only the ZOH bias is left, about (h / 2) b2 |phi''_ref| / kp_phi (6e-6 rad on the figure eight;
+    # 1.2e-4 with kp_phi = 16 before, whence the old bound 3e-4)
+    assert np.abs(X0[:, :3] - P).max() < 3e-5
 
 
 def test_feedback_corrects_an_initial_error():
+    """Errors settle in about 1 s without overshoot: per axis e(t) = e0 (p2 exp(-4 t) - 4 exp(-p2 t)) / (p2 - 4),
+    the error poles 4 and p2 = f - 4 rad/s (f the friction: |a2| = 39.3 on X, Y, b2 = 77.1 on phi)."""
     traj = KINDS["circle"]
     robot, ctl = Robot(), TrackingController()
-    P, V, A = sample_reference(traj, 5000, H)
+    N = 5000
+    P, V, A = sample_reference(traj, N, H)
     x = traj.initial_state() + np.array([0.01, -0.01, 0.05, 0, 0, 0])
-    for k in range(5000):
+    e = np.zeros((N, 3))
+    for k in range(N):
+        e[k] = P[k] - x[:3]
         x = robot.rk4_step(x, ctl.command(x, P[k], V[k], A[k]), H)
-    pos, _, _ = traj.sample([5000 * H])
-    # critically damped at wn = 4: e(5 s) = e0 (1 + 20) exp(-20)
+        assert ctl.scale == 1.0
+    k = RobotParams().coefficients()
+    t = np.arange(N) * H
+    for j, f in enumerate((-k.a2, -k.a2, k.b2)):
+        p2 = f - 4.0
+        model = e[0, j] * (p2 * np.exp(-4.0 * t) - 4.0 * np.exp(-p2 * t)) / (p2 - 4.0)
+        np.testing.assert_allclose(e[:, j], model, rtol=0, atol=2e-3 * abs(e[0, j]))      # RK4, ZOH, a4 terms
+    r = e / e[0]
+    assert np.all(r > 0.0)                                                             # no overshoot
+    assert np.all(r[1000] < 0.025) and np.all(r[500] > 0.1)                           # 2 % settling time 1 s
+    pos, _, _ = traj.sample([N * H])
     assert np.abs(x[:3] - pos[0]).max() < 1e-6
 
 
