@@ -11,7 +11,7 @@ from fdi.fmi.codegen import load_design
 from fdi.identification import COEFFICIENTS, design_excitation, equivalent_params, identify
 from fdi.model import RobotParams
 from fdi.plants import HiFi, NominalPlant
-from fdi.simulation import simulate
+from fdi.simulation import Scenario, simulate
 from fdi.studies import calibrate as cal_mod
 from fdi.studies.calibrate import (
     CalibrationError,
@@ -20,6 +20,7 @@ from fdi.studies.calibrate import (
     design_and_threshold,
     far_threshold,
     parse_far,
+    validate_calibrated,
     write_calibration,
 )
 from fdi.studies.plantswap import standard_campaign
@@ -165,3 +166,19 @@ def test_a_failed_write_leaves_no_half_design(excitation, tmp_path, monkeypatch)
 def test_calibrating_an_fmu_without_the_contract_is_refused(fmu_dir):
     with pytest.raises(Exception, match="plant contract"):
         calibrate_fmu(fmu_dir / "SensorNoise.fmu", duration=5.0)
+
+
+def test_validate_calibrate_recovers_a_plant_the_nominal_diagnoser_fails(fmu_dir, tmp_path):
+    # the reference plant FMU with its viscous friction 30 % high: the nominal diagnoser false-alarms (docs/plantswap.md);
+    # calibrated on that plant's fault-free runs and re-designed, it passes the same scenarios
+    out = validate_calibrated(None, tmp_path / "v", base=Scenario(duration=4.0), fmu_dir=fmu_dir, severities=(),
+                              plant_parameters={"beta": RobotParams().beta * 1.3},
+                              calibrate={"duration": 20.0, "hold": 5.0})
+    assert not out["nominal"].ok and out["calibrated"] is not None and out["calibrated"].ok and out["ok"]
+    a2 = out["calibration"].identification.values["a2"]
+    assert a2 == pytest.approx(RobotParams(beta=RobotParams().beta * 1.3).coefficients().a2, rel=0.02)
+    report = (tmp_path / "v" / "report.md").read_text()
+    assert "| fault-free | FAIL" in report and "nominal" in report and "calibrated: **PASS**" in report
+    summary = json.loads((tmp_path / "v" / "report.json").read_text())
+    assert summary["ok"] and summary["nominal"]["verdict"] != summary["calibrated"]["verdict"]
+    assert (tmp_path / "v" / "calibration" / "design.json").is_file()

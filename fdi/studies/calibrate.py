@@ -69,13 +69,14 @@ from ..plants import wheel_jacobian
 from ..simulation import Scenario, run_kernel, simulate
 from .campaign_stats import poisson_rate
 from .logs import RobotLog, diagnose_log
+from .plantswap import _resolve_plant, validate_plant
 from .plotting import pyplot
 from .report import json_default
 
 __all__ = ["CalibrationError", "CalibrationFaultError", "Calibration", "parse_far", "record_fmu", "far_threshold",
            "effective_plant", "block_maxima",
            "detection_delays", "calibrate_record", "calibrate_log", "calibrate_fmu", "design_and_threshold",
-           "write_calibration", "design_export", "WINDOWS", "PAPER_THRESHOLD"]
+           "write_calibration", "design_export", "validate_calibrated", "WINDOWS", "PAPER_THRESHOLD"]
 
 #: The windows ``--window auto`` chooses from [s].
 WINDOWS = (0.05, 0.1, 0.2, 0.5)
@@ -761,3 +762,93 @@ def write_calibration(cal, outdir):
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return outdir
+
+
+# ----------------------------------------------------------------------------- validate, calibrate, validate again
+
+def validate_calibrated(plant_fmu=None, out_dir="out/validate", base=None, fmu_dir="fmus", always=False,
+                        calibrate=None, **validate_kw):
+    """Plant-swap validation with recalibration: validate the nominal diagnoser on ``plant_fmu``; if it fails
+    (or ``always``), calibrate on that plant's fault-free runs, re-design, and validate again.
+
+    The calibrated diagnoser is the design on :func:`fdi.identification.equivalent_params` of the identified
+    coefficients (which reproduce them exactly, so the pythonfmu Diagnoser FMU, which takes the Table I
+    parameters, designs the very same generators) with the calibrated threshold and window.
+
+    Parameters
+    ----------
+    plant_fmu, out_dir, base, fmu_dir, **validate_kw
+        As :func:`fdi.studies.plantswap.validate_plant`; the nominal report goes to ``out_dir/nominal``,
+        the calibration to ``out_dir/calibration``, the calibrated report to ``out_dir/calibrated``.
+    always : bool
+        Calibrate and validate again even when the nominal diagnoser passes.
+    calibrate : dict, optional
+        Keywords of :func:`calibrate_fmu` (``duration``, ``far``, ``window``, ``excitation``, ...).
+
+    Returns
+    -------
+    dict
+        ``{"nominal": ValidationReport, "calibration": Calibration or None, "calibrated": ValidationReport or
+        None, "ok": bool}``; ``ok`` is the calibrated report's verdict when there is one, else the nominal's.
+        ``out_dir/report.md`` and ``out_dir/report.json`` put both side by side.
+    """
+    out_dir = Path(out_dir)
+    base = base or Scenario(duration=4.0)
+    nominal = validate_plant(plant_fmu, out_dir / "nominal", base=base, fmu_dir=fmu_dir, **validate_kw)
+    out = {"nominal": nominal, "calibration": None, "calibrated": None, "ok": nominal.ok}
+    if nominal.contract.get("ok", False) and (always or not nominal.ok):
+        path, _, _ = _resolve_plant(plant_fmu, fmu_dir, validate_kw.get("build", "missing"))
+        kw = dict(calibrate or {})
+        kw.setdefault("h", base.h)
+        kw.setdefault("noise_variance", base.noise_variance)
+        kw.setdefault("window", base.window)
+        kw.setdefault("threshold", base.threshold)
+        kw.setdefault("delays", False)
+        cal = calibrate_fmu(path, point=base.point, mapping=validate_kw.get("mapping"),
+                            parameters=validate_kw.get("plant_parameters") or None, **kw)
+        write_calibration(cal, out_dir / "calibration")
+        tuned = base.with_(design_params=cal.params, threshold=cal.threshold, window=cal.window)
+        calibrated = validate_plant(plant_fmu, out_dir / "calibrated", base=tuned, fmu_dir=fmu_dir, **validate_kw)
+        out.update(calibration=cal, calibrated=calibrated, ok=calibrated.ok)
+    _write_side_by_side(out, out_dir)
+    return out
+
+
+def _write_side_by_side(out, out_dir):
+    nominal, calibrated, cal = out["nominal"], out["calibrated"], out["calibration"]
+    rows = {s["name"]: [s] for s in nominal.scenarios}
+    for s in (calibrated.scenarios if calibrated else []):
+        rows.setdefault(s["name"], [None]).append(s)
+
+    def cell(s):
+        if s is None:
+            return "-"
+        margin = s.get("fault_free_margin")
+        return ("PASS" if s["pass"] else "FAIL: " + (s.get("reason") or s["status"])) + \
+            (f" (margin {margin:.2f})" if isinstance(margin, (int, float)) else "")
+
+    lines = ["# Plant-swap validation: nominal and calibrated diagnoser", "",
+             f"plant: `{nominal.plant}`", "",
+             f"- nominal: **{nominal.verdict}**, {nominal.passed} of {len(nominal.planned)} scenarios pass "
+             "([report](nominal/report.md))"]
+    if calibrated is not None:
+        lines.append(f"- calibrated: **{calibrated.verdict}**, {calibrated.passed} of {len(calibrated.planned)} "
+                     f"scenarios pass ([report](calibrated/report.md), [calibration](calibration/report.md)); "
+                     f"threshold {cal.threshold:.3g}, window {cal.window:g} s, coefficients "
+                     + ", ".join(f"{k} = {cal.identification.values[k]:.6g}" for k in COEFFICIENTS))
+    else:
+        lines.append("- calibrated: not run (the nominal diagnoser passes, or the plant does not fit the contract)")
+    lines += ["", "| scenario | nominal | calibrated |", "|---|---|---|"]
+    for name, pair in rows.items():
+        lines.append(f"| {name} | {cell(pair[0])} | {cell(pair[1]) if len(pair) > 1 else '-'} |")
+    tmp = out_dir / ".report.md.part"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, out_dir / "report.md")
+    summary = {"ok": out["ok"], "nominal": nominal.as_dict(),
+               "calibrated": None if calibrated is None else calibrated.as_dict(),
+               "calibration": None if cal is None else {k: cal.identification.values[k] for k in COEFFICIENTS}
+               | {"threshold": cal.threshold, "window": cal.window}}
+    tmp = out_dir / ".report.json.part"
+    tmp.write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
+    os.replace(tmp, out_dir / "report.json")
