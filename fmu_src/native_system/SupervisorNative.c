@@ -28,7 +28,7 @@ typedef struct {
     int stop_hold;       /* the stop mode: 1 hold, 0 zero-torque */
     int ctl_mode;        /* CTL_TRACK until the stop */
     fdi_coef coef;
-    double kp, kd, tau_max;
+    double kp[3], kd[3], tau_max;
     double hold_pos[3];
     int have_flag;
     double t_flag;
@@ -126,8 +126,7 @@ int fdi_comp_init(fdi_instance *inst)
              fdi_num(tau_max, b));
     }
     st->tau_max = tau_max;
-    st->kp = pow(wn, 2.0);
-    st->kd = 2.0 * zeta * wn;
+    fdi_tracking_gains(&st->coef, wn, zeta, st->kp, st->kd);
     /* the horizon of the torque check: the experiment when the master gives a stop time, else one lap or 1 s */
     known = inst->has_stop_time && inst->stop_time > inst->start_time;
     horizon = known ? inst->stop_time - inst->start_time : fdi_traj_period(&st->traj);

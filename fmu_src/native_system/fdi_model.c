@@ -146,14 +146,36 @@ static double absval(double v)
     return v < 0.0 ? -v : v;
 }
 
-double fdi_track(const fdi_coef *k, const double y[6], const double pos[3], const double vel[3], const double acc[3],
-                 double kp, double kd, double tau_max, double out[3])
+void fdi_tracking_gains(const fdi_coef *k, double wn, double zeta, double kp[3], double kd[3])
 {
-    double adx = acc[0] + kd * (vel[0] - y[3]) + kp * (pos[0] - y[0]);
-    double ady = acc[1] + kd * (vel[1] - y[4]) + kp * (pos[1] - y[1]);
-    double adp = acc[2] + kd * (vel[2] - y[5]) + kp * fdi_wrap(pos[2] - y[2]);
+    double c = 2.0 * zeta * wn;
+    double p = zeta >= 1.0 ? wn * (zeta - sqrt(zeta * zeta - 1.0)) : zeta * wn;
+    double fr[3];
+    int j;
+    fr[0] = -k->a2;
+    fr[1] = -k->a2;
+    fr[2] = k->b2;
+    for (j = 0; j < 3; ++j) {
+        double f = fr[j] > 0.0 ? fr[j] : 0.0;
+        if (c >= f) {
+            kp[j] = wn * wn;
+            kd[j] = c - f;
+        } else {
+            kp[j] = p * (f - p);
+            kd[j] = 0.0;
+        }
+    }
+}
+
+double fdi_track(const fdi_coef *k, const double y[6], const double pos[3], const double vel[3], const double acc[3],
+                 const double kp[3], const double kd[3], double tau_max, double out[3])
+{
+    double adx = acc[0] + kd[0] * (vel[0] - y[3]) + kp[0] * (pos[0] - y[0]);
+    double ady = acc[1] + kd[1] * (vel[1] - y[4]) + kp[1] * (pos[1] - y[1]);
+    double adp = acc[2] + kd[2] * (vel[2] - y[5]) + kp[2] * fdi_wrap(pos[2] - y[2]);
     double peak, a;
-    fdi_inverse_torques(k, y[2], y[3], y[4], y[5], adx, ady, adp, out);
+    /* the drift at the reference velocity (feedforward), the torque map at the measured heading */
+    fdi_inverse_torques(k, y[2], vel[0], vel[1], vel[2], adx, ady, adp, out);
     peak = absval(out[0]);
     a = absval(out[1]);
     peak = a > peak ? a : peak;

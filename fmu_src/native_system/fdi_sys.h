@@ -52,9 +52,12 @@ void fdi_rk4(const fdi_coef *k, const double x[6], const double u[3], double h, 
 
 void fdi_inverse_torques(const fdi_coef *k, double phi, double vx, double vy, double vp, double ax, double ay,
                          double ap, double out[3]);
-/* a_d = acc + kd (vel - v) + kp (pos - pose), u = Bv(phi)^-1 (a_d - f0(y)), scaled to tau_max; returns the scale */
+/* fdi.trajectory.tracking_gains: kp, kd per axis (X, Y, phi) from the requested wn, zeta and the friction */
+void fdi_tracking_gains(const fdi_coef *k, double wn, double zeta, double kp[3], double kd[3]);
+/* a_d = acc + kd (vel - v) + kp (pos - pose), u = Bv(phi)^-1 (a_d - f0(vel)) with the drift at the reference
+   velocity, scaled to tau_max; returns the scale */
 double fdi_track(const fdi_coef *k, const double y[6], const double pos[3], const double vel[3], const double acc[3],
-                 double kp, double kd, double tau_max, double out[3]);
+                 const double kp[3], const double kd[3], double tau_max, double out[3]);
 /* pi - mod(pi - a, 2 pi) with Python's (and numpy's) floor modulo: a wrapped to (-pi, pi] */
 double fdi_wrap(double a);
 
