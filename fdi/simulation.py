@@ -165,7 +165,9 @@ class Scenario:
     tau_max : float
         Torque limit of the tracking controller per wheel [N m] (0.5).
     control_wn, control_zeta : float
-        Natural frequency [rad/s] and damping of the tracking error dynamics (4, 1).
+        Natural frequency [rad/s] and damping requested of the tracking error dynamics (4, 1); the per-axis
+        gains that give them (or the nearest the plant's friction allows) come from
+        :func:`fdi.trajectory.tracking_gains`.
     """
 
     point: OperatingPoint = None
