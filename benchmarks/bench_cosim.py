@@ -81,7 +81,7 @@ def main(argv=None):
     faults = parse_faults("1,3", min(25.0, a.duration - 1.0))
     sc = Scenario(faults=faults, duration=a.duration, trajectory=FigureEight(0.5, 0.05)) if a.moving else \
         Scenario(faults=faults, duration=a.duration)
-    with CoSimulation(ssp, fmus=a.fmus) as cs:
+    with CoSimulation(ssp, fmus=a.fmus, isolate=False) as cs:  # in-process: _io_time instruments the libraries
         res = cosim_scenario(sc, cosim=cs, order=a.order)
         c = res.cosim
         do_step = sum(c.step_times.values())
