@@ -16,7 +16,7 @@ import numpy as np
 from .._checks import fmt_bytes
 from ..evaluation import fault_step
 from ..exceptions import FDIError
-from ..fmi.master import ORDERS
+from ..fmi.master import ORDERS, default_timeout
 from ..model import STATE_NAMES, OperatingPoint
 from ..simulation import SCHEMES, Scenario
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory
@@ -429,3 +429,21 @@ def order_arg(s):
                                          f"sequence; got {s!r}")
     return parts
 
+
+def timeout_arg(s):
+    """``--timeout``: seconds one FMU call may take, ``0`` for no limit."""
+    try:
+        v = float(s)
+    except ValueError:
+        v = -1.0
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"--timeout must be a number of seconds >= 0 (0: no limit); got {s!r}")
+    return v
+
+
+def add_timeout_option(p):
+    """``--timeout SECONDS`` for the commands that co-simulate."""
+    d = default_timeout()
+    p.add_argument("--timeout", type=timeout_arg, default=None,
+                   help="seconds one FMU call may take before the run is stopped and the FMU named (default "
+                        f"{'no limit' if d is None else f'{d:g}'}, or FDI_FMU_TIMEOUT; 0: no limit)")

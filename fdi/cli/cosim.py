@@ -9,6 +9,7 @@ from ..studies.cosim import cosim_scenario, ensure_system_fmus, write_cosim_run
 from ..studies.report import SUMMARY_KEYS
 from ._options import (
     add_scenario_options,
+    add_timeout_option,
     check_disk,
     csv_bytes,
     one_line_errors,
@@ -36,7 +37,7 @@ def run(a):
     with interrupt_guard() as interrupt:   # one Ctrl-C stops the run, even where an FMU catches it
         try:
             res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser,
-                                 system=a.system)
+                                 system=a.system, timeout=a.timeout)
         except CosimError:
             if interrupt.hit:
                 raise KeyboardInterrupt from None
@@ -74,5 +75,6 @@ def register(sub):
     p.add_argument("--system", choices=("python", "native"), default="python",
                    help="python: the pythonfmu FMUs (default); native: the Python-free system, all five components "
                         "native C FMUs built into --fmus if not there yet (docs/native_system.md)")
+    add_timeout_option(p)
     p.set_defaults(func=run)
     return one_line_errors(p)

@@ -28,6 +28,7 @@ from ._options import (
     CLIError,
     add_diagnoser_options,
     add_point_options,
+    add_timeout_option,
     check_disk,
     check_fault_time,
     check_run_options,
@@ -104,6 +105,7 @@ def register(sub):
     add_diagnoser_options(p)
     p.add_argument("--order", type=order_arg, default="gauss-seidel",
                    help="step order of the master: gauss-seidel (default), jacobi or a component sequence")
+    add_timeout_option(p)
     p.add_argument("--plots", choices=("failed", "all"), default="failed",
                    help="scenarios that get their own residuals.png (failed); the overview shows all")
     p.add_argument("--only", help="run only these scenarios of the campaign, comma-separated "
@@ -158,7 +160,7 @@ def run(a):
     try:
         rep = validate_plant(a.plant, out, base=base, fault_time=a.fault_time, seeds=a.seeds,
                              severities=a.severities, mapping=mapping, plant_parameters=params, fmu_dir=a.fmus,
-                             order=a.order, plots=a.plots, progress=progress, build="stale",
+                             order=a.order, plots=a.plots, progress=progress, build="stale", timeout=a.timeout,
                              only=only)
     except PlantContractError:
         print(f"report written to {out}/ (report.json, report.md)")

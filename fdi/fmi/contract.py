@@ -52,6 +52,7 @@ from fmpy.validation import validate_fmu
 
 from ..exceptions import FDIError
 from ..model import STATE_NAMES, STATE_UNITS
+from .master import fmu_archive_problems
 
 __all__ = ["ContractVariable", "PLANT_CONTRACT", "ContractReport", "PlantContractError", "MappingError",
            "check_plant", "require_plant", "parse_mapping", "read_ssm_mapping", "load_mapping", "declared_unit",
@@ -318,8 +319,12 @@ def check_plant(path, mapping=None, validate=True):
     if not path.is_file():
         rep.problems.append(f"{path} does not exist; expected a plant FMU file")
         return rep
-    if not zipfile.is_zipfile(path):
+    if path.is_dir() or not zipfile.is_zipfile(path):
         rep.problems.append(f"{path} is not an FMU (not a ZIP archive)")
+        return rep
+    archive = fmu_archive_problems(path)  # absolute or '..' member paths, corrupt members, no modelDescription.xml
+    if archive:
+        rep.problems.extend(f"{path.name}: {p}" for p in archive)
         return rep
     known = {cv.name for cv in PLANT_CONTRACT}
     for k in mapping:

@@ -188,8 +188,8 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         Further ``{"Component.name": value}`` set after the scenario's (e.g. a swapped
         plant's own parameters).
     timeout : float, optional
-        Seconds one FMU call may take when ``cosim_scenario`` opens the co-simulation
-        (:class:`fdi.fmi.master.CoSimulation`; 0: no limit; default ``default_timeout()``).
+        Seconds one FMU call may take (:class:`fdi.fmi.master.CoSimulation`; 0: no limit;
+        default: that of ``cosim``, else ``default_timeout()``).
     system : {"python", "native"}
         ``"native"``: the Python-free system, every component a native C FMU
         (:func:`fdi.fmi.native_system.native_replacements`: the four of ``fmu_dir``, built
@@ -241,7 +241,8 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
                                      f"parameter {n} = {getattr(scenario.plant_params, n)} cannot be set", "RobotPlant")
                 params.pop(f"RobotPlant.{n}")
         params.update(parameters or {})
-        res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order)
+        res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order,
+                        timeout=timeout)
     finally:
         if own:
             cosim.close()

@@ -388,7 +388,8 @@ def _resolve_plant(plant_fmu, fmu_dir, build):
 
 def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_time=2.0, seeds=(0,),
                    severities=DEFAULT_SEVERITIES, base=None, mapping=None, plant_parameters=None, fmu_dir="fmus",
-                   order="gauss-seidel", plots="failed", only=None, build="missing", progress=None):
+                   order="gauss-seidel", plots="failed", only=None, build="missing", progress=None,
+                   timeout=None):
     """Validate the diagnoser on a plant FMU: contract check, then the standard campaign by co-simulation.
 
     Parameters
@@ -431,6 +432,9 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
         missing, or also when older than their sources (``fdi validate`` does that).
     progress : callable, optional
         ``progress(i, n, entry)`` after every scenario.
+    timeout : float, optional
+        Seconds one FMU call may take (:class:`fdi.fmi.master.CoSimulation`): a plant that
+        hangs is stopped and that scenario is an error; default ``default_timeout()``.
 
     Returns
     -------
@@ -480,7 +484,7 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
     with interrupt_guard() as interrupt:   # one Ctrl-C stops the campaign, even inside an FMU
         try:
             _run_validation(rep, campaign, path, mapping, fmu_dir, extra, plots, name, progress, out_dir, results,
-                            interrupt)
+                            interrupt, timeout)
         except KeyboardInterrupt:
             interrupt.ack()
             if not rep.interrupted:  # during the set-up: the report says so too
@@ -491,10 +495,10 @@ def validate_plant(plant_fmu=None, out_dir="out/validate", point=None, fault_tim
 
 
 def _run_validation(rep, campaign, path, mapping, fmu_dir, extra, plots, name, progress, out_dir, results,
-                    interrupt):
+                    interrupt, timeout=None):
     try:
         cs = CoSimulation(default_system(), fmus=fmu_dir, replace={REFERENCE_PLANT: path},
-                          mapping={REFERENCE_PLANT: mapping} if mapping else None)
+                          mapping={REFERENCE_PLANT: mapping} if mapping else None, timeout=timeout)
     except CosimError as exc:  # the system cannot be set up with this plant: say why in the report too
         if interrupt.hit:
             raise KeyboardInterrupt from None
