@@ -1,6 +1,6 @@
 """The FMU host process: runs the co-simulation jobs of :mod:`fdi.fmi.master` away from the caller.
 
-Started by :class:`fdi.fmi.master.CoSimulation` (``python -m fdi.fmi.host CONN PROGRESS PARENT``), one per
+Started by :class:`fdi.fmi.master.CoSimulation` (``main()`` with ``CONN PROGRESS PARENT``), one per
 thread of the caller, in a session of its own (a Ctrl-C at the terminal reaches only the caller, which
 then kills this process group).  It
 

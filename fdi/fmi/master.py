@@ -675,14 +675,15 @@ class _Host:
         self._progfile.truncate(_PROGRESS_BYTES)
         self._mm = mmap.mmap(self._progfile.fileno(), _PROGRESS_BYTES)
         self.progress = memoryview(self._mm).cast("q")
-        pkg_root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        # the host imports this very fdi package: its folder first on sys.path, in place of the working directory
+        # that -c would put there (and whose ./fdi, if any, would win over this one)
+        code = (f"import sys; sys.path[0] = {str(Path(__file__).resolve().parents[2])!r}; "
+                "from fdi.fmi.host import main; main()")
         pfd = self._progfile.fileno()
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "fdi.fmi.host", str(theirs.fileno()), str(pfd), str(os.getpid())],
-                pass_fds=(theirs.fileno(), pfd), stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+                [sys.executable, "-c", code, str(theirs.fileno()), str(pfd), str(os.getpid())],
+                pass_fds=(theirs.fileno(), pfd), stdin=subprocess.DEVNULL, start_new_session=True)
         except OSError as exc:
             ours.close()
             raise CosimError(f"cannot start the FMU host process ({sys.executable} -m fdi.fmi.host): "
