@@ -182,3 +182,23 @@ def test_validate_calibrate_recovers_a_plant_the_nominal_diagnoser_fails(fmu_dir
     summary = json.loads((tmp_path / "v" / "report.json").read_text())
     assert summary["ok"] and summary["nominal"]["verdict"] != summary["calibrated"]["verdict"]
     assert (tmp_path / "v" / "calibration" / "design.json").is_file()
+
+
+def test_simulate_takes_a_calibration(tmp_path, capsys):
+    # what --calibration reads from calibration.json: the equivalent Table I parameters, the threshold, the window
+    params = RobotParams(beta=RobotParams().beta * 1.3)
+    f = tmp_path / "calibration.json"
+    f.write_text(json.dumps({"equivalent_params": params.as_dict(), "threshold": 3.5e-4, "window": 0.2}))
+    base = ["simulate", "--calibration", str(f), "--duration", "1", "--faults", "none"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    sc = json.loads((tmp_path / "a" / "summary.json").read_text())["scenario"]
+    assert sc["design_params"]["beta"] == pytest.approx(params.beta, rel=1e-15)
+    assert sc["plant_params"]["beta"] == RobotParams().beta
+    assert (sc["threshold"], sc["window"]) == (3.5e-4, 0.2)
+    assert main(base + ["--threshold", "9e-4", "--out", str(tmp_path / "b")]) == 0   # given options win
+    sc = json.loads((tmp_path / "b" / "summary.json").read_text())["scenario"]
+    assert (sc["threshold"], sc["window"]) == (9e-4, 0.2)
+    f.write_text(json.dumps({"threshold": 3.5e-4}))
+    capsys.readouterr()
+    assert main(base) == 2
+    assert "no 'equivalent_params'" in capsys.readouterr().err

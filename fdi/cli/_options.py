@@ -5,6 +5,7 @@ Every error from bad input is a :class:`CLIError` (or another :class:`fdi.FDIErr
 """
 
 import argparse
+import json
 import re
 import shutil
 import tempfile
@@ -17,7 +18,7 @@ from .._checks import fmt_bytes
 from ..evaluation import fault_step
 from ..exceptions import FDIError
 from ..fmi.master import ORDERS, default_timeout
-from ..model import STATE_NAMES, OperatingPoint
+from ..model import STATE_NAMES, OperatingPoint, RobotParams
 from ..simulation import SCHEMES, Scenario
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory
 
@@ -25,7 +26,7 @@ __all__ = ["CLIError", "finite", "positive_int", "parse_float_list", "add_point_
            "add_diagnoser_options", "add_trajectory_options", "scenario_from_args", "trajectory_from_args",
            "measure_matrix", "order_arg", "point_from_args", "poles_from_args", "TRAJECTORY_OPTIONS",
            "TRAJECTORY_DEFAULTS", "one_line_errors", "check_run_options", "prepare_out", "prepare_out_file",
-           "check_disk", "csv_bytes", "seed_arg", "check_fault_time"]
+           "check_disk", "csv_bytes", "seed_arg", "check_fault_time", "calibration_from_args"]
 
 #: Trajectory options and, per trajectory kind, the parameter each sets (docs/moving.md).
 TRAJECTORY_OPTIONS = {
@@ -179,10 +180,26 @@ def _heading_arg(s):
     return v
 
 
+class _Given(argparse.Action):
+    """Store the value and remember that the option was given (``namespace.given``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        given = set(getattr(namespace, "given", set()))
+        given.add(self.dest)
+        namespace.given = given
+
+
 def add_diagnoser_options(p):
-    """``--window --threshold --noise-variance --step --no-stop`` (part of :func:`add_scenario_options`)."""
-    p.add_argument("--window", type=finite("--window"), default=0.1, help="moving-average window [s] (0.1)")
-    p.add_argument("--threshold", type=finite("--threshold"), default=8e-4, help="threshold on ||r_i|| (8e-4)")
+    """``--window --threshold --noise-variance --step --no-stop --calibration`` (part of :func:`add_scenario_options`)."""
+    p.add_argument("--window", type=finite("--window"), default=0.1, action=_Given,
+                   help="moving-average window [s] (0.1; with --calibration: the calibrated one)")
+    p.add_argument("--threshold", type=finite("--threshold"), default=8e-4, action=_Given,
+                   help="threshold on ||r_i|| (8e-4; with --calibration: the calibrated one)")
+    p.add_argument("--calibration", default=None,
+                   help="calibration.json of fdi calibrate: the diagnoser is designed on the identified model (its "
+                        "equivalent Table I parameters) with the calibrated threshold and window, unless "
+                        "--threshold/--window are given")
     p.add_argument("--noise-variance", type=finite("--noise-variance"), default=1e-6,
                    help="variance of the noise on each output (1e-6)")
     p.add_argument("--step", type=finite("--step"), default=1e-3, help="sample/communication step [s] (0.001)")
@@ -353,6 +370,34 @@ def check_disk(folder, need, what):
                        "shorten the duration or lengthen the step")
 
 
+def calibration_from_args(a):
+    """What ``--calibration FILE`` changes in a scenario: ``design_params`` and, unless given, ``threshold`` and
+    ``window`` (``{}`` without the option); sets ``a.threshold``/``a.window`` accordingly."""
+    path = getattr(a, "calibration", None)
+    if not path:
+        return {}
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise CLIError(f"--calibration {path}: no such file") from None
+    except (OSError, ValueError) as exc:
+        raise CLIError(f"--calibration {path}: not a readable JSON file ({exc})") from None
+    eq = data.get("equivalent_params") if isinstance(data, dict) else None
+    names = {f.name for f in fields(RobotParams)}
+    if not isinstance(eq, dict) or set(eq) != names:
+        raise CLIError(f"--calibration {path}: no 'equivalent_params' with {', '.join(sorted(names))}; expected the "
+                       "calibration.json that fdi calibrate --out writes")
+    try:
+        params = RobotParams(**{k: float(v) for k, v in eq.items()})
+    except (TypeError, ValueError, FDIError) as exc:
+        raise CLIError(f"--calibration {path}: equivalent_params are not valid robot parameters ({exc})") from None
+    given = getattr(a, "given", set())
+    for key in ("threshold", "window"):
+        if key not in given and isinstance(data.get(key), (int, float)) and not isinstance(data.get(key), bool):
+            setattr(a, key, float(data[key]))
+    return {"design_params": params}
+
+
 def scenario_from_args(a):
     """A :class:`fdi.simulation.Scenario` from parsed scenario options.
 
@@ -361,6 +406,7 @@ def scenario_from_args(a):
     the scheme cannot work with) comes here, before anything runs, as one
     :class:`fdi.FDIError` line.
     """
+    calibrated = calibration_from_args(a)
     check_run_options(a)
     if not 0 < a.severity <= 1:
         raise CLIError(f"--severity must be in (0, 1]; got {a.severity}")
@@ -380,7 +426,7 @@ def scenario_from_args(a):
                                  noise_variance=a.noise_variance, h=a.step, trajectory=traj,
                                  scheme=getattr(a, "scheme", None), stop_mode=getattr(a, "stop_mode", None),
                                  tau_max=getattr(a, "tau_max", 0.5),
-                                 C=None if measure is None else measure_matrix(measure))
+                                 C=None if measure is None else measure_matrix(measure), **calibrated)
 
 
 def measure_matrix(measure):

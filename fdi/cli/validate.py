@@ -6,6 +6,7 @@ import time
 from .._checks import check_fits
 from ..fmi.contract import PlantContractError, load_mapping
 from ..simulation import Scenario
+from ..studies.calibrate import validate_calibrated
 from ..studies.mismatch import (
     AXES,
     DEFAULT_VALUES,
@@ -29,6 +30,7 @@ from ._options import (
     add_diagnoser_options,
     add_point_options,
     add_timeout_option,
+    calibration_from_args,
     check_disk,
     check_fault_time,
     check_run_options,
@@ -113,19 +115,48 @@ def register(sub):
     p.add_argument("--sweep", action="store_true",
                    help="run the mismatch study (fdi.studies.mismatch) instead: margin and pass rate against mass, "
                         "inertia, friction, actuator lag and Coulomb friction mismatch")
+    p.add_argument("--calibrate", action="store_true",
+                   help="when the nominal diagnoser fails on the plant: calibrate on the plant's fault-free runs "
+                        "(fdi calibrate --plant), re-design, validate again; the report shows both side by side "
+                        "(nominal/, calibration/, calibrated/ under --out)")
+    p.add_argument("--calibrate-duration", type=finite("--calibrate-duration"), default=30.0,
+                   help="with --calibrate: length of the excitation run [s] (30)")
+    p.add_argument("--far", default=None,
+                   help="with --calibrate: false-alarm target, e.g. 0.1/h, for the threshold (default: --threshold)")
     p.add_argument("--axes", help="with --sweep: the mismatch kinds, comma-separated (default: all)")
     p.add_argument("--workers", type=positive_int, default=2, help="with --sweep: processes (2)")
     p.set_defaults(func=run)
     return one_line_errors(p)
 
 
+def _run_calibrated(a, out, base, mapping, params, progress, only):
+    if a.calibrate_duration <= 0:
+        raise CLIError(f"--calibrate-duration must be positive; got {a.calibrate_duration}")
+    res = validate_calibrated(a.plant, out, base=base, fmu_dir=a.fmus, fault_time=a.fault_time, seeds=a.seeds,
+                              severities=a.severities, mapping=mapping, plant_parameters=params, order=a.order,
+                              plots=a.plots, progress=progress, build="stale", timeout=a.timeout, only=only,
+                              calibrate={"duration": a.calibrate_duration, "far": a.far})
+    nominal, calibrated = res["nominal"], res["calibrated"]
+    print(f"\nnominal: {nominal.verdict}, {nominal.passed} of {len(nominal.planned)} scenarios pass")
+    if calibrated is None:
+        print("calibrated: not needed (the nominal diagnoser passes)" if nominal.ok else
+              "calibrated: not run (the plant does not fit the contract)")
+    else:
+        cal = res["calibration"]
+        print(f"calibrated (threshold {cal.threshold:.3g}, window {cal.window:g} s): {calibrated.verdict}, "
+              f"{calibrated.passed} of {len(calibrated.planned)} scenarios pass")
+    print(f"report written to {out}/ (report.md, report.json; nominal/, calibration/, calibrated/)")
+    return 0 if res["ok"] else 1
+
+
 def _base_from_args(a):
+    calibrated = calibration_from_args(a)
     check_run_options(a)
     check_fault_time(a)
     poles = poles_from_args(a)
     return Scenario.from_options(duration=a.duration, phi=a.phi, vx=a.vx, vy=a.vy, window=a.window,
                                  threshold=a.threshold, stop=not a.no_stop, poles=poles,
-                                 noise_variance=a.noise_variance, h=a.step)
+                                 noise_variance=a.noise_variance, h=a.step, **calibrated)
 
 
 def run(a):
@@ -157,6 +188,8 @@ def run(a):
         extra = "" if e["pass"] else f"  ({e['reason']})"
         print(f"[{i:2d}/{n}] {e['name']:<22s} {e['status'].upper()}{extra}", flush=True)
 
+    if a.calibrate:
+        return _run_calibrated(a, out, base, mapping, params, progress, only)
     try:
         rep = validate_plant(a.plant, out, base=base, fault_time=a.fault_time, seeds=a.seeds,
                              severities=a.severities, mapping=mapping, plant_parameters=params, fmu_dir=a.fmus,
