@@ -828,7 +828,9 @@ def _write_side_by_side(out, out_dir):
             (f" (margin {margin:.2f})" if isinstance(margin, (int, float)) else "")
 
     lines = ["# Plant-swap validation: nominal and calibrated diagnoser", "",
-             f"plant: `{nominal.plant}`", "",
+             "plant: `" + str(nominal.plant.get("fmu", nominal.plant) if isinstance(nominal.plant, dict) else nominal.plant)
+             + "`" + (f", parameters {nominal.plant['parameters']}" if isinstance(nominal.plant, dict)
+                      and nominal.plant.get("parameters") else ""), "",
              f"- nominal: **{nominal.verdict}**, {nominal.passed} of {len(nominal.planned)} scenarios pass "
              "([report](nominal/report.md))"]
     if calibrated is not None:
