@@ -318,3 +318,12 @@ def _umask():
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+@pytest.mark.parametrize("argv,expected", [(["nonsense"], "invalid choice: 'nonsense'"),
+                                           ([], "the following arguments are required: command")])
+def test_a_bad_command_is_one_line(capsys, argv, expected):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and expected in err[0] and err[0].startswith("fdi: error: ")

@@ -27,6 +27,11 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.register(sub)
+
+    def error(message):  # one line, as every command's own errors (fdi.cli._options.one_line_errors)
+        p.exit(2, f"fdi: error: {message} (fdi --help lists the commands)\n")
+
+    p.error = error
     return p
 
 
