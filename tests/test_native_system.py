@@ -285,7 +285,8 @@ def test_trajectory_scenario_agrees_with_the_pythonfmu_system(native_dir, fmu_di
     with CoSimulation(default_system(), fmus=fmu_dir, replace=native_replacements(sc, native_dir)) as c:
         a = cosim_scenario(sc, cosim=c)
     b = cosim_scenario(sc, fmu_dir=fmu_dir)
-    assert (a.flags == b.flags).all() and a.latch_steps == b.latch_steps == [None, 1015, None]
+    assert (a.flags == b.flags).all() and a.latch_steps == b.latch_steps == simulate(sc).latch_steps
+    assert a.latch_steps[1] is not None and a.latch_steps[0] is None and a.latch_steps[2] is None
     assert a.stop_step == b.stop_step and a.summary["stop_mode"] == "hold"
     for x, y in ((a.x, b.x), (a.y, b.y), (a.u_cmd, b.u_cmd)):
         assert rel(x, y) <= RTOL
