@@ -118,11 +118,11 @@ _CALL_ID = {n: i for i, n in enumerate(_CALLS)}
 
 def _code(k, ci, call):
     """The progress word: macro step ``k`` (-1: set-up and initialisation), component index, call."""
-    return ((k + 2) << 16) | (ci << 8) | _CALL_ID[call]
+    return ((k + 2) << 24) | (ci << 8) | _CALL_ID[call]
 
 
 def _decode(code):
-    return (code >> 16) - 2, (code >> 8) & 0xFF, code & 0xFF
+    return (code >> 24) - 2, (code >> 8) & 0xFFFF, code & 0xFF
 
 
 class CosimError(FDIError, RuntimeError):
@@ -508,8 +508,8 @@ class _Instance:
             return fn()
         except FMICallException as exc:
             self.status_failed(exc.status)
-            raise self.error(f"{exc.function} failed with status {_STATUS[exc.status] if exc.status < 6 else exc.status}",
-                             t) from None
+            label = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else exc.status
+            raise self.error(f"{exc.function} failed with status {label}", t) from None
         except Exception as exc:  # noqa: BLE001 - FMPy raises bare Exception("Failed to instantiate model")
             self.failed = True
             raise self.error(f"{what} failed: {exc}", t) from None
@@ -1062,7 +1062,7 @@ class CoSimulation:
         N = int(round(duration / h))
         if N < 1 or not isclose(N * h, duration, rel_tol=1e-9, abs_tol=1e-12):
             raise CosimError(f"duration {duration} s is not a whole number of steps of {h} s")
-        if N >= 2 ** 40:
+        if N >= 2 ** 38:
             raise CosimError(f"duration {duration} s in steps of {h} s is {N} macro steps; too many to run")
         if isinstance(order, str):
             if order not in ORDERS:
@@ -1223,7 +1223,7 @@ class CoSimulation:
         take = np.take
         true = fmi2True
         k, tnow, cur = -1, t0, None
-        kb = 1 << 16  # progress word of macro step k: (k + 2) << 16
+        kb = 1 << 24  # progress word of macro step k: (k + 2) << 24
 
         def get_all(inst, gets, kb):
             for fn, fname, c, vr, n, ptr, cc in gets:
@@ -1265,7 +1265,7 @@ class CoSimulation:
             w0 = perf()
             for k in range(N):
                 tnow = t0 + k * h
-                kb = (k + 2) << 16
+                kb = (k + 2) << 24
                 if jacobi:
                     for cur, _, _, sets, _, _, _ in steps:
                         set_all(cur, sets, kb)
