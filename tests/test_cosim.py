@@ -449,3 +449,17 @@ def test_fdi_demo_with_the_native_diagnoser(fmu_dir, tmp_path):
     s = read_ssd(out / "fdi-robot.ssp", validate=True)
     assert s.components["Diagnoser"].source == "resources/DiagnoserNative.fmu"
     assert "native C FMU" in (out / "report.md").read_text()
+
+
+def test_isolated_and_in_process_runs_agree(toy_fmus):
+    """The FMU host process (default) changes where the FMUs run, not what they compute."""
+    with CoSimulation(toy_system(toy_fmus), sequence=["G", "Int"]) as a, \
+            CoSimulation(toy_system(toy_fmus), sequence=["G", "Int"], isolate=False) as b:
+        for order in ("gauss-seidel", "jacobi"):
+            ra, rb = a.run(0.5, 0.01, order=order), b.run(0.5, 0.01, order=order)
+            assert np.array_equal(ra.data, rb.data) and ra.logs == rb.logs
+        with pytest.raises(CosimError, match=r"fmi2DoStep failed with status DISCARD in macro step 20") as ea:
+            a.run(0.5, 0.01, parameters={"Int.fail_at": 0.2})
+        with pytest.raises(CosimError) as eb:
+            b.run(0.5, 0.01, parameters={"Int.fail_at": 0.2})
+        assert str(ea.value) == str(eb.value) and ea.value.logs == eb.value.logs and ea.value.component == "Int"

@@ -5,6 +5,7 @@ horizon of the verdict) and mostly without the partial failures, to keep the sui
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -215,11 +216,14 @@ def test_plant_that_outputs_nan_mid_run_is_reported_and_nothing_is_lost(tmp_path
     assert s["fault-free"]["status"] == "pass" and (out / s["fault-free"]["dir"] / "summary.json").is_file()
     e = s["fault 1"]
     assert e["status"] == "error" and not e["pass"]
-    # the complete failure zeroes tau1 at t = 1.0 s: the plant's output after that step is NaN
-    assert e["reason"].startswith("co-simulation failed: the plant output X = nan at t = 1.001 s is not finite")
+    # the complete failure zeroes tau1 at t = 1.0 s: the plant's output after that step is NaN, which the master
+    # catches on the plant itself, before SensorNoise reads it
+    assert e["reason"].startswith("co-simulation failed: component 'RobotPlant' (PsNanPlant.fmu): output X = nan, ")
+    assert "at t = 1.001 s, after fmi2DoStep in macro step 1000 (t = 1 s)" in e["reason"]
+    assert e["component"] == "RobotPlant" and "SensorNoise" not in e["reason"]
     logs = e["fmu_log"] + [line for log in e["fmu_logs"].values() for line in log]
-    assert any("X_true = nan at t = 1.001 s is not finite" in line for line in logs)
-    assert any("PsNanPlant: torque [-0.0, -0.05, 0.1] at t = 1.000 s; outputs NaN" in line for line in logs)
+    assert any("PsNanPlant: torque [-0.0, -0.05, 0.1] at t = 1.000 s; outputs NaN" in line for line in e["fmu_log"])
+    assert not any("is not finite" in line for line in logs)
     md = (out / "report.md").read_text()
     assert "## Scenarios that failed to run" in md and "PsNanPlant: torque" in md and "FMU log of" in md
 
@@ -227,13 +231,20 @@ def test_plant_that_outputs_nan_mid_run_is_reported_and_nothing_is_lost(tmp_path
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the Diagnoser FMU sees the huge (finite) state first
 def test_plant_that_fails_its_step_puts_its_log_in_the_report(tmp_path, fmu_dir):
     """An unstable setting (RK4 with h / T = 100) makes the hi-fi plant's state blow up once the torques change
-    at the fault: the plant refuses the step (fmi2Discard) with the reason in its log, which the report carries."""
+    at the fault.  While it is still finite, the Diagnoser's residuals overflow first: the master stops there,
+    names the Diagnoser's outputs and the huge (finite) input they came from; were the plant first, it would
+    refuse the step (fmi2Discard) with the reason in its log, which the report carries."""
     rep = validate_plant("RobotPlantHiFi", tmp_path / "stiff", base=BASE, fault_time=T_FAULT, severities=(),
                          plant_parameters={"actuator_lag": 1e-5}, fmu_dir=fmu_dir, only=["fault 1"])
     assert rep.verdict == "FAIL" and not rep.ok
     e = rep.scenarios[0]
-    assert e["status"] == "error" and e["component"] == "RobotPlant"
-    assert "the state became non-finite over the step" in " ".join(e["fmu_log"])
+    assert e["status"] == "error"
+    if e["component"] == "Diagnoser":
+        assert re.search(r"output r1 = inf.* its Real inputs were finite, the largest SensorNoise\.\w+ = "
+                         r"-?\d\.\d+e\+\d+", e["reason"]), e["reason"]
+    else:
+        assert e["component"] == "RobotPlant"
+        assert "the state became non-finite over the step" in " ".join(e["fmu_log"])
 
 
 def test_unknown_plant_parameter_is_an_error(tmp_path, fmu_dir):
