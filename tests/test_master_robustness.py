@@ -619,3 +619,13 @@ def toy(tmp_path_factory):
     shutil.copy(d / "IntegratorR.fmu", d / "Integrator.fmu")
     shutil.copy(d / "GainR.fmu", d / "Gain.fmu")
     return toy_system(d)
+
+
+def test_integer_and_string_overrides_that_c_cannot_hold(hostile):
+    sc = Scenario(duration=0.1)
+    with pytest.raises(CosimError, match=r"component 'RobotPlant': parameter 'mode' is a 32-bit Integer; got "
+                                         r"1099511627776, outside \[-2147483648, 2147483647\]"):
+        cosim_scenario(sc, cosim=hostile, parameters={"RobotPlant.mode": 2 ** 40})  # ctypes would wrap it to 0
+    with pytest.raises(CosimError, match=r"parameter 'trajectory' is a String with a NUL character"):
+        cosim_scenario(sc, cosim=hostile, parameters={"Supervisor.trajectory": "{}\x00"})
+    assert cosim_scenario(sc, cosim=hostile).cosim.steps == 100
