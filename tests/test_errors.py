@@ -327,3 +327,10 @@ def test_a_bad_command_is_one_line(capsys, argv, expected):
         main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert exc.value.code == 2 and len(err) == 1 and expected in err[0] and err[0].startswith("fdi: error: ")
+
+
+def test_codegen_refuses_a_window_the_c_ring_buffer_cannot_hold(capsys, tmp_path):
+    code, err = run_cli(capsys, "codegen", "--window", "1e9", "--out", str(tmp_path / "c"))
+    assert code == 2 and len(err) == 1
+    assert "is 1,000,000,000,000 samples" in err[0] and "expected at most 1,000,000 samples" in err[0]
+    assert not (tmp_path / "c" / "fdi_diag.c").exists()

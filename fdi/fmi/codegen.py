@@ -48,6 +48,10 @@ __all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options"
            "load_design", "check_spec", "generate_library", "write_library", "design_comment", "NATIVE_MODEL_NAME",
            "TEMPLATE_DIR", "template_dir", "FMU_PREFIX", "PARAM_NAMES", "KINDS", "c_literal", "escape"]
 
+#: Largest moving-average window of the generated C, in samples (its ring buffer is static storage:
+#: 10^6 samples of a 4-vector for three generators is 96 MB).
+MAX_WINDOW_SAMPLES = 1_000_000
+
 #: Model name (and model identifier) of the native diagnoser FMU.
 NATIVE_MODEL_NAME = "DiagnoserNative"
 
@@ -269,7 +273,12 @@ def check_spec(spec):
     thr = float(spec.threshold)
     if not (np.isfinite(thr) and thr > 0):
         raise DesignError(f"threshold must be a positive finite number; got {spec.threshold}", condition="threshold")
-    window_samples(spec.window, h)
+    nw = window_samples(spec.window, h)
+    ring = nw * max(np.shape(g.M)[0] for g in spec.generators) * len(spec.generators) * 8
+    if nw > MAX_WINDOW_SAMPLES:
+        raise DesignError(f"moving-average window {spec.window} s at h = {h} s is {nw:,} samples, a ring buffer of "
+                          f"{ring:,} bytes in the generated C (static storage); expected at most "
+                          f"{MAX_WINDOW_SAMPLES:,} samples", condition="window")
     if spec.B is not None:
         B = np.asarray(spec.B, dtype=float)
         if B.ndim != 2 or B.shape[0] != nx:
