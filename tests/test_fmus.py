@@ -205,6 +205,75 @@ def test_fmu_runs_alone_under_the_fmpy_command_line(fmus, name, tmp_path):
             x = robot.rk4_step(x, np.array(PAPER_TORQUES), H)
 
 
+def _held_reference(name, inputs, n_rows, n):
+    """What the FMU must output at rows 1..n_rows of an FMPy run stepping n h with constant ``inputs`` (the engine's
+    objects stepped n samples per row)."""
+    from fdi.evaluation import SensorNoise
+    if name == "RobotPlant":
+        robot, x, out = Robot(), OperatingPoint.paper().state(), []
+        for _ in range(n_rows):
+            for _ in range(n):
+                x = robot.rk4_step(x, np.array(PAPER_TORQUES), H)
+            out.append(x)
+        return dict(zip(STATE_NAMES, np.array(out).T))
+    if name == "Diagnoser":
+        sc = Scenario()
+        d = OnlineDiagnoser(design_bank(linearize(sc.point, sc.diagnoser_params)).discretize(H), sc.window,
+                            sc.threshold, sc.initial_state())
+        y, u = np.array([inputs[k] for k in STATE_NAMES]), np.array([inputs[k] for k in INPUT_NAMES])
+        out, started = [], False
+        for _ in range(n_rows):
+            for _ in range(n):
+                if started:
+                    d.advance(y, u)
+                rnorm, _ = d.evaluate(y)
+                started = True
+            out.append(rnorm)
+        return dict(zip(("r1", "r2", "r3"), np.array(out).T))
+    if name == "SensorNoise":
+        x = np.array([inputs[n_ + "_true"] for n_ in STATE_NAMES])
+        v = SensorNoise(1e-6, 0).block(n_rows * n)[n - 1::n]
+        return dict(zip(STATE_NAMES, (x + v).T))
+    if name == "FaultInjection":
+        return {k: np.full(n_rows, inputs[k + "_cmd"]) for k in INPUT_NAMES}
+    return {k: np.full(n_rows, v) for k, v in zip(INPUT_NAMES, PAPER_TORQUES)}  # Supervisor, no fault
+
+
+@pytest.mark.parametrize("name", sorted(TABLE))
+def test_fmpy_simulate_with_only_an_input_file_and_a_stop_time_gives_the_right_answer(fmus, name, tmp_path):
+    """FMPy steps at the DefaultExperiment's 1 ms doubled until at most 1000 steps: 8 ms for 5 s, i.e. n = 8
+    samples per step with the inputs held; every row is what the engine's objects give."""
+    inputs = CLI_INPUTS[name]
+    with open(tmp_path / "in.csv", "w") as f:
+        f.write(",".join(["time"] + list(inputs)) + "\n")
+        for t in (0.0, 5.0):
+            f.write(",".join([repr(t)] + [repr(float(v)) for v in inputs.values()]) + "\n")
+    out = tmp_path / "out.csv"
+    proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus[name]), "--input-file",
+                           str(tmp_path / "in.csv"), "--stop-time", "5", "--output-file", str(out)], check=False,
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                          env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "[ERROR]" not in proc.stdout
+    res = _read_csv(out)
+    np.testing.assert_allclose(res["time"], np.arange(626) * 0.008, rtol=0, atol=1e-12)
+    expected = _held_reference(name, inputs, 625, 8)
+    for k, v in expected.items():
+        np.testing.assert_allclose(res[k][1:], v, rtol=1e-12, atol=1e-15, err_msg=k)
+
+
+def test_fmpy_simulate_at_a_step_that_is_no_multiple_of_h_fails_with_the_reason(fmus, tmp_path):
+    """Without --debug-logging: the reason is in the output, the exit status is not 0."""
+    proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus["Diagnoser"]), "--stop-time", "0.1",
+                           "--output-interval", "0.0015", "--output-file", str(tmp_path / "out.csv")], check=False,
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                          env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    assert proc.returncode != 0
+    assert ("[ERROR] Diagnoser 'Diagnoser': do_step failed: communication step size 0.0015 s at t = 0 s is not a "
+            "whole multiple of the sample time h = 0.001 s") in proc.stdout, proc.stdout + proc.stderr
+    assert "Segmentation" not in proc.stderr
+
+
 def test_impossible_design_under_the_fmpy_command_line_names_the_reason(fmus, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus["Diagnoser"]), "--start-values",
                            "h", "0", "--stop-time", "0.01", "--debug-logging", "--output-file",

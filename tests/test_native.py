@@ -379,11 +379,24 @@ def test_design_parameters_are_fixed(native_fmu, recorded):
     assert ok["rnorm"].shape == (5, 3)
 
 
-def test_wrong_communication_step_is_refused(native_fmu, recorded):
+def test_whole_multiples_of_h_are_sub_stepped_and_other_steps_refused(native_fmu, spec, recorded):
+    """doStep(t, n h): n samples with the inputs held, the outputs of the last; any other step: fmi2Error."""
+    y, u = recorded.y[:200:4], recorded.u_cmd[:200:4]
+    got = replay_fmu(native_fmu, y, u, 4e-3)
+    d, y_prev, R = spec.diagnoser(), None, []
+    for k in range(len(y)):
+        u_in = u[k - 1] if k else u[0]  # replay_fmu feeds y_k with u_(k-1), as in the closed loop
+        for _ in range(4):
+            if y_prev is not None:
+                d.advance(y_prev, u_in)
+            R.append(d.evaluate(y[k])[0])
+            y_prev = y[k]
+    np.testing.assert_allclose(got["rnorm"], np.array(R)[3::4], rtol=RTOL)
     log = []
     with pytest.raises(FMICallException, match="fmi2DoStep"):
-        replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 2e-3, log=log)
-    assert any("communication step 0.002" in m and "h = 0.001" in m for _, m in log), log
+        replay_fmu(native_fmu, recorded.y[:5], recorded.u_cmd[:5], 1.5e-3, log=log)
+    assert any("communication step size 0.0015 s at t = 0 s is not a whole multiple of the sample time h = 0.001 s"
+               in m for _, m in log), log
 
 
 def test_a_scenario_and_the_design_options_give_the_same_fmu(native_fmu, tmp_path):

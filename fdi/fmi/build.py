@@ -42,7 +42,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 import uuid
 import warnings
 import xml.etree.ElementTree as ET
@@ -56,6 +55,7 @@ from pythonfmu import Boolean, FmuBuilder, Integer, Real, String
 from .. import __version__
 from ..exceptions import FDIError
 from . import cthost
+from .archive import generation_time, zip_date, zip_reproducibly
 from .bundle import KNOWN_LOGGER_LAYOUT, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
@@ -434,20 +434,12 @@ def _unit_element(name):
     return unit
 
 
-def zip_date():
-    """The timestamp of every file in a built archive: ``SOURCE_DATE_EPOCH`` if set, else 1980-01-01 00:00."""
-    epoch = os.environ.get("SOURCE_DATE_EPOCH")
-    if epoch:
-        return time.gmtime(max(int(epoch), 315532800))[:6]
-    return (1980, 1, 1, 0, 0, 0)
-
-
 def _fix_model_description(xml_bytes, slave, guid=""):
     root = ET.fromstring(xml_bytes)
     root.set("guid", guid)
-    root.attrib.pop("generationDateAndTime", None)
-    if os.environ.get("SOURCE_DATE_EPOCH"):
-        root.set("generationDateAndTime", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(int(os.environ["SOURCE_DATE_EPOCH"]))))
+    root.attrib.pop("generationDateAndTime", None)  # the build's time: only SOURCE_DATE_EPOCH's
+    if generation_time():
+        root.set("generationDateAndTime", generation_time())
     rows = {r["vr"]: r for r in _variables(slave)}
     svs = root.find("ModelVariables").findall("ScalarVariable")
     units = []
@@ -492,28 +484,6 @@ def _fix_model_description(xml_bytes, slave, guid=""):
         structure.insert(pos, iu)
     ET.indent(root, "  ")
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-
-
-def zip_reproducibly(path, files, stored=()):
-    """Write ``{name: bytes}`` as a zip archive whose bytes depend on nothing else: names in order, one
-    timestamp (:func:`zip_date`), fixed permissions (0755 under ``binaries/``, else 0644); ``stored`` names
-    are not compressed.  Written to a temporary name, then renamed."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    date = zip_date()
-    try:
-        with zipfile.ZipFile(tmp, "w") as z:
-            for name in sorted(files):
-                info = zipfile.ZipInfo(name, date_time=date)
-                info.create_system = 3
-                info.external_attr = (0o100755 if name.startswith("binaries/") else 0o100644) << 16
-                info.compress_type = zipfile.ZIP_STORED if name in stored else zipfile.ZIP_DEFLATED
-                z.writestr(info, files[name], compresslevel=9 if name not in stored else None)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def _guid(digest):

@@ -100,9 +100,9 @@ def private_name(manifest):
 
 
 def missing_requirements(manifest):
-    """What this process lacks to run the FMU: ``(lines, modules)``, one line per missing module (and one for
-    a Python too old), and the names of the missing modules."""
-    out, modules = [], []
+    """What this process lacks to run the FMU: ``(problems, modules)``: one line per missing distribution
+    (``"control==0.10.2 (module control)"``) and one for a Python too old, and the missing module names."""
+    out, modules, dists = [], [], {}
     need = tuple(manifest.get("python_min", (3, 10)))
     if sys.version_info[:len(need)] < need:
         out.append(f"Python {'.'.join(map(str, need))} or newer (this process runs "
@@ -114,7 +114,9 @@ def missing_requirements(manifest):
             found = False
         if not found:
             modules.append(req["module"])
-            out.append(f"the module {req['module']!r} (pip install {req['distribution']}=={req['version']})")
+            dists.setdefault(f"{req['distribution']}=={req['version']}", []).append(req["module"])
+    for pin, mods in sorted(dists.items(), key=lambda kv: kv[0].lower()):
+        out.append(f"{pin} (module{'s' if len(mods) > 1 else ''} {', '.join(mods)})")
     return out, modules
 
 
@@ -247,7 +249,7 @@ class bundled_fdi:
             try:
                 private = _load_package(self.resources, manifest)
             except Exception as exc:  # e.g. an installed numpy too old for the bundled code
-                problems = [f"the bundled fdi, which failed to import: {type(exc).__name__}: {exc}"]
+                problems = [f"a bundled fdi that imports (it failed: {type(exc).__name__}: {exc})"]
         shared = _shared()
         if problems:
             shared.failures[self.key] = problems
@@ -329,10 +331,12 @@ def _unavailable(name, key, problems, manifest):
     if cls is not None:
         return cls
     layout = (manifest or {}).get("logger")
-    needs = ", ".join(f"{r['distribution']}=={r['version']}" for r in (manifest or {}).get("requires", ()))
-    text = (f"{name} cannot run in this Python ({sys.executable}): it needs " + "; ".join(problems) +
-            (f". The FMU's documentation lists what it needs: {needs} "
-             f"(pip install {' '.join(needs.split(', '))}, or pythonfmu deploy -f {name}.fmu)" if needs else ""))
+    pins = [p.split(" ")[0] for p in problems if "==" in p.split(" ")[0]]
+    text = (f"{name} cannot run in this Python ({sys.executable}, {'.'.join(map(str, sys.version_info[:3]))}); it "
+            f"is missing: " + "; ".join(problems) + "." +
+            (f" Install them with: pip install {' '.join(pins)} (everything it needs: pip install -r "
+             f"resources/requirements.txt, or pythonfmu deploy -f {name}.fmu; documentation/index.html lists it)"
+             if pins else ""))
 
     def __init__(self, **kwargs):
         Fmi2Slave.__init__(self, **kwargs)

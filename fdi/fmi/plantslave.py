@@ -17,6 +17,8 @@ FMU log, outputs unchanged); a step that is not a whole multiple of ``h`` is a
 :class:`fdi.fmi.slave.StepSizeError`; invalid parameters fail the initialisation.
 """
 
+import weakref
+
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Variability
 
@@ -26,6 +28,7 @@ from .slave import (
     ROBOT_PARAMETERS,
     STATE_DESCRIPTIONS,
     StepError,
+    _WeakCall,
     boolean,
     check_step,
     finite_inputs,
@@ -60,8 +63,8 @@ class PlantPorts:
     fmi_state_in_place = True
 
     def __init__(self, slave, make_plant, params_description=None):
-        self.slave = slave
-        self.make_plant = make_plant
+        self._slave = weakref.ref(slave)  # the slave owns this object: no reference back that keeps it alive
+        self.make_plant = _WeakCall(make_plant)
         x0 = OperatingPoint.paper().state()
         self.u = reals(slave, INPUT_NAMES, torque_descriptions("applied to"), Fmi2Causality.input)
         self.x = reals(slave, STATE_NAMES, [f"true {STATE_DESCRIPTIONS[n]}" for n in STATE_NAMES],
@@ -78,6 +81,10 @@ class PlantPorts:
         self.plant = None
         self.s = None
         self.h = None
+
+    @property
+    def slave(self):
+        return self._slave()
 
     def register_step(self):
         """Register the integration step ``h`` [s] (call it last in the slave's ``__init__``)."""
@@ -141,7 +148,9 @@ def point_parameters(slave, what="design point"):
     boolean(slave, "op_equilibrium", f"true: {what} torques from the equilibrium at op_phi, op_VX, op_VY "
             "instead of op_tau1..3 [-]", Fmi2Causality.parameter, start=False, variability=Fmi2Variability.fixed)
 
+    ref = weakref.ref(slave)
+
     def current():
-        tau = None if slave.op_equilibrium else tuple(op_tau.tolist())
+        tau = None if ref().op_equilibrium else tuple(op_tau.tolist())
         return OperatingPoint(*op.tolist(), tau=tau)
     return current

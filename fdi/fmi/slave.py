@@ -50,6 +50,7 @@ import math
 import pickle
 import re
 import types
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -249,7 +250,7 @@ FMU_STATE_MAGIC = b"fdi-fmu-state 1\n"
 
 def _structural(value):
     return isinstance(value, (types.FunctionType, types.MethodType, types.BuiltinFunctionType, functools.partial,
-                              type, types.ModuleType))
+                              type, types.ModuleType, weakref.ProxyTypes, weakref.ref, _WeakCall))
 
 
 def _state_tree(obj, arrays, skip):
@@ -354,23 +355,44 @@ def _frozen(slave, name, variability, value):
     return False
 
 
+class _WeakCall:
+    """A callable holding its function weakly when it is a method of the slave: the slave's variables must not
+    keep the slave alive, so that it is freed the moment pythonfmu releases it (no reference cycle to wait for the
+    garbage collector: a host that instantiates in a loop keeps a flat memory)."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn):
+        self.fn = weakref.WeakMethod(fn) if isinstance(fn, types.MethodType) else (lambda: fn)
+
+    def __call__(self, *args):
+        fn = self.fn()
+        return None if fn is None else fn(*args)
+
+
 def _setter(slave, name, variability, arr, i, on_set):
     if variability != Fmi2Variability.fixed and on_set is None:
         return functools.partial(arr.__setitem__, i)  # inputs: the host sets them every step
+    ref, call = weakref.ref(slave), (_WeakCall(on_set) if on_set is not None else None)
 
     def set_(value):
-        if _frozen(slave, name, variability, value):
+        s = ref()
+        if s is None or _frozen(s, name, variability, value):
             return
         arr[i] = value
-        if on_set is not None:
-            on_set()
+        if call is not None:
+            call()
     return set_
 
 
 def _refuse(slave, name):
+    ref = weakref.ref(slave)
+
     def set_(value):
-        log(slave, f"{slave.modelName} '{slave.instance_name}': {name} is an output and cannot be set "
-            f"(value {value!r} ignored)", Fmi2Status.error)
+        s = ref()
+        if s is not None:
+            log(s, f"{s.modelName} '{s.instance_name}': {name} is an output and cannot be set "
+                f"(value {value!r} ignored)", Fmi2Status.error)
     return set_
 
 
@@ -413,13 +435,15 @@ def reals(slave, names, descriptions, causality, start=None, variability=None, o
 def _attribute(slave, kind, convert, name, description, causality, start, variability):
     unit_of(description)
     setattr(slave, name, convert(start))
+    ref = weakref.ref(slave)
 
     def set_(value):
-        if not _frozen(slave, name, variability, value):
-            setattr(slave, name, convert(value))
+        s = ref()
+        if s is not None and not _frozen(s, name, variability, value):
+            setattr(s, name, convert(value))
     setter = set_ if causality != Fmi2Causality.output else _refuse(slave, name)
     slave.register_variable(kind(name, causality=causality, variability=variability, description=description,
-                                 getter=lambda: getattr(slave, name), setter=setter))
+                                 getter=lambda: getattr(ref(), name), setter=setter))
 
 
 def boolean(slave, name, description, causality, start=False, variability=Fmi2Variability.discrete):

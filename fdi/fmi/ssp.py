@@ -33,7 +33,6 @@ naming the file, the element and the problem.
 """
 
 import io
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -46,6 +45,7 @@ from lxml import etree
 
 from ..exceptions import FDIError
 from ..simulation import paper_scenarios
+from .archive import zip_reproducibly
 
 __all__ = ["SSPError", "Connector", "Component", "Connection", "ParameterSet", "SystemStructure",
            "read_ssd", "read_ssv", "write_ssd", "write_ssv", "write_system", "pack_ssp", "robot_system",
@@ -612,14 +612,12 @@ def pack_ssp(path, fmu_dir, system=None, binding=None):
             raise SSPError(f"cannot pack {path.name}: the FMU of component {c.name!r} is missing; "
                            f"expected {fmu} (build it with `fdi build --out {fmu_dir}`)")
         files[str(PurePosixPath(c.source))] = fmu
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr(SSD_NAME, _xml_bytes(_ssd_root(system)))
-        for rel, ps in system.ssv_files.items():
-            zf.writestr(str(PurePosixPath(rel)), _xml_bytes(_ssv_root(ps)))
-        for member, fmu in files.items():
-            zf.write(fmu, member, compress_type=zipfile.ZIP_STORED)
-    os.replace(tmp, path)
+    members = {SSD_NAME: _xml_bytes(_ssd_root(system))}
+    for rel, ps in system.ssv_files.items():
+        members[str(PurePosixPath(rel))] = _xml_bytes(_ssv_root(ps))
+    for member, fmu in files.items():
+        members[member] = fmu.read_bytes()
+    zip_reproducibly(path, members, stored=set(files))  # the same FMUs and system give the same bytes
     return path
 
 

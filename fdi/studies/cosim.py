@@ -240,6 +240,9 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
                     raise CosimError(f"the RobotPlant FMU has no parameter {n!r}, so the scenario's plant "
                                      f"parameter {n} = {getattr(scenario.plant_params, n)} cannot be set", "RobotPlant")
                 params.pop(f"RobotPlant.{n}")
+        for c in ("RobotPlant", "SensorNoise", "Supervisor", "FaultInjection"):  # sample time h: the scenario's step
+            if cosim.has_variable(c, "h"):
+                params[f"{c}.h"] = float(scenario.h)
         params.update(parameters or {})
         res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order,
                         timeout=timeout)

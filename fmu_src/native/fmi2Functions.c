@@ -3,13 +3,21 @@
  * (fdi_diag.h / fdi_diag.c).  Part of fdi's native diagnoser FMU; the variable
  * table (names, kinds, start values, GUID) is generated into fdi_diag_fmu.h.
  *
- * Step convention (the same as the pythonfmu Diagnoser): fmi2DoStep(t, dt)
+ * Step convention (the same as the pythonfmu Diagnoser): fmi2DoStep(t, h)
  * reads the inputs (the values at t), first completes the previous sample
- * (fdi_diag_advance with the measurement evaluated at t - dt and the torque
+ * (fdi_diag_advance with the measurement evaluated at t - h and the torque
  * input read now: in the robot's loop, where the Diagnoser steps before the
  * Supervisor, that is the command computed from that measurement), then
  * computes the outputs at t from y(t) (fdi_diag_evaluate).  The first step
- * advances nothing.
+ * advances nothing.  fmi2DoStep(t, n h) takes the n samples t, t + h, ...,
+ * t + (n - 1) h that way with the inputs held, and outputs those of the last;
+ * a step that is not a whole multiple of h is fmi2Error with the reason.
+ *
+ * FMU state: fmi2GetFMUstate copies the instance (mode, time, every variable,
+ * the library's state struct, the previous measurement); fmi2SetFMUstate puts
+ * a copy back (keeping the instance's callbacks, name and logging flag); the
+ * serialised form is a header (a magic string and this FMU's GUID) and those
+ * bytes, read back only by an FMU with the same GUID.
  *
  * Design parameters are fixed when the code is generated: setting one to a
  * different value is refused with fmi2Error and a log message.  The initial
@@ -19,6 +27,7 @@
  */
 #include <stdarg.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
@@ -39,6 +48,14 @@ typedef struct {
     double y_prev[FDI_DIAG_NY];     /* the measurement evaluated at the previous step */
     int have_prev;                  /* 1 once a step has evaluated one */
 } Instance;
+
+/* An FMU state: a copy of the instance, behind a magic number. */
+#define FDI_STATE_MAGIC 0x66646953u  /* "fdiS" */
+#define FDI_STATE_HEADER "fdi DiagnoserNative state 1 "
+typedef struct {
+    unsigned magic;
+    Instance copy;
+} FmuState;
 
 static void logf_(const fmi2CallbackFunctions *cb, const char *name, fmi2Status status, const char *category,
                   const char *fmt, ...)
@@ -84,6 +101,16 @@ static int is_finite(double v)
 static double absval(double v)
 {
     return v < 0.0 ? -v : v;
+}
+
+/* v with the fewest digits (15, else 17) that read back as v, as Python's repr: "0.0015", not 0.0014999999999999999. */
+static const char *shortest(char buf[32], double v)
+{
+    snprintf(buf, 32, "%.15g", v);
+    if (strtod(buf, NULL) != v) {
+        snprintf(buf, 32, "%.17g", v);
+    }
+    return buf;
 }
 
 static void set_defaults(Instance *inst)
@@ -441,58 +468,168 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return no_such(c, "fmi2SetString", RUNNING, "String", nvr, vr);
 }
 
-/* ------------------------------------------ FMU state, derivatives (not supported) */
+/* ------------------------------------------------------------ FMU state */
+
+static FmuState *checked_state(Instance *inst, const char *fn, fmi2FMUstate FMUstate)
+{
+    FmuState *st = (FmuState *)FMUstate;
+    if (st == NULL || st->magic != FDI_STATE_MAGIC) {
+        LOG_ERROR(inst, "%s: not an FMU state of " FDI_FMU_MODEL_NAME " (from fmi2GetFMUstate or "
+                  "fmi2DeSerializeFMUstate of this FMU)", fn);
+        return NULL;
+    }
+    return st;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    Instance *inst = (Instance *)c;
+    FmuState *st;
+    if (!check_mode(inst, "fmi2GetFMUstate", ANY)) {
+        return fmi2Error;
+    }
+    if (FMUstate == NULL) {
+        LOG_ERROR(inst, "fmi2GetFMUstate: FMUstate is NULL");
+        return fmi2Error;
+    }
+    st = (FmuState *)*FMUstate;
+    if (st == NULL) {  /* a new state; an existing one (magic set) is overwritten in place */
+        st = (FmuState *)inst->cb->allocateMemory(1, sizeof(FmuState));
+        if (st == NULL) {
+            LOG_ERROR(inst, "fmi2GetFMUstate: out of memory");
+            return fmi2Error;
+        }
+    } else if (checked_state(inst, "fmi2GetFMUstate", st) == NULL) {
+        return fmi2Error;
+    }
+    st->magic = FDI_STATE_MAGIC;
+    st->copy = *inst;
+    *FMUstate = st;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    Instance *inst = (Instance *)c;
+    const fmi2CallbackFunctions *cb;
+    int logging;
+    char name[sizeof inst->name];
+    FmuState *st;
+    if (!check_mode(inst, "fmi2SetFMUstate", ANY)) {
+        return fmi2Error;
+    }
+    st = checked_state(inst, "fmi2SetFMUstate", FMUstate);
+    if (st == NULL) {
+        return fmi2Error;
+    }
+    cb = inst->cb;
+    logging = inst->logging;
+    memcpy(name, inst->name, sizeof name);
+    *inst = st->copy;
+    inst->cb = cb;
+    inst->logging = logging;
+    memcpy(inst->name, name, sizeof name);
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    Instance *inst = (Instance *)c;
+    if (!check_mode(inst, "fmi2FreeFMUstate", ANY)) {
+        return fmi2Error;
+    }
+    if (FMUstate == NULL || *FMUstate == NULL) {
+        return fmi2OK;
+    }
+    if (checked_state(inst, "fmi2FreeFMUstate", *FMUstate) == NULL) {
+        return fmi2Error;
+    }
+    ((FmuState *)*FMUstate)->magic = 0;
+    inst->cb->freeMemory(*FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+/* Serialised: FDI_STATE_HEADER, the GUID (with its NUL), then the instance's bytes with its pointer zeroed. */
+#define FDI_STATE_PREFIX (sizeof FDI_STATE_HEADER - 1 + sizeof FDI_FMU_GUID)
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    Instance *inst = (Instance *)c;
+    if (!check_mode(inst, "fmi2SerializedFMUstateSize", ANY) ||
+        checked_state(inst, "fmi2SerializedFMUstateSize", FMUstate) == NULL) {
+        return fmi2Error;
+    }
+    *size = FDI_STATE_PREFIX + sizeof(Instance);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
+{
+    Instance *inst = (Instance *)c;
+    FmuState *st;
+    Instance copy;
+    if (!check_mode(inst, "fmi2SerializeFMUstate", ANY)) {
+        return fmi2Error;
+    }
+    st = checked_state(inst, "fmi2SerializeFMUstate", FMUstate);
+    if (st == NULL) {
+        return fmi2Error;
+    }
+    if (size < FDI_STATE_PREFIX + sizeof(Instance)) {
+        LOG_ERROR(inst, "fmi2SerializeFMUstate: %lu bytes given; the state needs %lu", (unsigned long)size,
+                  (unsigned long)(FDI_STATE_PREFIX + sizeof(Instance)));
+        return fmi2Error;
+    }
+    copy = st->copy;
+    copy.cb = NULL;
+    memcpy(serializedState, FDI_STATE_HEADER, sizeof FDI_STATE_HEADER - 1);
+    memcpy(serializedState + sizeof FDI_STATE_HEADER - 1, FDI_FMU_GUID, sizeof FDI_FMU_GUID);
+    memcpy(serializedState + FDI_STATE_PREFIX, &copy, sizeof copy);
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    Instance *inst = (Instance *)c;
+    FmuState *st;
+    if (!check_mode(inst, "fmi2DeSerializeFMUstate", ANY)) {
+        return fmi2Error;
+    }
+    if (serializedState == NULL || size != FDI_STATE_PREFIX + sizeof(Instance) ||
+        memcmp(serializedState, FDI_STATE_HEADER, sizeof FDI_STATE_HEADER - 1) != 0) {
+        LOG_ERROR(inst, "fmi2DeSerializeFMUstate: %lu bytes that are not a serialised state of " FDI_FMU_MODEL_NAME
+                  " (expected %lu bytes beginning with \"" FDI_STATE_HEADER "\")", (unsigned long)size,
+                  (unsigned long)(FDI_STATE_PREFIX + sizeof(Instance)));
+        return fmi2Error;
+    }
+    if (memcmp(serializedState + sizeof FDI_STATE_HEADER - 1, FDI_FMU_GUID, sizeof FDI_FMU_GUID) != 0) {
+        LOG_ERROR(inst, "fmi2DeSerializeFMUstate: the state was serialised by another FMU (GUID %.38s); this one is "
+                  "%s", (const char *)serializedState + sizeof FDI_STATE_HEADER - 1, FDI_FMU_GUID);
+        return fmi2Error;
+    }
+    st = (FmuState *)inst->cb->allocateMemory(1, sizeof(FmuState));
+    if (st == NULL) {
+        LOG_ERROR(inst, "fmi2DeSerializeFMUstate: out of memory");
+        return fmi2Error;
+    }
+    st->magic = FDI_STATE_MAGIC;
+    memcpy(&st->copy, serializedState + FDI_STATE_PREFIX, sizeof(Instance));
+    *FMUstate = st;
+    return fmi2OK;
+}
+
+/* ------------------------------------------ derivatives, status (not supported) */
 
 static fmi2Status unsupported(fmi2Component c, const char *fn)
 {
     Instance *inst = (Instance *)c;
     if (inst != NULL) {
         LOG_ERROR(inst, "%s: not supported by " FDI_FMU_MODEL_NAME
-                  " (canGetAndSetFMUstate, providesDirectionalDerivative and canInterpolateInputs are false)", fn);
+                  " (providesDirectionalDerivative and canInterpolateInputs are false)", fn);
     }
     return fmi2Error;
-}
-
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    (void)FMUstate;
-    return unsupported(c, "fmi2GetFMUstate");
-}
-
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
-{
-    (void)FMUstate;
-    return unsupported(c, "fmi2SetFMUstate");
-}
-
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    (void)FMUstate;
-    return unsupported(c, "fmi2FreeFMUstate");
-}
-
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
-{
-    (void)FMUstate;
-    (void)size;
-    return unsupported(c, "fmi2SerializedFMUstateSize");
-}
-
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
-{
-    (void)FMUstate;
-    (void)serializedState;
-    (void)size;
-    return unsupported(c, "fmi2SerializeFMUstate");
-}
-
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
-                                   fmi2FMUstate *FMUstate)
-{
-    (void)serializedState;
-    (void)size;
-    (void)FMUstate;
-    return unsupported(c, "fmi2DeSerializeFMUstate");
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
@@ -539,14 +676,20 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     const double h = inst != NULL ? inst->real[FDI_FMU_VR_H] : 0.0;
     const double *y, *u;
     int bad = 0, any = 0;
+    long n, j;
     size_t i;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!check_mode(inst, "fmi2DoStep", 1u << M_STEP)) {
         return fmi2Error;
     }
-    if (absval(communicationStepSize - h) > 1e-9 * h) {
-        LOG_ERROR(inst, "fmi2DoStep: communication step %.17g s differs from the sample time h = %.17g s the "
-                  "filters were discretised at; step with h", communicationStepSize, h);
+    n = (long)(communicationStepSize / h + 0.5);
+    if (!(communicationStepSize > 0.0) || !is_finite(communicationStepSize) || n < 1 ||
+        absval(communicationStepSize - (double)n * h) > 1e-9 * (communicationStepSize > h ? communicationStepSize : h)) {
+        char b1[32], b2[32], b3[32];
+        LOG_ERROR(inst, "fmi2DoStep: communication step size %s s at t = %s s is not a whole multiple of the "
+                  "sample time h = %s s the filters were discretised at; step with h (or n h: n samples with the "
+                  "inputs held)", shortest(b1, communicationStepSize), shortest(b2, currentCommunicationPoint),
+                  shortest(b3, h));
         return fmi2Error;
     }
     y = &inst->real[FDI_FMU_VR_Y0];
@@ -556,11 +699,17 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
             bad = (int)i + 1;
         }
     }
-    if (!bad && inst->have_prev) {  /* complete the previous sample with the command computed from it */
-        bad = fdi_diag_advance(&inst->diag, inst->y_prev, u);
-    }
-    if (!bad) {
-        bad = fdi_diag_evaluate(&inst->diag, y, rnorm, flag);
+    for (j = 0; j < n && !bad; ++j) {  /* the samples of this step, inputs held */
+        if (inst->have_prev) {  /* complete the previous sample with the command computed from it */
+            bad = fdi_diag_advance(&inst->diag, inst->y_prev, u);
+        }
+        if (!bad) {
+            bad = fdi_diag_evaluate(&inst->diag, y, rnorm, flag);
+        }
+        for (i = 0; i < FDI_DIAG_NY && !bad; ++i) {
+            inst->y_prev[i] = y[i];
+        }
+        inst->have_prev = 1;
     }
     if (bad) {
         LOG_ERROR(inst, "fmi2DoStep at t = %.17g: input %s = %g is not finite (NaN or Inf); the diagnoser "
@@ -568,10 +717,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                   fdi_diag_input_name[bad - 1], inst->real[FDI_FMU_VR_Y0 + bad - 1]);
         return fail(inst);
     }
-    for (i = 0; i < FDI_DIAG_NY; ++i) {
-        inst->y_prev[i] = y[i];
-    }
-    inst->have_prev = 1;
     for (i = 0; i < FDI_DIAG_NG; ++i) {
         inst->real[FDI_FMU_VR_R0 + i] = rnorm[i];
         inst->boolean[FDI_FMU_BI_FLAG0 + i] = flag[i] ? fmi2True : fmi2False;
