@@ -88,5 +88,23 @@ def test_fdi_build_command(src, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Supervisor" in out and "built 2 FMU(s)" in out
     assert sorted(p.name for p in (tmp_path / "cli").glob("*.fmu")) == ["FaultInjection.fmu", "Supervisor.fmu"]
+    assert not list((tmp_path / "cli").glob("*.ssp"))  # a system is packed only when all its FMUs are there
     assert main(["build", "--out", str(tmp_path / "cli"), "--only", "Nope", "--src", str(src)]) == 2
     assert "no FMU source named 'Nope'" in capsys.readouterr().err
+
+
+def test_a_full_build_packs_both_systems(fmu_dir):
+    """conftest's build: the FMUs, DiagnoserNative and RobotSystem.ssp / RobotSystemNative.ssp with them inside."""
+    import zipfile
+
+    from fdi.fmi.build import SYSTEM_SSP
+    from fdi.fmi.ssp import read_ssd
+    for diagnoser, name in SYSTEM_SSP.items():
+        if diagnoser == "native" and not (fmu_dir / "DiagnoserNative.fmu").exists():
+            continue
+        system = read_ssd(fmu_dir / name, validate=True)
+        with zipfile.ZipFile(fmu_dir / name) as z:
+            for c in system.components.values():
+                assert z.read(c.source) == (fmu_dir / c.source.split("/")[-1]).read_bytes()
+        assert system.components["Diagnoser"].source.endswith("DiagnoserNative.fmu" if diagnoser == "native"
+                                                              else "/Diagnoser.fmu")

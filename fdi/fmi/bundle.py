@@ -45,6 +45,7 @@ is known: the debug flag at offset 8, the instance name (a ``std::string``) at 1
 anything is called.
 """
 
+import atexit
 import ctypes
 import importlib.abc
 import importlib.machinery
@@ -52,6 +53,7 @@ import importlib.util
 import json
 import os
 import sys
+import threading
 import types
 
 from pythonfmu import Fmi2Slave  # standard library only, and bundled in every FMU
@@ -75,6 +77,7 @@ def _shared():
         m.classes = {}       # FMU content digest -> the slave class pythonfmu instantiates
         m.failures = {}      # FMU content digest -> the reason it cannot run (the stand-in class reports it)
         m.unavailable = {}   # FMU content digest -> the class that reports it
+        m.exit_guards = set()  # binaries whose exit-time state is released at Python's exit
         sys.modules[_SHARED] = m
     return m
 
@@ -304,6 +307,7 @@ def finish(g, l):
         cls = shared.classes.get(key)
         if cls is None:  # the module in sys.modules is another copy's: define this one's in a module of its own
             cls = _define(resources, name, key)
+    _guard_exit(resources, manifest)
     if g is not l:  # pythonfmu's second run: it takes the module's attribute named as a class left in these locals
         l.clear()  # and keeps the __mro__ of every class left here: leave it only the one it uses
         ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))  # it releases this dictionary once too often
@@ -312,6 +316,45 @@ def finish(g, l):
         sys.path_importer_cache.pop(resources, None)
     g[name] = l[name] = cls
     return cls
+
+
+def _guard_exit(resources, manifest):
+    """Release the binary's static interpreter state when Python exits, before the C exit handlers run.
+
+    pythonfmu 0.7.0's library holds a static ``std::shared_ptr<PyState>`` whose destructor the C++ runtime
+    registers with ``__cxa_atexit``, and clears it again from an ``__attribute__((destructor))`` that runs later
+    (``_dl_fini``): a write into freed heap memory that makes some exits abort ("corrupted double-linked list";
+    docs/cosim.md, Robustness).  Calling its ``finalizePythonInterpreter()`` from a Python ``atexit`` handler
+    empties the pointer while that is still safe, so both exit-time passes find nothing to do.  Only for the
+    binary the builder checked, only when this Python is the host's (not one pythonfmu started and finalises
+    from its own thread), and only while the library is still loaded.
+    """
+    if manifest.get("logger") != KNOWN_LOGGER_LAYOUT or sys.platform != "linux":
+        return
+    path = os.path.normpath(os.path.join(resources, "..", "binaries", "linux64", f"{manifest['model']}.so"))
+    shared = _shared()
+    if path in shared.exit_guards or not os.path.isfile(path):
+        return
+    shared.exit_guards.add(path)
+    atexit.register(_release_pystate, (path, os.path.realpath(path)))
+
+
+def _release_pystate(paths):
+    if threading.get_native_id() != os.getpid():  # Python finalised by pythonfmu's thread (a C host): leave it
+        return
+    for path in paths:  # the name the host loaded it by (the file may be gone: FMPy deletes its extraction)
+        try:
+            lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)  # still loaded? (never loads it again)
+            break
+        except OSError:
+            continue
+    else:
+        return
+    fn = getattr(lib, "finalizePythonInterpreter", None)
+    if fn is not None:
+        fn.restype = None
+        fn.argtypes = []
+        fn()
 
 
 def _define(resources, name, key):
