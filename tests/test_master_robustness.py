@@ -241,15 +241,21 @@ print("done", flush=True)
         assert rc == 0 and "done" in text, text
 
 
-def test_a_freed_pythonfmu_library_is_finalised(hostile, monkeypatch, plants, fmu_dir):
-    """Every freed pythonfmu instance has its library's static state reset (the exit-time fix)."""
-    calls = []
-    orig = M._pythonfmu_finalize
-    monkeypatch.setattr(M, "_pythonfmu_finalize", lambda dll: (calls.append(dll), orig(dll)))
-    with CoSimulation(default_system(), fmus=fmu_dir, isolate=False) as cs:
-        cs.run(0.01, 1e-3)
-        cs.run(0.01, 1e-3)
-    assert len(calls) == 10
+def test_a_freed_pythonfmu_library_is_finalised(fmu_dir):
+    """Every freed pythonfmu instance has its library's static state reset (the exit-time fix).  In a process
+    of its own: pythonfmu FMUs are never instantiated in the test process."""
+    code = f"""
+import fdi.fmi.master as M
+calls = []
+orig = M._pythonfmu_finalize
+M._pythonfmu_finalize = lambda dll: (calls.append(dll), orig(dll))
+with M.CoSimulation({str(REPO / "ssp")!r}, fmus={str(fmu_dir)!r}, isolate=False) as cs:
+    cs.run(0.01, 1e-3)
+    cs.run(0.01, 1e-3)
+print("finalised", len(calls), flush=True)
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=ENV)
+    assert p.returncode == 0 and "finalised 10" in p.stdout, p.stdout + p.stderr
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -573,14 +579,19 @@ def test_malformed_fmu_files_are_one_line_and_leave_nothing(plants, fmu_dir, pac
 
 
 def test_a_broken_binary_is_named_and_the_cwd_kept(plants, fmu_dir, tmp_path):
+    """In this process (RobotPlant first in the sequence: nothing else is loaded before it fails)."""
     bad = _rezip(plants["Hostile"], tmp_path / "BadBinary.fmu", corrupt="binaries/linux64/Hostile.so")
     cwd = os.getcwd()
-    with CoSimulation(default_system(), fmus=fmu_dir, replace={"RobotPlant": bad}, isolate=False) as cs:
+    seq = ["RobotPlant", "SensorNoise", "Diagnoser", "Supervisor", "FaultInjection"]
+    with CoSimulation(default_system(), fmus=fmu_dir, replace={"RobotPlant": bad}, isolate=False, sequence=seq) as cs:
         with pytest.raises(CosimError, match=r"component 'RobotPlant' \(BadBinary.fmu\): cannot load its binary "
                                              r"binaries/linux64/Hostile.so: .*(invalid ELF header|file too short|"
                                              r"wrong ELF class)"):
             cosim_scenario(Scenario(duration=0.1), cosim=cs)
     assert os.getcwd() == cwd  # FMPy changes into the library's folder and stays there when loading fails
+    with CoSimulation(default_system(), fmus=fmu_dir, replace={"RobotPlant": bad}) as cs:  # isolated: the same
+        with pytest.raises(CosimError, match=r"cannot load its binary binaries/linux64/Hostile.so"):
+            cosim_scenario(Scenario(duration=0.1), cosim=cs)
 
 
 def test_fmu_archive_problems_and_the_contract(plants, tmp_path):
