@@ -1,5 +1,9 @@
+"""``python -m fdi``: the ``fdi`` command."""
 import sys
 
-from .cli import main
+from ._startup import starting
+
+with starting():
+    from .cli import main
 
 sys.exit(main())

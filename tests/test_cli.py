@@ -135,3 +135,52 @@ def test_unknown_trajectory_through_the_command_line():
                        text=True)
     assert p.returncode == 2 and p.stderr.count("\n") == 1
     assert "--trajectory 'zigzag' is unknown" in p.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Ctrl-C while the command is still loading its modules
+
+def _interrupted(cmd, delay):
+    import signal
+    import time
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+def test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_130():
+    """SIGINT at 20 moments of the start-up (numpy, scipy and the command modules take 1-2 s to load): every run
+    ends with one line and status 130, or had finished (0); never a traceback.  Some must hit the imports.  A SIGINT
+    that lands in Python's own shutdown (or in code CPython ran through PyRun_*) makes CPython end the process by
+    SIGINT itself, status -2, which a shell reports as 130 too."""
+    from pathlib import Path
+    fdi = Path(sys.executable).with_name("fdi")
+    cmds = [[str(fdi), "design"], [sys.executable, "-m", "fdi", "design"]]
+    seen = []
+    for k in range(20):
+        cmd = cmds[k % 2]
+        status, err = _interrupted(cmd, 0.15 + 0.1 * k)  # from 0.15 s: Python itself has started
+        assert "Traceback" not in err, (cmd, err)
+        assert status in (0, 130, -2), (cmd, status, err)
+        if status != 0:
+            assert len(err.strip().splitlines()) <= 1, err
+        seen.append(err.strip())
+    assert any(s == "fdi: interrupted while starting; nothing was run" for s in seen), seen
+
+
+def test_ctrl_c_while_a_program_imports_fdi_is_its_own_keyboard_interrupt():
+    """A user's program keeps its KeyboardInterrupt: fdi does not exit the process for it."""
+    status, err = _interrupted([sys.executable, "-c", "import fdi; import time; time.sleep(60)"], 0.3)
+    assert "KeyboardInterrupt" in err and "interrupted while starting" not in err
+    assert status != 130
+
+
+def test_is_fdi_command():
+    from fdi._startup import is_fdi_command
+    assert is_fdi_command(["/x/.venv/bin/fdi", "simulate"], ["/x/python", "/x/.venv/bin/fdi", "simulate"])
+    assert is_fdi_command(["-m"], ["python", "-I", "-m", "fdi", "design"])
+    assert not is_fdi_command(["script.py"], ["python", "script.py"])
+    assert not is_fdi_command(["-c"], ["python", "-c", "import fdi"])
+    assert not is_fdi_command(["-m"], ["python", "-m", "fdi.studies.demo"])

@@ -179,7 +179,8 @@ def test_five_fmus_alive_in_two_co_simulations_at_once(fmu_dir):
 
 def test_memory_is_flat_over_1000_instantiations_and_no_folder_is_left(fmu_dir, tmp_path):
     """pythonfmu 0.7.0 re-runs the slave script at every instantiation; before the repair the Diagnoser grew
-    ~33 kB per cycle (the binary kept every re-created class alive), and sys.path grew by one entry.  The slave
+    ~33 kB per cycle (the binary kept every re-created class alive), then 0.8 kB (the strings it made of the one class
+    left for it to scan), and sys.path grew by one entry.  The slave
     holds no reference cycle either, so it is freed at fmi2FreeInstance, not at the next garbage collection.
     (fmi2FreeInstance itself: FMPy's FMU2Slave.freeInstance also unloads the library.)"""
     code = f"""
@@ -201,7 +202,7 @@ def cycle():
         f.doStep(k * 1e-3, 1e-3)
     f.terminate()
     f.fmi2FreeInstance(f.component)
-for _ in range(100):
+for _ in range(300):
     cycle()
 gc.collect()
 r0, n0 = rss(), len(sys.path)
@@ -218,7 +219,9 @@ print(rss() - r0, len(sys.path) - n0, sys.getrefcount(sys.modules['Diagnoser']._
     grown_kb, path_grown, refs = map(int, proc.stdout.split())
     print(f"RSS grew {grown_kb} kB over 1000 instantiations ({grown_kb / 1000:.2f} kB each)")
     assert path_grown == 0 and refs == 0
-    assert grown_kb < 2000, grown_kb  # measured ~0.8 kB per instantiation, the binary's own leak (its __mro__ lists)
+    # 0.8 MB when the binary had one class to scan.  Now nothing grows with the cycles (tracemalloc), and RSS moves
+    # as for the same design and steps without any FMU: +120 kB over the same 1000 cycles (the allocator settling)
+    assert grown_kb <= 400, grown_kb
     assert sorted(p.name for p in tmp.iterdir()) == ["fmu"]  # no temporary folder left behind
 
 

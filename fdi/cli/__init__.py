@@ -11,9 +11,12 @@ Nothing in the library imports this package: it sits on top of the math
 import argparse
 import sys
 
-from ..exceptions import FDIError
-from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
-from ._options import CLIError
+from .._startup import starting
+
+with starting():  # a Ctrl-C while the commands load: one line (fdi/_startup.py)
+    from ..exceptions import FDIError
+    from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
+    from ._options import CLIError
 
 __all__ = ["main", "build_parser", "COMMANDS", "CLIError"]
 
@@ -45,8 +48,11 @@ def _os_error(exc):
 
 def main(argv=None):
     """Run ``fdi`` with ``argv``; returns the exit status (0 success, 1 a failed check, 2 bad input, 130 Ctrl-C)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("fdi: interrupted while starting; nothing was run", file=sys.stderr)
+        return 130
     try:
         return int(args.func(args) or 0)
     except (FDIError, ValueError) as exc:

@@ -15,10 +15,10 @@ third-party modules it needs).  What pythonfmu 0.7.0's binary does, measured her
   first copy's namespace, where ``__file__`` names the first copy's file (which may be
   gone), (c) every ``import fdi`` after the first returns the first copy's package,
   whose folder may be gone: ``No module named 'fdi.fmi.plantslave'`` for the second FMU
-  of a process, and (d) the binary keeps a reference to the ``__mro__`` list of every
-  class left in those locals (the class itself, with its methods: 33 kB per
-  instantiation for the Diagnoser) and releases the module's namespace dictionary once
-  too often per instantiation.
+  of a process, and (d) the binary keeps a copy of the ``__mro__`` of every class left
+  in those locals (the class itself, with its methods: 33 kB per instantiation for the
+  Diagnoser) and the strings it makes of it, never releases the ``sys.path`` string,
+  and releases the module's namespace dictionary once too often per instantiation.
 * :func:`bundled_fdi` (a ``with`` block around the script's imports) loads the bundled
   package under a name of its own, ``_fdi_<digest>``: FMUs built from the same sources
   share one copy, FMUs from other sources get theirs, and the process's own ``fdi`` (a
@@ -28,9 +28,10 @@ third-party modules it needs).  What pythonfmu 0.7.0's binary does, measured her
   missing (or the package fails to import), lets the script run to its end on stand-ins
   so that the FMU can report *all* of it at instantiation (below).
 * :func:`finish` (the script's last statement) leaves the class the binary must use:
-  one class per FMU content digest (the binary leaks nothing new per instance), defined
-  in a namespace of its own; it takes the FMU's folder out of ``sys.path`` again and
-  compensates the extra release of the namespace dictionary.
+  one class per FMU content digest, defined in a namespace of its own, where the known
+  binary finds it with nothing to scan (flat memory over any number of instances); it
+  takes the FMU's folder out of ``sys.path`` again, releases the previous instance's
+  lost string and compensates the extra release of the namespace dictionary.
 * An FMU that cannot run (a missing module, a Python too old, a failing import) gets a
   class whose constructor reports every problem at once, with status error, through the
   host's FMI logger whether or not logging is on, and then fails: ``fmi2Instantiate``
@@ -308,14 +309,44 @@ def finish(g, l):
         if cls is None:  # the module in sys.modules is another copy's: define this one's in a module of its own
             cls = _define(resources, name, key)
     _guard_exit(resources, manifest)
-    if g is not l:  # pythonfmu's second run: it takes the module's attribute named as a class left in these locals
-        l.clear()  # and keeps the __mro__ of every class left here: leave it only the one it uses
-        ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))  # it releases this dictionary once too often
-        while resources in sys.path:  # it inserted the folder for this instance only
-            sys.path.remove(resources)
-        sys.path_importer_cache.pop(resources, None)
-    g[name] = l[name] = cls
+    g[name] = cls
+    if g is l:
+        return cls
+    # pythonfmu's second run: the binary scans these locals for a class with Fmi2Slave in its __mro__ and takes
+    # the module's attribute of that class's name, or the attribute named "" when it finds none.  For each class
+    # there it leaks a list copy of its __mro__, the repr of each entry and UTF-8 copies of them and of the name
+    # (0.8 kB per instantiation); so the known binary gets empty locals and the class under "".
+    known = manifest.get("logger") == KNOWN_LOGGER_LAYOUT
+    l.clear()
+    if known:
+        _release_leaked(shared)
+        g[""] = cls
+    else:
+        l[name] = cls
+    # it releases this dictionary once too often (an extra reference is harmless if a binary does not)
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(g))
+    first = sys.path[0]
+    while resources in sys.path:  # it inserted the folder for this instance only
+        sys.path.remove(resources)
+    sys.path_importer_cache.pop(resources, None)
+    if known and first is resources:  # the string it inserted, which it never releases: released at the next one
+        shared.leaked.append(first)
     return cls
+
+
+def _release_leaked(shared):
+    """Release what the known binary allocated at the previous instantiation and never released (the string it
+    inserted in ``sys.path``), only when nothing but that lost reference still holds it (the reference count
+    says so): a binary that does release it is never released once too often."""
+    leaked = getattr(shared, "leaked", None)
+    if leaked is None:
+        shared.leaked = []
+        return
+    while leaked:
+        obj = leaked.pop()
+        if sys.getrefcount(obj) == 3:  # this name, the lost reference, the argument
+            ctypes.pythonapi.Py_DecRef(ctypes.py_object(obj))
+        del obj
 
 
 def _guard_exit(resources, manifest):
