@@ -67,17 +67,21 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
 
 
 @njit(cache=True)
-def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, w0, nw, threshold, stop,
+def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, Ad, Bd, Mm, H, w0, nw, threshold, stop,
                 stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
                 hold, rpos, rvel, racc, kp, kd, tau_max):
     """Run one scenario; fills the output arrays, returns the stop step (-1: never).
 
-    ``coef`` are the plant's coefficients, ``coefd`` the diagnoser's and
+    ``N`` samples; the noise is drawn here, sample by sample, from the
+    generator ``rng`` (``rng.normal(0, sigma)``: numpy's own stream, so the same
+    values as ``rng.normal(0, sigma, (N, p))``), and kept in ``noise`` (N, p) when
+    ``record`` (else ``noise`` is empty: a run without traces holds no per-sample
+    array but the reference).  ``coef`` are the plant's coefficients, ``coefd`` the diagnoser's and
     controller's (``(a1, a2, a4, b1, b2)``); ``sig`` the signal map of the
     measurement (mode 1); ``rpos, rvel, racc`` the reference ``(N, 3)`` (when
     ``track``), ``kp, kd`` (3,) the controller's gains, ``tau_max`` its limit.
     """
-    N, p = noise.shape
+    p = C.shape[0]
     ng, q, nin = Bd.shape
     r = Mm.shape[1]
     x = x0.copy()
@@ -105,7 +109,9 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, noise, Ad, Bd, Mm, H, 
     for k in range(N):
         # measurement
         for a in range(p):
-            acc = noise[k, a]
+            acc = rng.normal(0.0, sigma)
+            if record:
+                noise[k, a] = acc
             for b in range(6):
                 acc += C[a, b] * x[b]
             y[a] = acc

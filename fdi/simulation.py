@@ -23,9 +23,11 @@ A scenario chooses three things (:class:`Scenario`, docs/moving.md):
 * the stop after isolation: ``"zero-torque"`` (the paper's), or ``"hold"``
   (rest at the pose measured at the stop sample, :func:`fdi.trajectory.hold_command`).
 
-The noise is drawn up front with ``default_rng(seed).normal(0, sigma, (N, p))``,
-the same stream the sensor-noise object and FMU draw sample by sample, so every
-engine sees the same noise for the same seed.
+The noise is ``default_rng(seed).normal(0, sigma)`` drawn sample by sample (the
+compiled engine draws it inside its loop and keeps it only with the traces; the
+reference engine draws ``(N, p)`` up front, the same values), the stream the
+sensor-noise object and FMU draw, so every engine sees the same noise for the
+same seed.
 """
 
 from dataclasses import dataclass, field, replace
@@ -293,11 +295,12 @@ class Scenario:
         Returns
         -------
         dict
-            ``steps``, ``per_step`` (bytes per sample: the noise drawn up front,
-            the reference samples of a trajectory, the traces), ``buffers`` (the
+            ``steps``, ``per_step`` (bytes per sample: the reference samples of a
+            trajectory, the traces with the noise drawn), ``buffers`` (the
             moving averages' ring buffers: 3 x window samples x outputs) and
-            ``total``.  A run without traces needs no more per sample than
-            its inputs (noise and reference).
+            ``total``.  A run of the compiled engine without traces (campaigns)
+            draws its noise sample by sample and needs per sample only the
+            reference of a trajectory, 0 bytes without one: any duration fits.
         """
         return footprint(self.steps, 6 if self.C is None else len(self.C), window_samples(self.window, self.h),
                          self.trajectory is not None, record, engine)
@@ -378,9 +381,9 @@ def footprint(steps, outputs=6, window=100, trajectory=False, record=True, engin
     """
     if engine not in ("fast", "reference", "cosim"):
         raise ScenarioError(f"engine must be 'fast', 'reference' or 'cosim'; got {engine!r}")
-    per = 8 * outputs + (_REFERENCE_BYTES if trajectory else 0)
-    if record or engine == "cosim":
-        per += _TRACE_BYTES + 16 * outputs
+    per = _REFERENCE_BYTES if trajectory else 0  # a run without traces: the reference only (the noise is streamed)
+    if record or engine != "fast":
+        per += _TRACE_BYTES + 24 * outputs  # with the noise drawn (up front for the reference engine)
     if engine == "cosim":
         per += 16 * (COSIM_RECORD_SIGNALS + 1)
     buffers = 3 * window * outputs * 8 * (1 if engine == "fast" else 2)
@@ -513,11 +516,10 @@ class SimulationResult:
 
 
 def _scenario_inputs(scenario):
-    N = scenario.steps
     d, disc, arr = bank_arrays(scenario)
     p = arr["H"].shape[2]
     C = np.eye(6) if scenario.C is None else np.array(scenario.C)
-    noise = SensorNoise(scenario.noise_variance, scenario.seed, p).block(N)
+    noise = SensorNoise(scenario.noise_variance, scenario.seed, p)  # the stream; the engines draw from it
     fk = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
     fg = np.ones(3)
     for f in scenario.faults:
@@ -582,7 +584,9 @@ def run_kernel(scenario, record=True, grid=None):
     rpos, rvel, racc = _reference_samples(scenario)
     kp = ctl.kp if ctl is not None else np.zeros(3)
     kd = ctl.kd if ctl is not None else np.zeros(3)
-    stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, noise, arr["Ad"], arr["Bd"], arr["M"],
+    kept = np.zeros((N if record else 0, C.shape[0]))  # the noise drawn, kept with the traces only
+    stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, N, noise.rng, noise.sigma, kept,
+                            arr["Ad"], arr["Bd"], arr["M"],
                             arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
                             bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
                             grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
@@ -591,7 +595,7 @@ def run_kernel(scenario, record=True, grid=None):
     out = {"latch": [None if k < 0 else int(k) for k in latch], "stop_step": None if stop_step < 0 else int(stop_step),
            "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d}
     if record:
-        out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=noise, C=C, ref=rpos if ctl is not None else None)
+        out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=kept, C=C, ref=rpos if ctl is not None else None)
     return out
 
 
@@ -599,6 +603,7 @@ def _reference(scenario, plant=None):
     scenario.check_size(True, "reference")
     d, disc, arr, C, noise, fk, fg, x0, w0 = _scenario_inputs(scenario)
     N = scenario.steps
+    noise = noise.block(N)
     plant = NominalPlant(scenario.plant_params) if plant is None else plant
     cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
     diag = cls(disc, scenario.window, scenario.threshold, x0)

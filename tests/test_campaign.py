@@ -309,8 +309,8 @@ poles = ["default", [-100.0, -120.0, -130.0]]
      r"the last sample of the run \(34.999 s at h = 0.001 \(the default\)\): the fault would never act"),
     ("[base]\nduration = 1e308\nh = 1e-308\nwindow = 1e-3", r"duration = 1e\+308 \(base.duration\) at h = 1e-308 "
      r"\(base.h\) is inf steps, more than a run can count"),
-    ("[base]\nduration = 1e9", r"run 0 of the campaign needs 43.7 TiB of memory \(1,000,000,000,000 steps .*noise "
-     r"and reference drawn up front, no traces\); the limit is"),
+    ("[base]\nduration = 1e9\ntrajectory = {name = 'spin', rate = 0.5}", r"run 0 of the campaign needs 131.0 TiB of memory \(1,000,000,000,"
+     r"000 steps .*the trajectory's reference sampled up front, no traces\); the limit is"),
 ])
 def test_bad_campaign_files(text, match, tmp_path, capsys):
     with pytest.raises(CampaignError, match=match):

@@ -15,6 +15,7 @@ import pytest
 
 import fdi
 import fdi.simulation
+import fdi.trajectory
 from fdi.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -107,11 +108,12 @@ def test_the_scenario_checks_its_size_in_the_library_too():
     sc = fdi.Scenario(duration=1e9)
     with pytest.raises(fdi.ScenarioError, match=r"the run needs 475.7 TiB of memory"):
         fdi.simulate(sc)
-    with pytest.raises(fdi.ScenarioError, match=r"needs 43.7 TiB of memory"):   # noise only: no traces
-        fdi.simulation.run_kernel(sc, record=False)
+    sc.check_size(record=False)  # without traces the noise is streamed: any duration fits (it takes its time)
     f = fdi.Scenario().footprint(record=False)
-    assert f["per_step"] == 8 * 6 and f["buffers"] == 3 * 100 * 6 * 8     # inputs only, nothing per trace
-    assert fdi.Scenario().footprint(record=True)["per_step"] > 8 * f["per_step"]
+    assert f["per_step"] == 0 and f["total"] == f["buffers"] == 3 * 100 * 6 * 8   # nothing per sample
+    assert fdi.Scenario(trajectory=fdi.trajectory.Circle(0.3, 0.04)).footprint(record=False)[
+        "per_step"] == 144                                                  # a trajectory's reference samples
+    assert fdi.Scenario().footprint(record=True)["per_step"] > 400
 
 
 def test_the_cosim_record_size_follows_what_is_recorded():

@@ -294,14 +294,17 @@ def test_nan_measurement_in_online_diagnoser():
 
 
 def test_footprint_bounds_what_a_run_allocates():
-    """What Scenario.footprint promises, measured: without traces a run allocates its inputs only (noise),
-    nothing per trace; with them, no more than the footprint says."""
+    """What Scenario.footprint promises, measured: without traces a run allocates nothing per sample (the noise
+    is drawn in the loop: 10 times the duration, the same memory); with them, no more than the footprint says."""
     import tracemalloc
     sc = Scenario(faults=parse_faults("1", 50.0), duration=100.0)
     run_kernel(sc.with_(duration=1.0, faults=()), record=False)      # warm: the compiled kernel and the design
     simulate(sc.with_(duration=1.0, faults=()))
     tracemalloc.start()
     try:
+        run_kernel(sc.with_(duration=10.0, faults=parse_faults("1", 5.0)), record=False)
+        short = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
         run_kernel(sc, record=False)
         quiet = tracemalloc.get_traced_memory()[1]
         tracemalloc.reset_peak()
@@ -311,8 +314,8 @@ def test_footprint_bounds_what_a_run_allocates():
     finally:
         tracemalloc.stop()
     lean, full = sc.footprint(record=False), sc.footprint(record=True)
-    assert lean["per_step"] == 48 and quiet <= 1.1 * lean["total"] + 2e6          # 4.8 MB of noise for 1e5 steps
-    assert loud <= full["total"] and loud > 5 * quiet                               # the traces: ~30 MB
+    assert lean["per_step"] == 0 and quiet <= lean["total"] + 2e6 and quiet <= short + 0.2e6   # 4.8 MB before
+    assert loud <= full["total"] and loud > 5e6 + quiet                              # the traces: ~30 MB
 
 
 def test_window_and_step_contradictions():

@@ -590,7 +590,7 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     steps = round(params["duration"] / params["h"])
                     check_fits(need, f"run {len(runs)} of the campaign", f"{steps:,} steps for duration "
                                f"{params['duration']:g} s at h {params['h']:g} s, window {params['window']:g} s; "
-                               + ("noise and reference drawn up front, no traces" if engine == "fast" else
+                               + ("the trajectory's reference sampled up front, no traces" if engine == "fast" else
                                   "the co-simulation's record"), "shorten its duration or lengthen its step",
                                error=CampaignError)
                 run_id = _run_id(params, id_extra)
