@@ -336,3 +336,16 @@ def test_codegen_refuses_a_window_the_c_ring_buffer_cannot_hold(capsys, tmp_path
     assert code == 2 and len(err) == 1
     assert "is 1,000,000,000,000 samples" in err[0] and "expected at most 1,000,000 samples" in err[0]
     assert not (tmp_path / "c" / "fdi_diag.c").exists()
+
+
+def test_a_device_or_folder_given_as_a_file_is_named_for_what_it_is(tmp_path):
+    from fdi.fmi.contract import check_plant as check_plant_fmu
+    from fdi.studies.campaign import CampaignError, load_campaign
+    with pytest.raises(CampaignError, match=r"'/dev/null' is not a regular file; expected a TOML file"):
+        load_campaign("/dev/null")
+    with pytest.raises(CampaignError, match=r"is a folder; expected a TOML file"):
+        load_campaign(tmp_path)
+    assert check_plant_fmu(tmp_path).problems == [f"{tmp_path} is a folder; expected a plant FMU file"]
+    assert check_plant_fmu("/dev/null").problems == ["/dev/null is not a regular file; expected a plant FMU file"]
+    assert check_plant_fmu(tmp_path / "no.fmu").problems == [f"{tmp_path / 'no.fmu'} does not exist; expected a "
+                                                             "plant FMU file"]

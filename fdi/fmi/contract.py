@@ -317,7 +317,8 @@ def check_plant(path, mapping=None, validate=True):
     rep = ContractReport(path)
     mapping = dict(mapping or {})
     if not path.is_file():
-        rep.problems.append(f"{path} does not exist; expected a plant FMU file")
+        what = "is a folder" if path.is_dir() else "is not a regular file" if path.exists() else "does not exist"
+        rep.problems.append(f"{path} {what}; expected a plant FMU file")
         return rep
     if path.is_dir() or not zipfile.is_zipfile(path):
         rep.problems.append(f"{path} is not an FMU (not a ZIP archive)")

@@ -629,7 +629,8 @@ def load_campaign(path, max_runs=None):
     path = Path(path)
     if not path.is_file():
         raise CampaignError(f"campaign file {str(path)!r} does not exist" if not path.exists() else
-                            f"campaign file {str(path)!r} is a folder; expected a TOML file")
+                            f"campaign file {str(path)!r} is {'a folder' if path.is_dir() else 'not a regular file'}; "
+                            f"expected a TOML file")
     try:
         text = path.read_text()
     except UnicodeDecodeError as exc:
