@@ -9,7 +9,8 @@ SensorNoiseNative, SupervisorNative, DiagnoserNative), in the same process one a
     fmi2DoStep per FMU and per step
 
 and that the two runs agree (flags at every step, states).  When the master can run the FMUs in its own process
-as well as in its FMU host process (``CoSimulation(isolate=...)``), both are measured.  With a C compiler, the
+as well as in its FMU host process (``CoSimulation(isolate=...)``), both are measured, and each with the compiled
+stepping loop (fdi/fmi/steploop.c) and the master's Python loop (``run(loop=...)``).  With a C compiler, the
 native system is also run by the C master of tests/native_system/host.c (no Python at all), for the cost of the
 Python master itself.
 
@@ -38,9 +39,9 @@ from fdi.trajectory import FigureEight
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(sc, fmus, replace=None, **kw):
+def _run(sc, fmus, replace=None, loop="auto", **kw):
     with CoSimulation(default_system(), fmus=fmus, replace=replace, **kw) as cs:
-        return cosim_scenario(sc, cosim=cs)
+        return cosim_scenario(sc, cosim=cs, loop=loop)
 
 
 def _show(label, res):
@@ -93,6 +94,8 @@ def main(argv=None):
     modes = [("", {})]
     if "isolate" in inspect.signature(CoSimulation).parameters:
         modes = [(" (FMU host process)", {"isolate": True}), (" (in the caller's process)", {"isolate": False})]
+    loops = ["compiled", "python"] if "loop" in inspect.signature(CoSimulation.run).parameters else ["auto"]
+    modes = [(f"{label}, {loop} loop", dict(kw, loop=loop)) for label, kw in modes for loop in loops]
     ratio = {}
     for label, kw in modes:
         py = _run(sc, a.fmus, **kw)

@@ -640,3 +640,16 @@ def test_integer_and_string_overrides_that_c_cannot_hold(hostile):
     with pytest.raises(CosimError, match=r"parameter 'trajectory' is a String with a NUL character"):
         cosim_scenario(sc, cosim=hostile, parameters={"Supervisor.trajectory": "{}\x00"})
     assert cosim_scenario(sc, cosim=hostile).cosim.steps == 100
+
+
+@pytest.mark.parametrize("mode", ["raise", "nan", "kbint"])
+@pytest.mark.parametrize("order", ["gauss-seidel", "jacobi"])
+def test_the_compiled_loop_reports_failures_as_the_python_loop(hostile, mode, order):
+    """The same failure, the same words: the component, the call, the macro step and the time (both loops)."""
+    msgs = {}
+    for loop in ("compiled", "python"):
+        with pytest.raises(CosimError) as err:
+            hostile.run(0.2, 1e-3, parameters={"RobotPlant.mode": MODES[mode]}, order=order, loop=loop)
+        msgs[loop] = (str(err.value).split("; FMU log:")[0], err.value.component)
+    assert msgs["compiled"] == msgs["python"]
+    assert "macro step 50" in msgs["compiled"][0] and msgs["compiled"][1] == "RobotPlant"

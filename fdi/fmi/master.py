@@ -93,13 +93,16 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Integer, fmi2Real, fmi2True, fmi2ValueReference
 
 from ..exceptions import FDIError
+from . import steploop
 from .log import logging_callbacks, release_callbacks
 from .ssp import SystemStructure, read_ssd
 
-__all__ = ["CosimError", "CoSimulation", "CosimResult", "ORDERS", "DEFAULT_TIMEOUT", "default_timeout",
+__all__ = ["CosimError", "CoSimulation", "CosimResult", "ORDERS", "LOOPS", "DEFAULT_TIMEOUT", "default_timeout",
            "fmu_archive_problems", "shutdown_hosts"]
 
 ORDERS = ("gauss-seidel", "jacobi")
+#: Where the macro steps run (``CoSimulation.run(loop=...)``).
+LOOPS = ("auto", "compiled", "python")
 #: Seconds one FMU call may take before the run is stopped (isolated runs).
 DEFAULT_TIMEOUT = 60.0
 _TYPES = {"Real": "r", "Integer": "i", "Enumeration": "i", "Boolean": "b"}
@@ -174,6 +177,9 @@ class CosimResult:
         Seconds to instantiate, parameterise and initialise the FMUs.
     logs : dict
         Each component's FMU log messages.
+    loop : str
+        ``"compiled"``: the macro steps ran in the compiled loop (:mod:`fdi.fmi.steploop`); ``"python"``: in
+        the master's Python loop (no C compiler, or ``FDI_STEP_LOOP=python``).  Both make the same calls.
     """
 
     data: np.ndarray
@@ -183,6 +189,7 @@ class CosimResult:
     step_times: dict
     init_time: float = 0.0
     logs: dict = field(default_factory=dict)
+    loop: str = "python"
 
     @property
     def steps(self):
@@ -608,8 +615,8 @@ def _execute(job, progress=None, sigint=True):
             inst = insts[name]
             inst.call("fmi2EnterInitializationMode", inst.fmu.enterInitializationMode, t0)
             inst.initialized = True
-        data, wall = CoSimulation._loop(None, insts, job["plan"], seq, t0, h, N, job["jacobi"], prog=prog,
-                                        check_finite=job["check_finite"])
+        data, wall, loop = CoSimulation._loop(None, insts, job["plan"], seq, t0, h, N, job["jacobi"], prog=prog,
+                                              check_finite=job["check_finite"], loop=job.get("loop", "auto"))
         init_time = _time.perf_counter() - t_start - wall
     except CosimError as exc:  # every component's log, not only the failing one's
         if got is not None and got.hit and any(i.interrupted() for i in insts.values()):
@@ -623,7 +630,7 @@ def _execute(job, progress=None, sigint=True):
         if got is not None:
             got.restore()
     return {"data": data, "wall": wall, "init_time": init_time, "step_times": {n: insts[n].step_time for n in seq},
-            "logs": {n: list(insts[n].log) for n in seq}}
+            "logs": {n: list(insts[n].log) for n in seq}, "loop": loop}
 
 
 class _SigintWatch:
@@ -1008,7 +1015,7 @@ class CoSimulation:
         return comp, var
 
     def run(self, duration=None, step=None, parameters=None, record=None, order="gauss-seidel", start_time=None,
-            logging_on=True, timeout=None, check_finite=True):
+            logging_on=True, timeout=None, check_finite=True, loop="auto"):
         """Run the system once.
 
         Parameters
@@ -1031,6 +1038,11 @@ class CoSimulation:
             Seconds one FMU call may take (isolated runs; 0: no limit; default: the co-simulation's).
         check_finite : bool
             Stop at the first NaN or infinite Real output, naming its component (default).
+        loop : {"auto", "compiled", "python"}
+            Where the macro steps run: ``"compiled"`` in C (:mod:`fdi.fmi.steploop`, built
+            with the C compiler on first use; an error if it cannot be), ``"python"`` in the
+            master's Python loop, ``"auto"`` (default) compiled when it can be.  The same
+            FMI calls in the same order either way: the records are identical.
 
         Returns
         -------
@@ -1089,8 +1101,10 @@ class CoSimulation:
         if avail is not None and need > avail:
             raise CosimError(f"recording {N + 1} rows of {len(record)} variables needs {need / 1e9:.1f} GB; only "
                              f"{avail / 1e9:.1f} GB of memory are free (shorten the run or record fewer variables)")
+        if loop not in LOOPS:
+            raise CosimError(f"loop must be one of {', '.join(LOOPS)}; got {loop!r}")
         job = {"units": [self.units[n].spec for n in seq], "params": typed, "plan": plan, "t0": t0, "h": h, "N": N,
-               "jacobi": jacobi, "logging_on": bool(logging_on), "check_finite": bool(check_finite)}
+               "jacobi": jacobi, "logging_on": bool(logging_on), "check_finite": bool(check_finite), "loop": loop}
         if self.isolate:
             names = _Names([(n, self.units[n].path.name) for n in seq], N)
             raw = _host().run(job, timeout, names)
@@ -1103,7 +1117,8 @@ class CoSimulation:
         for n in record:
             kind, col = plan["rec_col"][n]
             out[n] = data[kind][:, col]
-        return CosimResult(out, order, h, raw["wall"], raw["step_times"], raw["init_time"], raw["logs"])
+        return CosimResult(out, order, h, raw["wall"], raw["step_times"], raw["init_time"], raw["logs"],
+                           raw.get("loop", "python"))
 
     def _plan(self, seq, record):
         """Buffers and value-reference arrays for the loop: one real and one integer signal buffer
@@ -1161,7 +1176,7 @@ class CoSimulation:
         return {"SR": SR, "SI": SI, "units": units, "first": first, "rec_cols": {k: np.array(v, dtype=np.intp) for k, v in cols.items()},
                 "rec_col": rec_col, "rec_dtype": rec_dtype}
 
-    def _loop(self, insts, plan, seq, t0, h, N, jacobi, prog=None, check_finite=True):
+    def _loop(self, insts, plan, seq, t0, h, N, jacobi, prog=None, check_finite=True, loop="auto"):
         """The stepping loop.  Calls the FMI functions of each FMU's library directly (the
         ctypes functions FMPy's ``FMU2Slave`` prepared, with their argtypes) on value-reference
         arrays and buffers built once, and checks each status itself: no per-step Python objects.
@@ -1201,7 +1216,8 @@ class CoSimulation:
                 # [last bytes sent]: an input is set again only when its value changed (FMI inputs keep
                 # their values), which saves most calls into FMUs whose inputs are constant for long spans
                 sets.append([getattr(dll, fname), fname, c, vr_array([vr for vr, _ in items]), len(items), buf,
-                             ptr, S, src, None, (ci << 8) | _CALL_ID[fname]])
+                             ptr, S, src, None, (ci << 8) | _CALL_ID[fname],
+                             np.array([i for _, i in items], dtype=np.int64)])
             for kind, fname, P, S in (("r", "fmi2GetReal", P_real, SR), ("i", "fmi2GetInteger", P_int, SI),
                                       ("b", "fmi2GetBoolean", P_int, SI)):
                 items = p["outs"][kind]
@@ -1209,12 +1225,12 @@ class CoSimulation:
                     first = plan["first"][(comp, kind)]
                     ptr = ctypes.cast(S.ctypes.data + first * S.itemsize, P)
                     gets.append((getattr(dll, fname), fname, c, vr_array([vr for _, vr in items]), len(items), ptr,
-                                 (ci << 8) | _CALL_ID[fname]))
+                                 (ci << 8) | _CALL_ID[fname], first, kind == "r"))
             n_r = len(p["outs"]["r"])
             fin = None
             if check_finite and n_r:
                 lo = plan["first"][(comp, "r")]
-                fin = (SR[lo:lo + n_r].dot, np.zeros(n_r))
+                fin = (SR[lo:lo + n_r].dot, np.zeros(n_r), lo, n_r)
             steps.append((inst, dll.fmi2DoStep, c, sets, gets, (ci << 8) | _CALL_ID["fmi2DoStep"], fin))
         rc_r, rc_i = plan["rec_cols"]["r"], plan["rec_cols"]["i"]
         REC_R = np.zeros((N + 1, len(rc_r)))
@@ -1224,9 +1240,10 @@ class CoSimulation:
         true = fmi2True
         k, tnow, cur = -1, t0, None
         kb = 1 << 24  # progress word of macro step k: (k + 2) << 24
+        at = [-1]  # the macro step the compiled loop stopped in
 
         def get_all(inst, gets, kb):
-            for fn, fname, c, vr, n, ptr, cc in gets:
+            for fn, fname, c, vr, n, ptr, cc, _, _ in gets:
                 pv[0] = kb | cc
                 st = fn(c, vr, n, ptr)
                 if st > 1:
@@ -1234,7 +1251,7 @@ class CoSimulation:
 
         def set_all(inst, sets, kb):
             for entry in sets:
-                fn, fname, c, vr, n, buf, ptr, S, src, last, cc = entry
+                fn, fname, c, vr, n, buf, ptr, S, src, last, cc, _ = entry
                 if src is not None:
                     take(S, src, out=buf)
                 now = buf.tobytes()
@@ -1262,8 +1279,13 @@ class CoSimulation:
                 take(SR, rc_r, out=REC_R[0])
             if len(rc_i):
                 take(SI, rc_i, out=REC_I[0])
+            compiled = steploop.load() if N and loop != "python" else None  # built once, before the clock starts
+            if loop == "compiled" and compiled is None:
+                raise CosimError(f"the compiled stepping loop cannot be used: {steploop.reason}")
             w0 = perf()
-            for k in range(N):
+            if compiled is not None:  # the same calls in C (fdi/fmi/steploop.c); k: the macro step reached
+                k = _compiled_steps(compiled, steps, SR, SI, t0, h, N, jacobi, rc_r, REC_R, rc_i, REC_I, pv, at)
+            for k in range(N if compiled is None else 0):
                 tnow = t0 + k * h
                 kb = (k + 2) << 24
                 if jacobi:
@@ -1299,10 +1321,14 @@ class CoSimulation:
                     take(SI, rc_i, out=REC_I[k + 1])
             wall = perf() - w0
         except _Failed as exc:
+            if at[0] >= 0:
+                k, tnow = at[0], t0 + at[0] * h
             exc.inst.status_failed(exc.status)
             where = "in initialisation" if k < 0 else f"in macro step {k}"
             raise exc.inst.error(f"{exc.function} failed with status {exc.label} {where}", tnow) from None
         except _NonFinite as exc:
+            if at[0] >= 0:
+                k, tnow = at[0], t0 + at[0] * h
             outs = plan["units"][exc.comp]["outs"]["r"]
             lo = plan["first"][(exc.comp, "r")]
             vals = SR[lo:lo + len(outs)]
@@ -1315,7 +1341,64 @@ class CoSimulation:
             raise CosimError(f"component {exc.comp!r} ({exc.inst.file}): output {names} {when}; the first "
                              "non-finite output stops the run before another FMU reads it"
                              + _largest_input(plan, exc.comp, SR), exc.comp, exc.inst.log) from None
-        return {"r": REC_R, "i": REC_I}, wall
+        return {"r": REC_R, "i": REC_I}, wall, ("compiled" if compiled is not None else "python")
+
+
+#: Macro steps per call of the compiled loop: between calls Python handles signals (one Ctrl-C stops the run).
+_CHUNK = 4096
+_CALL_NAME = {v: k for k, v in _CALL_ID.items()}
+
+
+def _compiled_steps(fn, steps, SR, SI, t0, h, N, jacobi, rc_r, REC_R, rc_i, REC_I, pv, at):
+    """Run macro steps 0 .. N-1 in the compiled loop (``fn`` from :func:`fdi.fmi.steploop.load`) on the calls
+    the Python loop would make (``steps`` of :meth:`CoSimulation._loop`); returns N, or raises _Failed or
+    _NonFinite as the Python loop does, with ``at[0]`` the macro step it stopped in."""
+    calls, units, keep = [], [], []
+    for cur, do_step, c, sets, gets, cc, fin in steps:
+        u = steploop.FdiUnit(component=c.value, do_step=ctypes.cast(do_step, ctypes.c_void_p).value, step_code=cc,
+                             set0=len(calls), nset=len(sets))
+        for entry in sets:
+            fn_, _, _, vr, n, buf, _, S, _, last, code, slots = entry
+            mine, prev = np.zeros(n, dtype=S.dtype), np.zeros(n, dtype=S.dtype)
+            if last is not None:
+                prev[:] = np.frombuffer(last, dtype=buf.dtype)
+            keep += [vr, slots, mine, prev]
+            calls.append(steploop.FdiCall(fn=ctypes.cast(fn_, ctypes.c_void_p).value, vr=ctypes.addressof(vr), n=n,
+                                          is_real=int(S.dtype == np.float64), src=slots.ctypes.data, first=0,
+                                          code=code, buf=mine.ctypes.data, last=prev.ctypes.data,
+                                          have_last=int(last is not None)))
+        u.get0, u.nget = len(calls), len(gets)
+        for fn_, _, _, vr, n, _, code, first, is_real in gets:
+            keep.append(vr)
+            calls.append(steploop.FdiCall(fn=ctypes.cast(fn_, ctypes.c_void_p).value, vr=ctypes.addressof(vr), n=n,
+                                          is_real=int(is_real), src=None, first=first, code=code))
+        if fin is not None:
+            u.fin_first, u.fin_n = fin[2], fin[3]
+        units.append(u)
+    U = (steploop.FdiUnit * len(units))(*units)
+    C = (steploop.FdiCall * max(1, len(calls)))(*calls)
+    fail = np.zeros(4, dtype=np.int64)
+    rr, ri = np.ascontiguousarray(rc_r, dtype=np.int64), np.ascontiguousarray(rc_i, dtype=np.int64)
+    word = ctypes.c_int64.from_buffer(pv)
+    try:
+        k = 0
+        while k < N:
+            end = min(N, k + _CHUNK)
+            got = fn(U, len(units), C, SR.ctypes.data, SI.ctypes.data, t0, h, k, end, int(jacobi), rr.ctypes.data,
+                     len(rr), REC_R.ctypes.data, ri.ctypes.data, len(ri), REC_I.ctypes.data, ctypes.addressof(word),
+                     fail.ctypes.data)
+            if got < end:
+                at[0] = int(got)
+                cur = steps[int(fail[0])][0]
+                if fail[1] == steploop.NONFINITE:
+                    raise _NonFinite(cur, cur.name)
+                raise _Failed(cur, _CALL_NAME[int(fail[3]) & 0xFF], int(fail[2]))
+            k = end
+    finally:
+        for (cur, *_), u in zip(steps, U):
+            cur.step_time += u.step_time
+        del word  # releases the progress word's buffer (an mmap cannot close while it is exported)
+    return N
 
 
 def _largest_input(plan, comp, SR):

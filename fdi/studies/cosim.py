@@ -164,7 +164,7 @@ def default_system():
 
 
 def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
-                   diagnoser="python", parameters=None, system="python", timeout=None):
+                   diagnoser="python", parameters=None, system="python", timeout=None, loop="auto"):
     """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
 
     Parameters
@@ -190,6 +190,8 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
     timeout : float, optional
         Seconds one FMU call may take (:class:`fdi.fmi.master.CoSimulation`; 0: no limit;
         default: that of ``cosim``, else ``default_timeout()``).
+    loop : {"auto", "compiled", "python"}
+        Where the master runs the macro steps (:meth:`fdi.fmi.master.CoSimulation.run`).
     system : {"python", "native"}
         ``"native"``: the Python-free system, every component a native C FMU
         (:func:`fdi.fmi.native_system.native_replacements`: the four of ``fmu_dir``, built
@@ -245,7 +247,7 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
                 params[f"{c}.h"] = float(scenario.h)
         params.update(parameters or {})
         res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order,
-                        timeout=timeout)
+                        timeout=timeout, loop=loop)
     finally:
         if own:
             cosim.close()

@@ -1,0 +1,101 @@
+"""The master's stepping loop compiled: ``steploop.c``, built once per source and compiler, loaded with ctypes.
+
+The master (:mod:`fdi.fmi.master`) runs the macro steps of a co-simulation through
+:func:`load` when it can, and its own Python loop otherwise; both make the same FMI
+calls in the same order on the same buffers, so their records are identical bit for
+bit (``tests/test_steploop.py``).  In C, the time between the FMUs' calls is a few
+nanoseconds instead of the microseconds of a Python loop (``benchmarks/bench_native_system.py``).
+
+The library is compiled with the C compiler of ``$CC`` (else ``cc`` or ``gcc``) into
+``$FDI_CACHE_DIR/steploop`` (default ``~/.cache/fdi/steploop``), one file per digest
+of the source and the compiler.  Without a compiler, or with ``FDI_STEP_LOOP=python``,
+the Python loop runs (:func:`load` returns None and :data:`reason` says why).
+"""
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+__all__ = ["load", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE"]
+
+SOURCE = Path(__file__).with_name("steploop.c")
+FAILED, NONFINITE = 1, 2
+#: Why the compiled loop is not used (None while it is, or before the first :func:`load`).
+reason = None
+
+
+class FdiCall(ctypes.Structure):
+    _fields_ = [("fn", ctypes.c_void_p), ("vr", ctypes.c_void_p), ("n", ctypes.c_int64), ("is_real", ctypes.c_int64),
+                ("src", ctypes.c_void_p), ("first", ctypes.c_int64), ("code", ctypes.c_int64),
+                ("buf", ctypes.c_void_p), ("last", ctypes.c_void_p), ("have_last", ctypes.c_int64)]
+
+
+class FdiUnit(ctypes.Structure):
+    _fields_ = [("component", ctypes.c_void_p), ("do_step", ctypes.c_void_p), ("step_code", ctypes.c_int64),
+                ("set0", ctypes.c_int64), ("nset", ctypes.c_int64), ("get0", ctypes.c_int64),
+                ("nget", ctypes.c_int64), ("fin_first", ctypes.c_int64), ("fin_n", ctypes.c_int64),
+                ("step_time", ctypes.c_double)]
+
+
+_lib = None
+
+
+def _compiler():
+    for cc in (os.environ.get("CC"), "cc", "gcc"):
+        if cc and shutil.which(cc):
+            return shutil.which(cc)
+    return None
+
+
+def _cache_dir():
+    base = os.environ.get("FDI_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME") or
+                                                           os.path.join(Path.home(), ".cache"), "fdi")
+    return Path(base) / "steploop"
+
+
+def load():
+    """The compiled loop's ``fdi_step_loop`` function, or None (then :data:`reason` says why)."""
+    global _lib, reason
+    if os.environ.get("FDI_STEP_LOOP", "").lower() == "python":
+        reason = "FDI_STEP_LOOP=python"
+        return None
+    if _lib is not None:
+        return _lib
+    cc = _compiler()
+    if cc is None:
+        reason = "no C compiler (set CC, or install cc or gcc)"
+        return None
+    src = SOURCE.read_bytes()
+    digest = hashlib.sha256(src + b"\0" + cc.encode() + b"\0" + str(os.path.getmtime(cc)).encode()).hexdigest()[:20]
+    target = _cache_dir() / f"libfdi_steploop_{digest}.so"
+    if not target.is_file():
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+                out = Path(tmp) / target.name
+                proc = subprocess.run([cc, "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-shared", "-fPIC",
+                                       str(SOURCE), "-o", str(out), "-lm"], capture_output=True, text=True, timeout=120)
+                if proc.returncode != 0:
+                    reason = f"{cc} failed on {SOURCE.name}: {proc.stderr.strip()[-300:]}"
+                    return None
+                os.replace(out, target)  # atomic: a concurrent build writes the same bytes
+        except (OSError, subprocess.SubprocessError) as exc:
+            reason = f"could not build {SOURCE.name} into {target.parent}: {exc}"
+            return None
+    try:
+        lib = ctypes.CDLL(str(target))
+    except OSError as exc:
+        reason = f"could not load {target}: {exc}"
+        return None
+    fn = lib.fdi_step_loop
+    P = ctypes.c_void_p
+    fn.argtypes = [ctypes.POINTER(FdiUnit), ctypes.c_int64, ctypes.POINTER(FdiCall), P, P, ctypes.c_double,
+                   ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, P, ctypes.c_int64, P, P,
+                   ctypes.c_int64, P, P, P]
+    fn.restype = ctypes.c_int64
+    _lib, reason = fn, None
+    return fn
