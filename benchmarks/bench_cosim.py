@@ -62,7 +62,7 @@ def _io_time(cs, sc, order):
 
     C._Instance.__init__, C.CoSimulation._loop = init, loop
     try:
-        res = cosim_scenario(sc, cosim=cs, order=order)
+        res = cosim_scenario(sc, cosim=cs, order=order, loop="python")  # the timed functions are Python ones
     finally:
         C._Instance.__init__, C.CoSimulation._loop = orig, orig_loop
     return res.cosim, spent[0]
@@ -87,7 +87,7 @@ def main(argv=None):
         do_step = sum(c.step_times.values())
         what = f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, " if a.moving else ""
         print(f"scenario: {what}faults 1+3 at {sc.faults[0].time:g} s, {a.duration:g} s at 1 ms, order {a.order}")
-        print(f"macro steps:            {c.steps}")
+        print(f"macro steps:            {c.steps}   ({c.loop} stepping loop)")
         print(f"wall time (loop):       {c.wall_time:.2f} s   ({c.steps / c.wall_time:.0f} macro steps/s, "
               f"{1e6 * c.wall_time / c.steps:.0f} us per macro step)")
         print(f"sum of do_step times:   {do_step:.2f} s")
@@ -97,7 +97,7 @@ def main(argv=None):
         print(f"initialisation:         {c.init_time:.2f} s (instantiate, parameters, initialise)")
         c2, io = _io_time(cs, sc, a.order)
         rest = c2.wall_time - sum(c2.step_times.values()) - io
-        print(f"instrumented run: do_step {sum(c2.step_times.values()):.2f} s, inside FMU get/set {io:.2f} s, "
+        print(f"instrumented run (Python loop): do_step {sum(c2.step_times.values()):.2f} s, inside FMU get/set {io:.2f} s, "
               f"master's own Python {rest:.2f} s of {c2.wall_time:.2f} s "
               f"-> wall / (all FMU calls) = {c2.wall_time / (sum(c2.step_times.values()) + io):.3f}")
 
