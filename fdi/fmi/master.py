@@ -1280,6 +1280,9 @@ class CoSimulation:
             if len(rc_i):
                 take(SI, rc_i, out=REC_I[0])
             compiled = steploop.load() if N and loop != "python" else None  # built once, before the clock starts
+            if compiled is not None and not _c_functions(steps):  # e.g. a profiler's Python wrappers: theirs
+                compiled = None
+                steploop.reason = "an FMI function of the loop is not a C function (wrapped in Python)"
             if loop == "compiled" and compiled is None:
                 raise CosimError(f"the compiled stepping loop cannot be used: {steploop.reason}")
             w0 = perf()
@@ -1347,6 +1350,12 @@ class CoSimulation:
 #: Macro steps per call of the compiled loop: between calls Python handles signals (one Ctrl-C stops the run).
 _CHUNK = 4096
 _CALL_NAME = {v: k for k, v in _CALL_ID.items()}
+
+
+def _c_functions(steps):
+    """Whether every FMI function the loop calls is a ctypes function pointer (what the compiled loop can call)."""
+    fns = [f for _, do_step, _, sets, gets, _, _ in steps for f in [do_step] + [e[0] for e in sets] + [g[0] for g in gets]]
+    return all(isinstance(f, ctypes._CFuncPtr) for f in fns)
 
 
 def _compiled_steps(fn, steps, SR, SI, t0, h, N, jacobi, rc_r, REC_R, rc_i, REC_I, pv, at):
