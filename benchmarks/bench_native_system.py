@@ -8,7 +8,9 @@ SensorNoiseNative, SupervisorNative, DiagnoserNative), in the same process one a
     overhead = wall time of the stepping loop / sum of the FMUs' fmi2DoStep times    (goal <= 1.3)
     fmi2DoStep per FMU and per step
 
-and that the two runs agree (flags at every step, states).  When the master can run the FMUs in its own process
+and that the two runs agree (flags at every step, states).  Then the overhead counting every FMU call (sets,
+gets, steps) as time inside the FMUs: the compiled loop once more with functions that do nothing in place of the
+FMUs' gives the loop's own time per step.  When the master can run the FMUs in its own process
 as well as in its FMU host process (``CoSimulation(isolate=...)``), both are measured, and each with the compiled
 stepping loop (fdi/fmi/steploop.c) and the master's Python loop (``run(loop=...)``).  With a C compiler, the
 native system is also run by the C master of tests/native_system/host.c (no Python at all), for the cost of the
@@ -75,6 +77,26 @@ def _c_master(sc, fmus, n):
     return n / wall
 
 
+def _own_cost(sc, fmus, native):
+    """The master's overhead as wall time over the time inside the FMUs' calls (every call: sets, gets and steps):
+    the same compiled loop on the same plan, once with the FMUs and once with functions that do nothing in their
+    place (``fdi.fmi.master._STUB_FMI``), in the caller's process; inside = wall - wall with stubs."""
+    import fdi.fmi.master as M
+    print("fdi.fmi.master (in the caller's process), compiled loop, every FMU call counted as inside the FMUs:")
+    for label, replace in (("pythonfmu system", None), ("native system", native)):
+        real = _run(sc, fmus, replace, loop="compiled", isolate=False).cosim
+        M._STUB_FMI = True
+        try:
+            with CoSimulation(default_system(), fmus=fmus, replace=replace, isolate=False) as cs:
+                own = cs.run(sc.duration, sc.h, record=[], loop="compiled")
+        finally:
+            M._STUB_FMI = False
+        per, mine = real.wall_time / real.steps, own.wall_time / own.steps
+        print(f"  {label:34s} {1e6 * per:8.2f} us per macro step, of which the loop's own {1e6 * mine:6.3f} us "
+              f"(with stubs for the FMUs' functions): overhead = wall / inside the FMU calls = "
+              f"{per / (per - mine):.3f} (goal <= 1.3)")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--fmus", default="fmus", help="FMU folder (both systems are built there if missing)")
@@ -111,6 +133,8 @@ def main(argv=None):
         print(f"  native / pythonfmu: {speed:.1f} x the macro steps per second (goal >= 5); same flags at every "
               f"step: {same}; states {'bit for bit' if r == 0 else f'to {r:.1e} relative'}; overhead "
               f"{c.cosim.overhead:.2f} and {py.cosim.overhead:.2f} (goal <= 1.3)")
+    if "loop" in inspect.signature(CoSimulation.run).parameters:
+        _own_cost(sc, a.fmus, native)
     n = int(round(a.duration / 1e-3))
     rate = _c_master(sc, a.fmus, n)
     if rate is not None:

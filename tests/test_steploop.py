@@ -65,3 +65,16 @@ def test_without_a_compiler_the_python_loop_runs(monkeypatch, tmp_path):
     monkeypatch.setattr(steploop, "_lib", None)
     monkeypatch.setattr(steploop, "_compiler", lambda: None)
     assert steploop.load() is None and steploop.reason.startswith("no C compiler")
+
+
+def test_stubs_replace_every_fmi_function(cosims, monkeypatch):
+    """What the benchmark's own-cost run does: with every FMI function a stub, no FMU is stepped or read (the record
+    stays at its initial values), and the real functions are back for the next run."""
+    cs = cosims["caller"]
+    monkeypatch.setattr(M, "_STUB_FMI", True)
+    stub = cs.run(0.05, H, record=["RobotPlant.X", "Diagnoser.r1", "SensorNoise.X"], loop="compiled")
+    monkeypatch.setattr(M, "_STUB_FMI", False)
+    real = cs.run(0.05, H, record=["RobotPlant.X", "Diagnoser.r1", "SensorNoise.X"], loop="compiled")
+    for name in ("RobotPlant.X", "Diagnoser.r1", "SensorNoise.X"):
+        assert (stub.data[name] == stub.data[name][0]).all(), name
+        assert not (real.data[name] == real.data[name][0]).all(), name

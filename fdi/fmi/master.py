@@ -1349,6 +1349,9 @@ class CoSimulation:
 
 #: Macro steps per call of the compiled loop: between calls Python handles signals (one Ctrl-C stops the run).
 _CHUNK = 4096
+#: True: the compiled loop calls functions that do nothing instead of the FMUs' (its own cost alone; the FMUs stay
+#: initialised and the record is meaningless) -- for benchmarks/bench_native_system.py only.
+_STUB_FMI = False
 _CALL_NAME = {v: k for k, v in _CALL_ID.items()}
 
 
@@ -1386,6 +1389,8 @@ def _compiled_steps(fn, steps, SR, SI, t0, h, N, jacobi, rc_r, REC_R, rc_i, REC_
         units.append(u)
     U = (steploop.FdiUnit * len(units))(*units)
     C = (steploop.FdiCall * max(1, len(calls)))(*calls)
+    if _STUB_FMI:
+        steploop.use_stubs(U, len(units), C)
     fail = np.zeros(4, dtype=np.int64)
     rr, ri = np.ascontiguousarray(rc_r, dtype=np.int64), np.ascontiguousarray(rc_i, dtype=np.int64)
     word = ctypes.c_int64.from_buffer(pv)

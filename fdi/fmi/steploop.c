@@ -17,9 +17,10 @@ typedef int (*set_int_t)(void *, const unsigned int *, size_t, const int32_t *);
 typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
 typedef int (*get_int_t)(void *, const unsigned int *, size_t, int32_t *);
 typedef int (*do_step_t)(void *, double, double, int);
+typedef void (*fdi_fn)(void);  /* any of the above, as given (casts between function pointer types are ISO C) */
 
 typedef struct {
-    void *fn;              /* fmi2Set* or fmi2Get* of the FMU */
+    fdi_fn fn;             /* fmi2Set* or fmi2Get* of the FMU */
     const unsigned int *vr;
     int64_t n;
     int64_t is_real;       /* 1: Real values (signal buffer SR), 0: Integer or Boolean (SI) */
@@ -33,7 +34,7 @@ typedef struct {
 
 typedef struct {
     void *component;
-    void *do_step;
+    fdi_fn do_step;
     int64_t step_code;
     int64_t set0, nset, get0, nget;   /* its calls: calls[set0 .. set0+nset-1], calls[get0 .. get0+nget-1] */
     int64_t fin_first, fin_n;         /* its Real outputs in SR, checked finite (fin_n 0: no check) */
@@ -150,4 +151,45 @@ int64_t fdi_step_loop(fdi_unit *units, int64_t nu, fdi_call *calls, double *SR, 
         for (int64_t i = 0; i < nri; i++) REC_I[(k + 1) * nri + i] = SI[rec_i[i]];
     }
     return k1;
+}
+
+/* FMI functions that do nothing, for measuring the loop's own cost: the same loop on the same plan with these in
+ * place of the FMUs' functions takes the master's time alone (benchmarks/bench_native_system.py). */
+static int stub_set_real(void *c, const unsigned int *vr, size_t n, const double *v)
+{
+    (void)c; (void)vr; (void)n; (void)v;
+    return 0;
+}
+static int stub_set_int(void *c, const unsigned int *vr, size_t n, const int32_t *v)
+{
+    (void)c; (void)vr; (void)n; (void)v;
+    return 0;
+}
+static int stub_get_real(void *c, const unsigned int *vr, size_t n, double *v)
+{
+    (void)c; (void)vr; (void)n; (void)v;
+    return 0;
+}
+static int stub_get_int(void *c, const unsigned int *vr, size_t n, int32_t *v)
+{
+    (void)c; (void)vr; (void)n; (void)v;
+    return 0;
+}
+static int stub_do_step(void *c, double t, double h, int no_prior)
+{
+    (void)c; (void)t; (void)h; (void)no_prior;
+    return 0;
+}
+
+/* Replace every FMI function of the plan by a stub: calls[i].fn by the stub of its kind, units[j].do_step. */
+void fdi_use_stubs(fdi_unit *units, int64_t nu, fdi_call *calls)
+{
+    for (int64_t ui = 0; ui < nu; ui++) {
+        fdi_unit *u = &units[ui];
+        u->do_step = (fdi_fn)stub_do_step;
+        for (int64_t j = u->set0; j < u->set0 + u->nset; j++)
+            calls[j].fn = calls[j].is_real ? (fdi_fn)stub_set_real : (fdi_fn)stub_set_int;
+        for (int64_t j = u->get0; j < u->get0 + u->nget; j++)
+            calls[j].fn = calls[j].is_real ? (fdi_fn)stub_get_real : (fdi_fn)stub_get_int;
+    }
 }

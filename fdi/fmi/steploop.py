@@ -20,7 +20,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-__all__ = ["load", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE"]
+__all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE"]
 
 SOURCE = Path(__file__).with_name("steploop.c")
 FAILED, NONFINITE = 1, 2
@@ -59,7 +59,7 @@ def _cache_dir():
 
 def load():
     """The compiled loop's ``fdi_step_loop`` function, or None (then :data:`reason` says why)."""
-    global _lib, reason
+    global _lib, _stubs, reason
     if os.environ.get("FDI_STEP_LOOP", "").lower() == "python":
         reason = "FDI_STEP_LOOP=python"
         return None
@@ -97,5 +97,16 @@ def load():
                    ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, P, ctypes.c_int64, P, P,
                    ctypes.c_int64, P, P, P]
     fn.restype = ctypes.c_int64
-    _lib, reason = fn, None
+    stubs = lib.fdi_use_stubs
+    stubs.argtypes = [ctypes.POINTER(FdiUnit), ctypes.c_int64, ctypes.POINTER(FdiCall)]
+    stubs.restype = None
+    _lib, _stubs, reason = fn, stubs, None
     return fn
+
+
+_stubs = None
+
+
+def use_stubs(units, n, calls):
+    """Point every FMI function of a plan at a function that does nothing (for measuring the loop's own cost)."""
+    _stubs(units, n, calls)
