@@ -1,17 +1,26 @@
 """One Ctrl-C while the ``fdi`` command is still loading its modules ends it with one line, not a traceback.
 
-Python needs about two seconds to import numpy, scipy and the modules of the command line before
-:func:`fdi.cli.main` can catch anything.  :func:`starting` wraps those imports (in ``fdi/__init__.py`` and
-``fdi/cli/__init__.py``): when the process is the ``fdi`` command (its console script or ``python -m fdi``), a KeyboardInterrupt there prints ``fdi: interrupted while starting; nothing was
-run`` and exits with status 130, the status of every interrupted ``fdi`` command.  In any other process (a
-user's script or notebook importing ``fdi``) the interrupt propagates unchanged.  Standard library only.
+Python needs one to two seconds to import numpy, scipy and the modules of the command line before
+:func:`fdi.cli.main` can catch anything, and a KeyboardInterrupt raised inside an extension module's
+initialisation does not even arrive as one (``ImportError: initialization failed``, the interrupt only its
+context), or is swallowed by a library that treats the failed import as optional.  So when the process is
+the ``fdi`` command (its console script or ``python -m fdi``), :func:`begin` (the first thing
+``fdi/__init__.py`` does) makes SIGINT print ``fdi: interrupted while starting; nothing was run`` and exit at
+once with status 130, the status of every interrupted ``fdi`` command, wherever the imports are; and
+:func:`started` (the first thing :func:`fdi.cli.main` does) gives SIGINT back to Python's KeyboardInterrupt,
+which every command handles (what it wrote is kept).  :func:`caused_by_interrupt` recognises an ImportError
+that a Ctrl-C caused, for the imports a command makes later.  In any other process (a user's script or
+notebook importing ``fdi``) nothing changes.  Standard library only.
 """
 
-import contextlib
 import os
+import signal
 import sys
+import threading
 
-__all__ = ["starting", "is_fdi_command"]
+__all__ = ["begin", "started", "is_fdi_command", "caused_by_interrupt"]
+
+_MESSAGE = "fdi: interrupted while starting; nothing was run\n"
 
 
 def is_fdi_command(argv=None, orig_argv=None):
@@ -23,13 +32,37 @@ def is_fdi_command(argv=None, orig_argv=None):
     return any(a == "-m" and b == "fdi" for a, b in zip(orig, orig[1:]))
 
 
-@contextlib.contextmanager
-def starting():
+def _exit_now(signum, frame):
+    # at once, without the interpreter's clean-up: an import cut in the middle can leave an extension module half
+    # initialised, and cleaning that up at a normal exit aborted once in 20 runs ("free(): double free detected
+    # in tcache 2", status -6); nothing was run, so there is nothing else to close or write
     try:
-        yield
-    except KeyboardInterrupt:
-        if not is_fdi_command():
-            raise
-        sys.stderr.write("fdi: interrupted while starting; nothing was run\n")
-        sys.stderr.flush()
-        raise SystemExit(130) from None
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        os.write(2, _MESSAGE.encode())
+    finally:
+        os._exit(130)
+
+
+def begin():
+    """In the ``fdi`` command's main thread, before the heavy imports: a SIGINT exits at once with one line."""
+    if is_fdi_command() and threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _exit_now)
+
+
+def started():
+    """The command runs from here: SIGINT is a KeyboardInterrupt again (when :func:`begin` had changed it)."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is _exit_now:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def caused_by_interrupt(exc):
+    """Whether ``exc`` is a KeyboardInterrupt or was raised while one was handled (its cause or context)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False

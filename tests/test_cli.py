@@ -177,6 +177,18 @@ def test_ctrl_c_while_a_program_imports_fdi_is_its_own_keyboard_interrupt():
     assert status != 130
 
 
+def test_an_import_error_a_ctrl_c_caused_is_an_interrupt():
+    from fdi._startup import caused_by_interrupt
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed")
+    except ImportError as exc:
+        assert caused_by_interrupt(exc)
+    assert not caused_by_interrupt(ImportError("No module named x")) and caused_by_interrupt(KeyboardInterrupt())
+
+
 def test_is_fdi_command():
     from fdi._startup import is_fdi_command
     assert is_fdi_command(["/x/.venv/bin/fdi", "simulate"], ["/x/python", "/x/.venv/bin/fdi", "simulate"])

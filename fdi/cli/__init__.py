@@ -11,12 +11,10 @@ Nothing in the library imports this package: it sits on top of the math
 import argparse
 import sys
 
-from .._startup import starting
-
-with starting():  # a Ctrl-C while the commands load: one line (fdi/_startup.py)
-    from ..exceptions import FDIError
-    from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
-    from ._options import CLIError
+from .._startup import caused_by_interrupt, started
+from ..exceptions import FDIError
+from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
+from ._options import CLIError
 
 __all__ = ["main", "build_parser", "COMMANDS", "CLIError"]
 
@@ -48,6 +46,7 @@ def _os_error(exc):
 
 def main(argv=None):
     """Run ``fdi`` with ``argv``; returns the exit status (0 success, 1 a failed check, 2 bad input, 130 Ctrl-C)."""
+    started()  # from here a Ctrl-C is a KeyboardInterrupt, which each command handles
     try:
         args = build_parser().parse_args(argv)
     except KeyboardInterrupt:
@@ -55,6 +54,11 @@ def main(argv=None):
         return 130
     try:
         return int(args.func(args) or 0)
+    except ImportError as exc:  # a Ctrl-C inside an extension module's initialisation arrives as ImportError
+        if not caused_by_interrupt(exc):
+            raise
+        print(f"fdi: {args.command} interrupted; what was written so far is kept", file=sys.stderr)
+        return 130
     except (FDIError, ValueError) as exc:
         print(f"fdi: error: {exc}", file=sys.stderr)
         return 2
