@@ -172,7 +172,8 @@ class CosimResult:
     wall_time : float
         Seconds spent in the stepping loop (instantiation and initialisation excluded).
     step_times : dict
-        Seconds spent inside each component's ``fmi2DoStep`` in the loop.
+        Seconds spent inside each component's ``fmi2DoStep`` in the loop (the compiled loop
+        times one macro step in :data:`fdi.fmi.steploop.TIME_EVERY` and scales the sums).
     init_time : float
         Seconds to instantiate, parameterise and initialise the FMUs.
     logs : dict
@@ -1394,8 +1395,8 @@ def _compiled_steps(fn, steps, SR, SI, t0, h, N, jacobi, rc_r, REC_R, rc_i, REC_
     fail = np.zeros(4, dtype=np.int64)
     rr, ri = np.ascontiguousarray(rc_r, dtype=np.int64), np.ascontiguousarray(rc_i, dtype=np.int64)
     word = ctypes.c_int64.from_buffer(pv)
+    k = 0
     try:
-        k = 0
         while k < N:
             end = min(N, k + _CHUNK)
             got = fn(U, len(units), C, SR.ctypes.data, SI.ctypes.data, t0, h, k, end, int(jacobi), rr.ctypes.data,
@@ -1409,8 +1410,10 @@ def _compiled_steps(fn, steps, SR, SI, t0, h, N, jacobi, rc_r, REC_R, rc_i, REC_
                 raise _Failed(cur, _CALL_NAME[int(fail[3]) & 0xFF], int(fail[2]))
             k = end
     finally:
+        done = at[0] + 1 if at[0] >= 0 else k  # macro steps entered; the timed ones: k % TIME_EVERY == 0
+        scale = done / max(1, -(-done // steploop.TIME_EVERY))
         for (cur, *_), u in zip(steps, U):
-            cur.step_time += u.step_time
+            cur.step_time += u.step_time * scale
         del word  # releases the progress word's buffer (an mmap cannot close while it is exported)
     return N
 

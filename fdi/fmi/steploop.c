@@ -38,10 +38,14 @@ typedef struct {
     int64_t step_code;
     int64_t set0, nset, get0, nget;   /* its calls: calls[set0 .. set0+nset-1], calls[get0 .. get0+nget-1] */
     int64_t fin_first, fin_n;         /* its Real outputs in SR, checked finite (fin_n 0: no check) */
-    double step_time;                 /* seconds inside fmi2DoStep, accumulated */
+    double step_time;                 /* seconds inside fmi2DoStep in the timed macro steps, accumulated */
 } fdi_unit;
 
 enum { FDI_OK = 0, FDI_FAILED = 1, FDI_NONFINITE = 2 };
+
+/* fmi2DoStep is timed in macro steps k with k % FDI_TIME_EVERY == 0 (the caller scales the sums): a clock read
+ * costs about as much as a native FMU's whole step, so timing every call would double the loop's own cost. */
+#define FDI_TIME_EVERY 16
 
 static double now(void)
 {
@@ -106,12 +110,12 @@ static int finite_outputs(const fdi_unit *u, const double *SR, int64_t *fail)
     return 0;
 }
 
-static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int64_t kb, int64_t *fail)
+static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int64_t kb, int64_t *fail, int timed)
 {
     *prog = kb | u->step_code;
-    double a = now();
+    double a = timed ? now() : 0.0;
     int st = ((do_step_t)u->do_step)(u->component, t, h, 1);
-    u->step_time += now() - a;
+    if (timed) u->step_time += now() - a;
     if (st > 1) {
         fail[1] = FDI_FAILED; fail[2] = st; fail[3] = u->step_code;
         return 1;
@@ -128,11 +132,12 @@ int64_t fdi_step_loop(fdi_unit *units, int64_t nu, fdi_call *calls, double *SR, 
     for (int64_t k = k0; k < k1; k++) {
         double t = t0 + (double)k * h;
         int64_t kb = (k + 2) << 24;
+        int timed = k % FDI_TIME_EVERY == 0;
         if (jacobi) {
             for (int64_t ui = 0; ui < nu; ui++)
                 if (set_inputs(&units[ui], calls, SR, SI, prog, kb, fail)) { fail[0] = ui; return k; }
             for (int64_t ui = 0; ui < nu; ui++)
-                if (do_step(&units[ui], t, h, prog, kb, fail)) { fail[0] = ui; return k; }
+                if (do_step(&units[ui], t, h, prog, kb, fail, timed)) { fail[0] = ui; return k; }
             for (int64_t ui = 0; ui < nu; ui++)
                 if (get_outputs(&units[ui], calls, SR, SI, prog, kb, fail)) { fail[0] = ui; return k; }
             for (int64_t ui = 0; ui < nu; ui++)
@@ -140,7 +145,7 @@ int64_t fdi_step_loop(fdi_unit *units, int64_t nu, fdi_call *calls, double *SR, 
         } else {
             for (int64_t ui = 0; ui < nu; ui++) {
                 fdi_unit *u = &units[ui];
-                if (set_inputs(u, calls, SR, SI, prog, kb, fail) || do_step(u, t, h, prog, kb, fail) ||
+                if (set_inputs(u, calls, SR, SI, prog, kb, fail) || do_step(u, t, h, prog, kb, fail, timed) ||
                     get_outputs(u, calls, SR, SI, prog, kb, fail) || finite_outputs(u, SR, fail)) {
                     fail[0] = ui;
                     return k;

@@ -20,10 +20,13 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-__all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE"]
+__all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE", "TIME_EVERY"]
 
 SOURCE = Path(__file__).with_name("steploop.c")
 FAILED, NONFINITE = 1, 2
+#: The compiled loop times fmi2DoStep in one macro step of every TIME_EVERY (steploop.c's FDI_TIME_EVERY): its
+#: step times are those sums scaled by the steps run over the steps timed.
+TIME_EVERY = 16
 #: Why the compiled loop is not used (None while it is, or before the first :func:`load`).
 reason = None
 
