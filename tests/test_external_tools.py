@@ -14,6 +14,7 @@ import pytest
 
 from fdi.fmi.build import SYSTEM_SSP
 from fdi.fmi.master import CoSimulation
+from fdi.fmi.native_system import ensure_native_system
 
 H = 1e-3
 #: What each tool's venv holds (tbb: Intel TBB's libtbb.so.12, which ecospy's libecosc.so links and Debian
@@ -45,10 +46,12 @@ def _fmutool_check(venv, fmu):
     return proc.returncode, proc.stdout + proc.stderr
 
 
-def test_fmu_manipulation_toolbox_finds_every_fmu_compliant(fmu_dir, tool):
+def test_fmu_manipulation_toolbox_finds_every_fmu_compliant(fmu_dir, tool, tmp_path):
+    """Every FMU of a build (the seven pythonfmu ones and DiagnoserNative) and the four native system ones."""
     venv = tool("fmutool")
-    fmus = sorted(fmu_dir.glob("*.fmu"))
-    assert len(fmus) >= 8
+    ensure_native_system(tmp_path)
+    fmus = sorted(fmu_dir.glob("*.fmu")) + sorted(tmp_path.glob("*.fmu"))
+    assert len(fmus) >= 12, [f.name for f in fmus]
     for fmu in fmus:
         status, out = _fmutool_check(venv, fmu)
         assert status == 0, out
