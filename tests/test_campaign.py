@@ -310,7 +310,10 @@ poles = ["default", [-100.0, -120.0, -130.0]]
     ("[base]\nduration = 1e308\nh = 1e-308\nwindow = 1e-3", r"duration = 1e\+308 \(base.duration\) at h = 1e-308 "
      r"\(base.h\) is inf steps, more than a run can count"),
     ("[base]\nduration = 1e9\ntrajectory = {name = 'spin', rate = 0.5}", r"run 0 of the campaign needs 131.0 TiB of memory \(1,000,000,000,"
-     r"000 steps .*the trajectory's reference sampled up front, no traces\); the limit is"),
+     r"000 steps .*the trajectory's reference sampled up front and the moving averages' buffers, no traces\); "
+     r"the limit is"),
+    ("[base]\nduration = 1e9\nwindow = 1e8", r"run 0 of the campaign needs 13.1 TiB of memory .*window 1e\+08 s; the "
+     r"moving averages' buffers, no traces\); the limit is .*: shorten its duration or window, or lengthen its step"),
 ])
 def test_bad_campaign_files(text, match, tmp_path, capsys):
     with pytest.raises(CampaignError, match=match):

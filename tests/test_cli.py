@@ -1,8 +1,11 @@
 """The command line: design export, simulate outputs, paper table, error messages."""
 
 import json
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -141,8 +144,6 @@ def test_unknown_trajectory_through_the_command_line():
 # Ctrl-C while the command is still loading its modules
 
 def _interrupted(cmd, delay):
-    import signal
-    import time
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
@@ -155,7 +156,6 @@ def test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_130():
     ends with one line and status 130, or had finished (0); never a traceback.  Some must hit the imports.  A SIGINT
     that lands in Python's own shutdown (or in code CPython ran through PyRun_*) makes CPython end the process by
     SIGINT itself, status -2, which a shell reports as 130 too."""
-    from pathlib import Path
     fdi = Path(sys.executable).with_name("fdi")
     cmds = [[str(fdi), "design"], [sys.executable, "-m", "fdi", "design"]]
     seen = []

@@ -3,7 +3,6 @@
 import json
 from pathlib import Path
 
-from ..fmi.master import CosimError
 from ..studies.campaign import interrupt_guard
 from ..studies.cosim import cosim_scenario, ensure_system_fmus, write_cosim_run
 from ..studies.report import SUMMARY_KEYS
@@ -34,17 +33,9 @@ def run(a):
         ensure_system_fmus(fmu_dir)
     else:
         fmu_dir = None  # the FMUs packed in the .ssp
-    with interrupt_guard() as interrupt:   # one Ctrl-C stops the run, even where an FMU catches it
-        try:
-            res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser,
-                                 system=a.system, timeout=a.timeout)
-        except CosimError:
-            if interrupt.hit:
-                raise KeyboardInterrupt from None
-            raise
-        except KeyboardInterrupt:
-            interrupt.ack()
-            raise
+    with interrupt_guard():   # one Ctrl-C stops the run, even where an FMU catches it
+        res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser,
+                             system=a.system, timeout=a.timeout)
     moving = "" if sc.trajectory is None else f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, "
     write_cosim_run(res, out, title=f"co-simulation, {moving}faults {a.faults or 'none'}"
                     + (", native system" if a.system == "native" else

@@ -53,6 +53,7 @@ import pythonfmu
 from pythonfmu import Boolean, FmuBuilder, Integer, Real, String
 
 from .. import __version__
+from .._cache import cache_dir
 from ..exceptions import FDIError
 from . import cthost
 from .archive import generation_time, zip_date, zip_reproducibly
@@ -285,12 +286,6 @@ def _requires_closure(dist):
     return seen
 
 
-def _cache_dir():
-    base = os.environ.get("FDI_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME") or
-                                                           os.path.join(Path.home(), ".cache"), "fdi")
-    return Path(base) / "fmu-requirements"
-
-
 def _environment_key():
     dists = sorted(f"{d.metadata['Name']}=={d.version}" for d in importlib.metadata.distributions()
                    if d.metadata["Name"])
@@ -299,7 +294,7 @@ def _environment_key():
 
 def _probe(name, unzipdir, probes, key):
     """The third-party modules the FMU loads, from a child Python running it (:mod:`fdi.fmi.cthost`); cached."""
-    cache = _cache_dir() / f"{key}.json"
+    cache = cache_dir("fmu-requirements") / f"{key}.json"
     try:
         return json.loads(cache.read_text())
     except (OSError, ValueError):

@@ -20,6 +20,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from .._cache import cache_dir
+
 __all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE", "TIME_EVERY"]
 
 SOURCE = Path(__file__).with_name("steploop.c")
@@ -54,12 +56,6 @@ def _compiler():
     return None
 
 
-def _cache_dir():
-    base = os.environ.get("FDI_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME") or
-                                                           os.path.join(Path.home(), ".cache"), "fdi")
-    return Path(base) / "steploop"
-
-
 def load():
     """The compiled loop's ``fdi_step_loop`` function, or None (then :data:`reason` says why)."""
     global _lib, _stubs, reason
@@ -74,7 +70,7 @@ def load():
         return None
     src = SOURCE.read_bytes()
     digest = hashlib.sha256(src + b"\0" + cc.encode() + b"\0" + str(os.path.getmtime(cc)).encode()).hexdigest()[:20]
-    target = _cache_dir() / f"libfdi_steploop_{digest}.so"
+    target = cache_dir("steploop") / f"libfdi_steploop_{digest}.so"
     if not target.is_file():
         try:
             target.parent.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,7 @@ from tqdm import tqdm
 from .._checks import check_fits, fmt_bytes
 from ..evaluation import fault_step, window_samples
 from ..exceptions import FDIError
-from ..fmi.master import CoSimulation
+from ..fmi.master import CosimError, CoSimulation
 from ..model import RobotParams
 from ..simulation import MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
@@ -590,9 +590,11 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     steps = round(params["duration"] / params["h"])
                     check_fits(need, f"run {len(runs)} of the campaign", f"{steps:,} steps for duration "
                                f"{params['duration']:g} s at h {params['h']:g} s, window {params['window']:g} s; "
-                               + ("the trajectory's reference sampled up front, no traces" if engine == "fast" else
-                                  "the co-simulation's record"), "shorten its duration or lengthen its step",
-                               error=CampaignError)
+                               + ("the co-simulation's record" if engine != "fast" else
+                                  "the trajectory's reference sampled up front and the moving averages' buffers, no "
+                                  "traces" if params["trajectory"] is not None else
+                                  "the moving averages' buffers, no traces"),
+                               "shorten its duration or window, or lengthen its step", error=CampaignError)
                 run_id = _run_id(params, id_extra)
                 if run_id not in ids:
                     ids.add(run_id)
@@ -1004,8 +1006,9 @@ def interrupt_guard():
     block, the first SIGINT sets ``hit`` and raises KeyboardInterrupt, and is
     raised again in the main thread every 0.2 s until :meth:`ack` (call it
     where the KeyboardInterrupt reaches your code) or the end of the block.
-    A :class:`CosimError` seen while ``hit`` is the interrupt, not a failure.
-    Outside the main thread the block runs unguarded.
+    A :class:`CosimError` seen while ``hit`` is the interrupt, not a failure: one that
+    leaves the block is raised as KeyboardInterrupt.  Outside the main thread the block
+    runs unguarded.
     """
     state = _Interrupt()
     if threading.current_thread() is not threading.main_thread():
@@ -1024,6 +1027,10 @@ def interrupt_guard():
     previous = signal.signal(signal.SIGINT, handler)
     try:
         yield state
+    except CosimError:
+        if state.hit:  # the Ctrl-C, caught by an FMU that then failed: not a failure of the work
+            raise KeyboardInterrupt from None
+        raise
     finally:
         state.ack()
         if state.thread is not None:

@@ -131,16 +131,8 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     jobs = max(1, min(int(jobs), len(scenarios)))
     tasks = [(name, sc, out / scenario_file_name(name)) for name, sc in scenarios]
     if jobs == 1:
-        with interrupt_guard() as interrupt:   # one Ctrl-C stops the run, even where an FMU catches it
-            try:
-                results = _run_chunk(ssp, tasks, order)
-            except CosimError:
-                if interrupt.hit:
-                    raise KeyboardInterrupt from None
-                raise
-            except KeyboardInterrupt:
-                interrupt.ack()
-                raise
+        with interrupt_guard():   # one Ctrl-C stops the run, even where an FMU catches it
+            results = _run_chunk(ssp, tasks, order)
     else:  # one worker process per core, each with its own FMU instances (a fresh interpreter: spawn)
         chunks = [tasks[i::jobs] for i in range(jobs)]
         pool = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=worker_init,
