@@ -39,7 +39,8 @@ from .codegen import (
 )
 from .slave import ROBOT_PARAMETERS, STATE_DESCRIPTIONS, UNITS, unit_of
 
-__all__ = ["build_native_fmu", "native_fmu_for", "native_guid", "fmu_sources", "elf_needed", "documentation"]
+__all__ = ["build_native_fmu", "native_fmu_for", "native_guid", "fmu_sources", "elf_needed", "documentation",
+           "compile_binary", "CMAKE_OPTIONS"]
 
 # kinds of the FMU's variables, as in fdi_diag_fmu.h
 _KINDS = {"input": 0, "output": 1, "design": 2, "free": 3, "tunable": 4}
@@ -331,13 +332,14 @@ def elf_needed(path):
     return out
 
 
-def _cmake_options():
-    opts = {"CMAKE_C_STANDARD:STRING": "99", "CMAKE_COMPILE_WARNING_AS_ERROR:BOOL": "ON"}
-    if fmpy.system != "windows":
-        # no FMA contraction: the same rounding as numpy's separate multiply and add
-        opts["CMAKE_C_FLAGS:STRING"] = "-ffp-contract=off"
-        opts["CMAKE_C_STANDARD_LIBRARIES:STRING"] = "-lm"
-    return opts
+#: CMake options of every native FMU's build (DiagnoserNative and the native system's components): ISO C99 (no GNU
+#: extensions), FMPy's all warnings (-Wall -Wextra -Wpedantic) as errors, no floating-point contraction (the
+#: rounding of numpy's separate multiply and add), libm only.
+CMAKE_OPTIONS = {"CMAKE_C_STANDARD:STRING": "99", "CMAKE_C_STANDARD_REQUIRED:BOOL": "ON",
+                 "CMAKE_C_EXTENSIONS:BOOL": "OFF", "CMAKE_COMPILE_WARNING_AS_ERROR:BOOL": "ON"}
+if fmpy.system != "windows":
+    CMAKE_OPTIONS["CMAKE_C_FLAGS:STRING"] = "-ffp-contract=off"
+    CMAKE_OPTIONS["CMAKE_C_STANDARD_LIBRARIES:STRING"] = "-lm"
 
 
 def build_native_fmu(spec, out, compile=True, keep_build=None):
@@ -375,7 +377,7 @@ def build_native_fmu(spec, out, compile=True, keep_build=None):
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_text(text)
         if compile:
-            _compile(root, Path(keep_build) if keep_build else Path(tmp) / "build")
+            compile_binary(NATIVE_MODEL_NAME, root, Path(keep_build) if keep_build else Path(tmp) / "build")
             binary = root / "binaries" / "linux64" / f"{NATIVE_MODEL_NAME}.so"
             if binary.is_file():
                 (root / "documentation" / "index.html").write_text(documentation(spec, needed=elf_needed(binary)))
@@ -392,19 +394,20 @@ build_platform_binary(unzipdir=sys.argv[1], build_dir=sys.argv[2], all_warnings=
 """
 
 
-def _compile(unzipdir, build_dir):
-    """Compile the platform binary with FMPy's CMake project (its bundled FMI 2.0 headers).
+def compile_binary(model, unzipdir, build_dir, error=CodegenError):
+    """Compile the platform binary of the native FMU ``model`` extracted in ``unzipdir`` with FMPy's CMake project
+    (its bundled FMI 2.0 headers, :data:`CMAKE_OPTIONS`); raises ``error`` with CMake's output when it fails.
 
     FMPy's build runs in a child interpreter so that CMake's output is captured
     (and shown only when the build fails).
     """
     if shutil.which("cmake") is None:
-        raise CodegenError("compiling the native FMU needs cmake (FMPy's build uses it); none on PATH")
+        raise error(f"compiling {model} needs cmake (FMPy's build uses it); none on PATH")
     build_dir.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-c", _BUILD_SCRIPT, str(unzipdir), str(build_dir), json.dumps(_cmake_options())]
+    cmd = [sys.executable, "-c", _BUILD_SCRIPT, str(unzipdir), str(build_dir), json.dumps(CMAKE_OPTIONS)]
     res = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, check=False)
     if res.returncode:
-        raise CodegenError(f"compiling {NATIVE_MODEL_NAME} with fmpy.build.build_platform_binary failed (exit "
-                           f"{res.returncode}):\n{res.stdout[-4000:]}")
+        raise error(f"compiling {model} with fmpy.build.build_platform_binary failed (exit "
+                    f"{res.returncode}):\n{res.stdout[-4000:]}")
 
 

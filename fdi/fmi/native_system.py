@@ -29,9 +29,7 @@ import importlib.util
 import json
 import math
 import os
-import shutil
 import struct
-import subprocess
 import sys
 import tempfile
 import uuid
@@ -39,7 +37,6 @@ import zipfile
 from dataclasses import replace as _replace
 from pathlib import Path
 
-import fmpy
 import numpy as np
 from pythonfmu import Boolean, Integer, Real, String
 
@@ -47,7 +44,7 @@ from .. import __version__
 from ..exceptions import FDIError
 from .build import ensure_fmus, find_fmu_src
 from .codegen import NATIVE_MODEL_NAME, spec_from_options, spec_from_scenario
-from .native import build_native_fmu, native_fmu_for
+from .native import CMAKE_OPTIONS, build_native_fmu, compile_binary, native_fmu_for
 from .slave import UNITS, unit_of
 from .ssp import Component, pack_ssp, robot_system
 
@@ -89,14 +86,6 @@ _EXPECTED = {
 #: Variables a component implements when its pythonfmu FMU has them (fmi2Component.c: the sample time h, with
 #: fmi2DoStep(t, n h) taking n samples, inputs held; without it one sample of the communication step).
 _OPTIONAL = {("h", "Real")}
-
-#: CMake options of the build: ISO C99 (no GNU extensions), FMPy's all warnings (-Wall -Wextra -Wpedantic) as
-#: errors, no floating-point contraction (the rounding of numpy's separate multiply and add), libm only.
-CMAKE_OPTIONS = {"CMAKE_C_STANDARD:STRING": "99", "CMAKE_C_STANDARD_REQUIRED:BOOL": "ON",
-                 "CMAKE_C_EXTENSIONS:BOOL": "OFF", "CMAKE_COMPILE_WARNING_AS_ERROR:BOOL": "ON"}
-if fmpy.system != "windows":
-    CMAKE_OPTIONS["CMAKE_C_FLAGS:STRING"] = "-ffp-contract=off"
-    CMAKE_OPTIONS["CMAKE_C_STANDARD_LIBRARIES:STRING"] = "-lm"
 
 _KIND_C = {"input": "FDI_INPUT", "output": "FDI_OUTPUT", "fixed": "FDI_FIXED", "tunable": "FDI_TUNABLE"}
 _TYPE_C = {"Real": "FDI_REAL", "Integer": "FDI_INTEGER", "Boolean": "FDI_BOOLEAN", "String": "FDI_STRING"}
@@ -567,25 +556,6 @@ def component_sources(component):
     return files
 
 
-_BUILD_SCRIPT = """
-import json, sys
-from fmpy.build import build_platform_binary
-build_platform_binary(unzipdir=sys.argv[1], build_dir=sys.argv[2], all_warnings=True,
-                      cmake_options=json.loads(sys.argv[3]))
-"""
-
-
-def _compile(model, unzipdir, build_dir):
-    if shutil.which("cmake") is None:
-        raise NativeSystemError(f"compiling {model} needs cmake (FMPy's build uses it); none on PATH")
-    build_dir.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-c", _BUILD_SCRIPT, str(unzipdir), str(build_dir), json.dumps(CMAKE_OPTIONS)]
-    res = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, check=False)
-    if res.returncode:
-        raise NativeSystemError(f"compiling {model} with fmpy.build.build_platform_binary failed (exit "
-                                f"{res.returncode}):\n{res.stdout[-4000:]}")
-
-
 def build_component(component, out, compile=True):
     """Build the native FMU of ``component`` (``RobotPlant``, ``FaultInjection``, ``SensorNoise``, ``Supervisor``).
 
@@ -615,7 +585,7 @@ def build_component(component, out, compile=True):
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_text(text, encoding="utf-8")
         if compile:
-            _compile(model, root, Path(tmp) / "build")
+            compile_binary(model, root, Path(tmp) / "build", NativeSystemError)
         fmu.parent.mkdir(parents=True, exist_ok=True)
         part = fmu.with_name(f".{fmu.name}.{os.getpid()}.part")
         with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
