@@ -155,24 +155,38 @@ def _model_description(spec, guid, reals, bools, source_files):
             outputs.append(len(sv))
     desc = (f"Native (C, no Python) residual-generator bank ({spec.scheme} scheme): {spec.source}; h = {spec.h:g} s, "
             f"window {spec.window:g} s, threshold {spec.threshold:g}. Design parameters are fixed at generation time.")
-    files = "\n".join(f'      <File name="{f}"/>' for f in source_files)
+    return model_description_xml(
+        NATIVE_MODEL_NAME, guid, desc, "codegen", sv, outputs,
+        [f'<Unknown index="{i}" dependencies=""/>' for i in outputs],
+        units, source_files, [("logStatusError", "errors: refused values, non-finite inputs, wrong step"),
+                              ("logAll", "calls")], c_literal(spec.h), variable_step=False)
+
+
+def model_description_xml(model, guid, description, tool, variables, outputs, initial, units, sources, categories,
+                          step_size, variable_step):
+    """The ``modelDescription.xml`` of a native (C) co-simulation FMU of fdi: ``variables`` the ScalarVariable
+    elements in value-reference order, ``outputs`` their 1-based indices, ``initial`` the InitialUnknowns'
+    ``<Unknown .../>`` elements, ``units`` the unit names used, ``sources`` the C files, ``categories``
+    ``(name, description)`` of the log categories, ``step_size`` the DefaultExperiment's, ``variable_step``
+    whether any whole multiple of it is a communication step.  Get/set/serialize of the state are declared."""
     unit_defs = "\n".join(f'    <Unit name="{u}"><BaseUnit' + "".join(f' {k}="{e}"' for k, e in UNITS[u].items())
                           + "/></Unit>" for u in units)
-    unknowns = "\n".join(f'      <Unknown index="{i}"/>' for i in outputs)
-    initial = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
     gen_time = f'\n  generationDateAndTime="{generation_time()}"' if generation_time() else ""
+    nl = "\n"
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="2.0"
-  modelName="{NATIVE_MODEL_NAME}"
+  modelName="{model}"
   guid="{guid}"
-  description="{escape(desc)}"
-  generationTool="fdi {__version__} codegen"{gen_time}
+  description="{escape(description)}"
+  author="fdi"
+  generationTool="fdi {__version__} {tool}"{gen_time}
   variableNamingConvention="flat"
   numberOfEventIndicators="0">
   <CoSimulation
-    modelIdentifier="{NATIVE_MODEL_NAME}"
-    canHandleVariableCommunicationStepSize="false"
+    modelIdentifier="{model}"
+    needsExecutionTool="false"
+    canHandleVariableCommunicationStepSize="{'true' if variable_step else 'false'}"
     canInterpolateInputs="false"
     canBeInstantiatedOnlyOncePerProcess="false"
     canNotUseMemoryManagementFunctions="false"
@@ -180,26 +194,25 @@ def _model_description(spec, guid, reals, bools, source_files):
     canSerializeFMUstate="true"
     providesDirectionalDerivative="false">
     <SourceFiles>
-{files}
+{nl.join(f'      <File name="{f}"/>' for f in sources)}
     </SourceFiles>
   </CoSimulation>
   <UnitDefinitions>
 {unit_defs}
   </UnitDefinitions>
   <LogCategories>
-    <Category name="logStatusError" description="errors: refused values, non-finite inputs, wrong step"/>
-    <Category name="logAll" description="calls"/>
+{nl.join(f'    <Category name="{n}" description="{escape(d)}"/>' for n, d in categories)}
   </LogCategories>
-  <DefaultExperiment startTime="0" stopTime="1" stepSize="{c_literal(spec.h)}"/>
+  <DefaultExperiment startTime="0" stopTime="1" stepSize="{step_size}"/>
   <ModelVariables>
-{chr(10).join(sv)}
+{nl.join(variables)}
   </ModelVariables>
   <ModelStructure>
     <Outputs>
-{unknowns}
+{nl.join(f'      <Unknown index="{i}"/>' for i in outputs)}
     </Outputs>
     <InitialUnknowns>
-{initial}
+{nl.join('      ' + u for u in initial)}
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

@@ -44,8 +44,8 @@ from .. import __version__
 from ..exceptions import FDIError
 from .build import ensure_fmus, find_fmu_src
 from .codegen import NATIVE_MODEL_NAME, spec_from_options, spec_from_scenario
-from .native import CMAKE_OPTIONS, build_native_fmu, compile_binary, native_fmu_for
-from .slave import UNITS, unit_of
+from .native import CMAKE_OPTIONS, build_native_fmu, compile_binary, model_description_xml, native_fmu_for
+from .slave import unit_of
 from .ssp import Component, pack_ssp, robot_system
 
 __all__ = ["NativeSystemError", "NATIVE_COMPONENTS", "SYSTEM_FMUS", "NATIVE_SSP", "SOURCE_DIR", "source_dir",
@@ -456,61 +456,16 @@ def _model_description(component, rows, deps, guid, sources, doc):
             continue
         d = deps.get(r["name"])
         dep = "" if d is None else f' dependencies="{" ".join(str(k) for k in sorted(index[n] for n in d))}"'
-        initial.append(f'      <Unknown index="{index[r["name"]]}"{dep}/>')
-    unit_defs = "\n".join(f'    <Unit name="{u}"><BaseUnit' + "".join(f' {k}="{e}"' for k, e in UNITS[u].items())
-                          + "/></Unit>" for u in units)
+        initial.append(f'<Unknown index="{index[r["name"]]}"{dep}/>')
     title = doc.splitlines()[0] if doc else component
     desc = (f"Native (C99, no Python) {component}: {title.split(':', 1)[-1].strip()} "
             f"Same variables and semantics as the pythonfmu {component} FMU (fdi {__version__}).")
-    files = "\n".join(f'      <File name="{f}"/>' for f in sources)
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription
-  fmiVersion="2.0"
-  modelName="{model}"
-  guid="{guid}"
-  description="{_xml(desc)}"
-  author="fdi"
-  generationTool="fdi {__version__} native_system"
-  variableNamingConvention="flat"
-  numberOfEventIndicators="0">
-  <CoSimulation
-    modelIdentifier="{model}"
-    needsExecutionTool="false"
-    canHandleVariableCommunicationStepSize="true"
-    canInterpolateInputs="false"
-    canBeInstantiatedOnlyOncePerProcess="false"
-    canNotUseMemoryManagementFunctions="false"
-    canGetAndSetFMUstate="true"
-    canSerializeFMUstate="true"
-    providesDirectionalDerivative="false">
-    <SourceFiles>
-{files}
-    </SourceFiles>
-  </CoSimulation>
-  <UnitDefinitions>
-{unit_defs}
-  </UnitDefinitions>
-  <LogCategories>
-    <Category name="logStatusWarning" description="warnings (a trajectory checked without a stop time)"/>
-    <Category name="logStatusDiscard" description="steps not taken: non-finite inputs, bad step sizes, invalid tunable parameters"/>
-    <Category name="logStatusError" description="errors: invalid parameters at initialisation, refused calls"/>
-    <Category name="logStatusFatal" description="not used"/>
-    <Category name="logAll" description="not used"/>
-  </LogCategories>
-  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.001"/>
-  <ModelVariables>
-{chr(10).join(svs)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
-{chr(10).join(f'      <Unknown index="{i}"/>' for i in outputs)}
-    </Outputs>
-    <InitialUnknowns>
-{chr(10).join(initial)}
-    </InitialUnknowns>
-  </ModelStructure>
-</fmiModelDescription>
-"""
+    return model_description_xml(
+        model, guid, desc, "native_system", svs, outputs, initial, units, sources,
+        [("logStatusWarning", "warnings (a trajectory checked without a stop time)"),
+         ("logStatusDiscard", "steps not taken: non-finite inputs, bad step sizes, invalid tunable parameters"),
+         ("logStatusError", "errors: invalid parameters at initialisation, refused calls"),
+         ("logStatusFatal", "not used"), ("logAll", "not used")], "0.001", variable_step=True)
 
 
 def _documentation(component, rows, doc, c_text):
