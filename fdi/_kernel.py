@@ -27,8 +27,12 @@ functions it calls in other modules (``body_signals``, ``track_command``,
 import numpy as np
 from numba import njit
 
-from .decoupling import body_signals
-from .trajectory import _track, hold_command
+from . import decoupling, trajectory
+from ._jit import compiled
+
+body_signals = compiled(decoupling.body_signals)
+_track = compiled(trajectory._track)
+hold_command = compiled(trajectory.hold_command)
 
 SQRT3 = np.sqrt(3.0)
 

@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from math import cos, sin
 
 import numpy as np
-from numba import njit
+from ._jit import kernel
 
 from ._checks import as_matrix, as_vector, finite_scalar
 from .design import DiagnoserDesign, DiscreteGenerator, design_bank, format_design, zoh
@@ -288,7 +288,7 @@ def body_state(x):
     return _signals(x, signal_map(STATE_NAMES), 0.0)[0]
 
 
-@njit(cache=True)
+@kernel
 def body_signals(y, idx, coef, z_out, n_out):
     """Compiled one-sample map: fill ``z_out`` (p) and ``n_out`` (6) from ``y`` (p).
 
@@ -317,7 +317,7 @@ def body_signals(y, idx, coef, z_out, n_out):
     n_out[5] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def body_signals_rows(Y, idx, coef, Z, N):
     """:func:`body_signals` over the rows of ``Y`` (N x p), filling ``Z`` (N x p) and ``N`` (N x 6)."""
     for j in range(Y.shape[0]):

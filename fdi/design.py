@@ -224,15 +224,21 @@ def default_poles(model, order):
 
 
 def _place(A0, Mm, poles, fault):
-    """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement)."""
-    import control  # lazy: python-control takes ~1 s to import, and only pole placement needs it
+    """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement).
+
+    SciPy's Tits-Yang placement (``scipy.signal.place_poles(method="YT")``), which is what
+    python-control's ``place`` wraps: the same gain, without python-control's import (and the
+    plotting stack it brings) in the Diagnoser FMU.
+    """
+    from scipy.signal import place_poles  # lazy: scipy.signal costs ~0.2 s to import, only pole placement needs it
     try:
         with warnings.catch_warnings():
             # scipy's YT iteration warns when it stops short of its robustness goal; the placed
             # eigenvalues are checked against the request by the caller, which is what matters here
             warnings.filterwarnings("ignore", message="Convergence was not reached")
-            K = control.place(A0.T, Mm.T, poles)
-    except Exception as exc:  # python-control / scipy raise ValueError and others
+            K = place_poles(np.asarray(A0.T, dtype=float), np.asarray(Mm.T, dtype=float),
+                            np.atleast_1d(np.squeeze(np.asarray(poles))), method="YT").gain_matrix
+    except Exception as exc:  # scipy raises ValueError and others
         raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: {exc}",
                           fault, "placement") from exc
     return -np.asarray(K).T

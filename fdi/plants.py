@@ -51,7 +51,6 @@ from math import cos, radians, sin, tanh
 import numpy as np
 
 from ._checks import as_vector, finite_scalar
-from .design import zoh
 from .exceptions import ScenarioError
 from .model import OperatingPoint, Robot, RobotParams, linearize
 
@@ -163,6 +162,8 @@ class LinearPlant:
     def discrete(self, h):
         """``(Ad, Bd)`` with ``x[k+1] = Ad x[k] + Bd [u[k]; 1]`` (exact zero-order hold), cached per ``h``."""
         if h not in self._zoh:
+            from .design import zoh  # lazy: scipy (expm) only for the linearised plant; the others need numpy alone
+
             m = self.model
             self._zoh[h] = zoh(m.A, np.column_stack([m.B, m.c]), h)
         return self._zoh[h]

@@ -46,8 +46,7 @@ from math import cos, pi, sin, sqrt
 from typing import ClassVar
 
 import numpy as np
-from numba import njit
-from scipy.interpolate import CubicSpline
+from ._jit import kernel
 
 from ._checks import finite_scalar
 from .exceptions import ScenarioError
@@ -691,6 +690,8 @@ class Recorded(_Trajectory):
             object.__setattr__(self, name, a)
         tt = cols["t"] - cols["t"][0]
         data = np.column_stack([cols["X"], cols["Y"], cols["phi"]])
+        from scipy.interpolate import CubicSpline  # lazy: scipy only for spline paths, not the Supervisor's others
+
         object.__setattr__(self, "_spline", CubicSpline(tt, data, axis=0, bc_type=self.bc))
 
     @classmethod
@@ -950,13 +951,13 @@ def sample_reference(traj, N, h):
 
 # ----------------------------------------------------------------------------- compiled control law
 
-@njit(cache=True)
+@kernel
 def wrap_angle(a):
     """Angle wrapped to ``(-pi, pi]``."""
     return np.pi - (np.pi - a) % (2.0 * np.pi)
 
 
-@njit(cache=True)
+@kernel
 def inverse_torques(coef, phi, vx, vy, vp, ax, ay, ap, out):
     """Write into ``out`` the torques giving accelerations ``(ax, ay, ap)`` at heading ``phi``, velocity ``v``.
 
@@ -977,7 +978,7 @@ def inverse_torques(coef, phi, vx, vy, vp, ax, ay, ap, out):
     out[2] = (U3 - U1) / 3.0
 
 
-@njit(cache=True)
+@kernel
 def _track(coef, y, px, py, pp, vx, vy, vp, ax, ay, ap, kp, kd, tau_max, out):
     # the drift f0 is cancelled at the reference velocity (vx, vy, vp), not at the measured one y[3:]:
     # the plant's friction then damps the error, and a failed wheel's command keeps its feedforward value
@@ -994,7 +995,7 @@ def _track(coef, y, px, py, pp, vx, vy, vp, ax, ay, ap, kp, kd, tau_max, out):
     return 1.0
 
 
-@njit(cache=True)
+@kernel
 def track_command(coef, y, pos_ref, vel_ref, acc_ref, kp, kd, tau_max, out):
     """Tracking torques for the measurement ``y`` and the reference sample; written into ``out``.
 
@@ -1028,7 +1029,7 @@ def track_command(coef, y, pos_ref, vel_ref, acc_ref, kp, kd, tau_max, out):
                   acc_ref[0], acc_ref[1], acc_ref[2], kp, kd, tau_max, out)
 
 
-@njit(cache=True)
+@kernel
 def hold_command(coef, y, hold_pos, kp, kd, tau_max, out):
     """:func:`track_command` toward rest at ``hold_pos`` (zero reference velocity and acceleration).
 

@@ -20,6 +20,7 @@ from scipy.integrate import solve_ivp
 
 import fdi
 from fdi import decoupling as dc
+from fdi._jit import compiled
 from fdi._kernel import _rk4
 from fdi.design import default_poles, design_bank
 from fdi.evaluation import Fault, OnlineDiagnoser, SensorNoise, fault_step, summarize
@@ -408,9 +409,13 @@ def test_compiled_signals_equal_numpy(measured):
     idx = dc.signal_map(measured)
     coef = COEF.as_array()
     Z, Nn = np.full_like(Y, np.nan), np.full((Y.shape[0], 6), np.nan)
-    dc.body_signals_rows(Y, idx, coef, Z, Nn)
+    compiled(dc.body_signals_rows)(Y, idx, coef, Z, Nn)
     np.testing.assert_array_equal(Z, dc.to_body(Y, _C(measured)))
     np.testing.assert_array_equal(Nn, dc.known_input(Y, measured, PARAMS))
+    Zp, Np = np.full_like(Y, np.nan), np.full((Y.shape[0], 6), np.nan)
+    dc.body_signals_rows(Y, idx, coef, Zp, Np)                 # the same kernel run as plain Python
+    np.testing.assert_array_equal(Zp, Z)
+    np.testing.assert_array_equal(Np, Nn)
     z, n = np.zeros(len(measured)), np.zeros(6)
     dc.body_signals(Y[5], idx, coef, z, n)
     np.testing.assert_array_equal(z, Z[5])

@@ -144,3 +144,37 @@ def test_design_export_contract():
         assert key in g
     assert np.array(g["F"]).shape == (4, 4) and np.array(g["E"]).shape == (4, 6)
     assert "Residual generator 3" in str(d)
+
+
+@pytest.mark.parametrize("poles", [None, [-30, -40, -50, -60], [-50 + 20j, -50 - 20j, -100, -120]],
+                         ids=["default", "real", "complex"])
+def test_placement_is_python_controls_place(poles, monkeypatch):
+    """The bank's output injection is python-control's ``place`` on the dual pair (which wraps scipy's Tits-Yang
+    placement): the same bank bit for bit, without importing python-control (the Diagnoser FMU does not have it)."""
+    control = pytest.importorskip("control")
+    import importlib
+    design_module = importlib.import_module("fdi.design")  # (fdi.design is the function)
+    ours = fdi.design(poles=poles)
+    monkeypatch.setattr(design_module, "_place", lambda A0, M, p, fault: -np.asarray(control.place(A0.T, M.T, p)).T)
+    theirs = fdi.design(poles=poles)
+    for a, b in zip(ours.generators, theirs.generators):
+        for name in ("F", "E", "G", "D"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(a.F)), np.sort_complex(a.poles), rtol=1e-9)
+
+
+def test_public_names_are_the_modules_own():
+    """``fdi.X`` is loaded on first use from the module that defines it: the table in fdi/__init__.py is each
+    module's ``__all__``, and ``fdi.design`` stays the function though ``fdi/design.py`` is a module."""
+    import importlib
+    import subprocess
+    import sys
+    for module, names in fdi.EXPORTS.items():
+        assert importlib.import_module(f"fdi.{module}").__all__ == names, module
+    assert callable(fdi.design) and fdi.design().generators
+    assert fdi.Scenario is importlib.import_module("fdi.simulation").Scenario
+    code = ("import sys, fdi; a = set(sys.modules); import fdi.plants; from fdi import design; "
+            "print(sorted({m.split('.')[0] for m in a} & {'numpy', 'scipy', 'numba', 'matplotlib', 'control'}), "
+            "callable(design), 'numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["[]", "True", "False"], out  # import fdi: no numpy, scipy, numba; design: no Numba

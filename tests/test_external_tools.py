@@ -1,5 +1,5 @@
 """The FMUs and the packed systems in FMI tools nobody here wrote, each installed from the package index into a
-venv of its own (they pin what they need): fmu-manipulation-toolbox's checker and Vico/ECOS (``ecospy``).
+venv of its own (they pin what they need; the venvs are cached between runs): fmu-manipulation-toolbox's checker and Vico/ECOS (``ecospy``).
 
 libcosim (``libcosimpy``) is in the dev extra and runs in tests/test_cosim.py, test_native.py and
 test_native_system.py; FMPy's command line runs every FMU in ``.ci/run``.
@@ -11,6 +11,7 @@ import sys
 import zipfile
 
 import pytest
+from _venvs import cached_venv  # tests/_venvs.py
 
 from fdi.fmi.build import SYSTEM_SSP
 from fdi.fmi.master import CoSimulation
@@ -23,20 +24,14 @@ TOOLS = {"fmutool": ["fmu-manipulation-toolbox==2.0"], "ecos": ["ecospy==0.7.2",
 
 
 @pytest.fixture(scope="module")
-def tool(tmp_path_factory):
-    """``tool(name) -> venv folder`` with :data:`TOOLS` ``[name]`` installed (with their dependencies)."""
-    root = tmp_path_factory.mktemp("tools")
-    made = {}
-
+def tool():
+    """``tool(name) -> venv folder`` with :data:`TOOLS` ``[name]`` installed (with their dependencies), cached
+    between runs (tests/_venvs.py)."""
     def make(name):
-        if name not in made:
-            d = root / name
-            subprocess.run([sys.executable, "-m", "venv", str(d)], check=True)
-            proc = subprocess.run([str(d / "bin" / "python"), "-m", "pip", "install", "-q",
-                                   "--disable-pip-version-check", *TOOLS[name]], capture_output=True, text=True)
-            assert proc.returncode == 0, f"pip install {' '.join(TOOLS[name])}: {proc.stderr[-2000:]}"
-            made[name] = d
-        return made[name]
+        try:
+            return cached_venv(TOOLS[name], pip=True)
+        except RuntimeError as exc:
+            pytest.fail(str(exc))
     return make
 
 

@@ -25,12 +25,14 @@ from fmpy.validation import validate_fmu
 
 import fdi
 from fdi.fmi import cthost
-from fdi.fmi.build import NATIVE_NAME, SYSTEM_SSP, build_fmus, find_fmu_src
+from fdi.fmi.build import NATIVE_NAME, SYSTEM_SSP, build_fmus, declared_ranges, find_fmu_src
 from fdi.fmi.log import logging_callbacks, release_callbacks
 from fdi.fmi.master import CoSimulation
 from fdi.fmi.ssp import fmpy_parameter_set, read_ssd
 from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES
 from fdi.simulation import Scenario, parse_faults, simulate
+
+from _venvs import cached_venv  # tests/_venvs.py
 
 PYTHONFMU = ("Diagnoser", "FaultInjection", "RobotPlant", "RobotPlantHiFi", "RobotPlantLinear", "SensorNoise",
              "Supervisor")
@@ -394,22 +396,19 @@ def _documented(fmu):
 
 
 @pytest.fixture(scope="session")
-def venvs(tmp_path_factory):
-    """``make(pins) -> python``: a venv holding exactly ``pins`` (pip --no-deps, no pip inside), made once per set."""
-    root = tmp_path_factory.mktemp("venvs")
-    made = {}
+def venvs():
+    """``make(requirements) -> python``: a venv holding exactly those (pip --no-deps, no pip inside), cached
+    between runs (tests/_venvs.py)."""
+    return lambda reqs: cached_venv(reqs, no_deps=True) / "bin" / "python"
 
-    def make(pins):
-        key = tuple(sorted(pins))
-        if key not in made:
-            d = root / f"v{len(made)}"
-            subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(d)], check=True)
-            if key:
-                subprocess.run([sys.executable, "-m", "pip", "--python", str(d / "bin" / "python"), "install", "-q",
-                                "--no-deps", "--disable-pip-version-check", *key], check=True, capture_output=True)
-            made[key] = d / "bin" / "python"
-        return made[key]
-    return make
+
+def _lowest(reqs):
+    """The requirement lines with each lower bound as an exact version (``numpy>=1.24`` -> ``numpy==1.24``)."""
+    out = []
+    for r in reqs:
+        m = re.match(r"([A-Za-z0-9._-]+).*?>=\s*([0-9][0-9.]*)", r)
+        out.append(f"{m.group(1)}=={m.group(2)}" if m else r)
+    return out
 
 
 def _cthost(python, unzipdir, command, *args):
@@ -427,33 +426,69 @@ def _rows(proc):
     return lines[:-1]
 
 
+#: what each pythonfmu FMU's code uses, and so all it may ask for: numpy everywhere, scipy where the code needs it
+#: (pole placement and the ZOH in the Diagnoser, the ZOH of the linearised plant, the cubic spline of a recorded
+#: path in the Supervisor); never Numba, python-control or a plotting stack
+NEEDS = {"Diagnoser": {"numpy", "scipy"}, "RobotPlantLinear": {"numpy", "scipy"}, "Supervisor": {"numpy", "scipy"},
+         "FaultInjection": {"numpy"}, "RobotPlant": {"numpy"}, "RobotPlantHiFi": {"numpy"}, "SensorNoise": {"numpy"}}
+
+
 def test_documentation_states_python_pythonfmu_and_what_each_fmu_loads(fmu_dir):
+    declared = declared_ranges()
     listed = {n: _documented(fmu_dir / f"{n}.fmu") for n in PYTHONFMU}
-    for n, pins in listed.items():
-        names = {p.split("==")[0] for p in pins}
-        assert {"numpy", "scipy", "numba", "llvmlite"} <= names and "pythonfmu" not in names, (n, pins)
-        assert ("control" in names) == (n == "Diagnoser")  # only the Diagnoser designs (python-control's place)
-        assert ("matplotlib" in names) == (n == "Diagnoser")  # which control imports
+    for n, reqs in listed.items():
+        names = {re.match(r"[A-Za-z0-9._-]+", p).group() for p in reqs}
+        assert names == NEEDS[n], (n, reqs)
+        for r in reqs:  # ranges, as fdi declares them (tested lower bounds), never the build machine's pins
+            name = re.match(r"[A-Za-z0-9._-]+", r).group()
+            assert "==" not in r and r == name + declared[name], (n, r, declared)
     with zipfile.ZipFile(fmu_dir / f"{NATIVE_NAME}.fmu") as z:
         doc = " ".join(z.read("documentation/index.html").decode().split())
     assert "<td>threshold</td><td>parameter</td><td>tunable</td>" in doc  # the variable table
     assert "Nothing but the C library and the math library" in doc and "<code>libm.so.6</code>" in doc
 
 
-def test_each_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmu_dir, venvs, tmp_path):
-    """pip install --no-deps of the documented pins, nothing else (not even pip); the FMU, run by a host in
-    the standard library alone (fdi.fmi.cthost), gives what it gives in the development venv, bit for bit."""
+@pytest.mark.parametrize("bound", ["newest", "lowest"])
+def test_each_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmu_dir, venvs, tmp_path, bound):
+    """pip install --no-deps of the documented requirements, nothing else (not even pip): the newest versions
+    they allow, and each lower bound exactly (numpy 1.24, scipy 1.10: the ranges are tested, not guessed).  The
+    FMU, run by a host in the standard library alone (fdi.fmi.cthost), gives what it gives in the development
+    venv: bit for bit with the newest, to 1e-9 relative (another BLAS and libm build) with the lowest."""
     for name in PYTHONFMU:
-        pins = _documented(fmu_dir / f"{name}.fmu")
-        python = venvs(pins)
+        reqs = _documented(fmu_dir / f"{name}.fmu")
+        want = reqs if bound == "newest" else _lowest(reqs)
+        python = venvs(want)
         listing = subprocess.run([str(python), "-c", "import importlib.metadata as m; print(sorted("
                                   "f\"{d.metadata['Name']}=={d.version}\" for d in m.distributions()))"],
                                  capture_output=True, text=True, check=True, cwd=tmp_path, env=CLEAN_ENV).stdout
-        assert sorted(eval(listing), key=str.lower) == sorted(pins, key=str.lower)  # exactly what is listed
+        held = sorted(eval(listing), key=str.lower)
+        assert [h.split("==")[0] for h in held] == sorted(NEEDS[name], key=str.lower)  # exactly what is listed
+        if bound == "lowest":
+            assert held == sorted(want, key=str.lower), held
         unzipdir = extract(str(fmu_dir / f"{name}.fmu"), unzipdir=str(tmp_path / name))
         here = _rows(_cthost(sys.executable, unzipdir, "run", "--stop", "0.05"))
         there = _rows(_cthost(python, unzipdir, "run", "--stop", "0.05"))
-        assert len(there) == 51 and there == here, name
+        assert len(there) == 51, name
+        if bound == "newest":
+            assert there == here, name
+        else:
+            assert [r.keys() for r in there] == [r.keys() for r in here]
+            for a, b in zip(there, here):
+                for k in a:
+                    np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-15, err_msg=f"{name} {k}")
+
+
+def test_an_installed_version_below_the_range_is_named_at_instantiation(fmu_dir, venvs, tmp_path):
+    """numpy 1.23 where the FMU asks for numpy>=1.24: fmi2Instantiate fails with the range, the version found and
+    the command that installs what it needs."""
+    python = venvs(["numpy==1.23.5"])
+    unzipdir = extract(str(fmu_dir / "RobotPlant.fmu"), unzipdir=str(tmp_path / "RobotPlant"))
+    proc = _cthost(python, unzipdir, "run", "--stop", "0.01")
+    assert proc.returncode == 1 and "fmi2Instantiate returned NULL" in proc.stderr + proc.stdout, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("[ERROR]")]
+    assert len(errors) == 1, proc.stderr
+    assert "numpy>=1.24 (module numpy; 1.23.5 is installed)" in errors[0], errors[0]
+    assert "pip install 'numpy>=1.24'" in errors[0], errors[0]
 
 
 def test_missing_modules_are_all_reported_at_instantiation_without_debug_logging(fmu_dir, venvs, tmp_path):
@@ -472,16 +507,15 @@ def test_missing_modules_are_all_reported_at_instantiation_without_debug_logging
 
 
 def test_missing_modules_under_the_fmpy_command_line(fmu_dir, venvs, tmp_path):
-    """FMPy and numpy but not scipy, numba, control: fmpy simulate says what is missing, without --debug-logging."""
+    """FMPy and numpy but not scipy: fmpy simulate says what is missing, without --debug-logging."""
     python = venvs(["fmpy==0.3.32", "numpy==2.4.6", "attrs", "lark", "lxml", "msgpack", "jinja2", "markupsafe"])
     proc = subprocess.run([str(python), "-m", "fmpy.cli", "simulate", str(fmu_dir / "Diagnoser.fmu"), "--stop-time",
                            "0.01"], capture_output=True, text=True, timeout=600, cwd=tmp_path,
                           env={**CLEAN_ENV, "HOME": str(tmp_path)})
     assert proc.returncode != 0 and "Failed to instantiate model" in proc.stderr
     line = next(x for x in proc.stdout.splitlines() if x.startswith("[ERROR]"))
-    for pin in ("scipy==", "numba==", "llvmlite==", "control==", "matplotlib=="):
-        assert pin in line, line
-    assert "numpy==" not in line.split("Install them with")[0]  # what is there is not reported
+    assert "scipy>=1.10 (module scipy)" in line and "pip install 'scipy>=1.10'" in line, line
+    assert "numpy" not in line.split("Install them with")[0]  # what is there is not reported
     assert "Segmentation" not in proc.stderr
 
 

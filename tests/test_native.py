@@ -441,8 +441,21 @@ def _export(tmp_path):
     ("coupled", IsolabilityError, "unisolable design: generator 1 responds to fault 2"),
     ("shape", DimensionError, r"generator 3: Bd has shape \(4, 9\); expected \(4, 10\)"),
     ("unstable", DesignError, "generator 1: the discrete filter is unstable"),
+    ("nested", DesignError, "nested too deeply to be a design"),
+    ("generator_text", DesignError, r"generators\[1\] is str 'abc'; expected an object"),
+    ("discrete_number", DesignError, r"discrete\[0\] is int 5; expected an object"),
+    ("discrete_object", DesignError, "'discrete' is dict .*; expected a list of objects"),
+    ("ragged_B", DimensionError, "B must be a matrix of numbers; got rows of different lengths"),
+    ("text_x0", DimensionError, "x0 must be a vector of numbers; got the text 'zero'"),
+    ("text_h", DesignError, r"discrete\[0\] h must be a number; got 'fast'"),
+    ("text_M", DimensionError, "generator 1 M must be a matrix of numbers; got entries that are not numbers"),
+    ("text_actuator", DesignError, r"generators\[0\]: actuator 'one' is not a wheel number"),
+    ("no_Ad", DesignError, "generator 1 discrete: no 'Ad'"),
+    ("bad_poles", DesignError, r"generator poles \[\[1\]\] are not numbers"),
 ])
 def test_codegen_refuses_bad_design_files(tmp_path, capsys, case, error, message):
+    """Each case: the error's own type and words from load_design; from fdi codegen one line naming the file
+    and the field, status 2, nothing written."""
     d = _export(tmp_path)
     if case == "nan":
         d["discrete"][1]["Ad"][1][2] = float("nan")
@@ -455,14 +468,35 @@ def test_codegen_refuses_bad_design_files(tmp_path, capsys, case, error, message
         d["discrete"][2]["Bd"] = [row[:9] for row in d["discrete"][2]["Bd"]]
     elif case == "unstable":
         d["discrete"][0]["Ad"] = (1.01 * np.eye(4)).tolist()
+    elif case == "generator_text":
+        d["generators"][1] = "abc"
+    elif case == "discrete_number":
+        d["discrete"][0] = 5
+    elif case == "discrete_object":
+        d["discrete"] = {"a": 1}
+    elif case == "ragged_B":
+        d["B"] = [[1, 2, 3], [1, 2]]
+    elif case == "text_x0":
+        d["x0"] = "zero"
+    elif case == "text_h":
+        d["discrete"][0]["h"] = "fast"
+    elif case == "text_M":
+        d["generators"][0]["M"] = [[1, "a"]]
+    elif case == "text_actuator":
+        d["generators"][0]["actuator"] = "one"
+    elif case == "no_Ad":
+        del d["discrete"][0]["Ad"]
+    elif case == "bad_poles":
+        d["generators"][0]["poles"] = [[1]]
     bad = tmp_path / f"{case}.json"
-    bad.write_text(json.dumps(d))  # json writes NaN / Infinity literals, which it reads back
+    # json writes NaN / Infinity literals, which it reads back
+    bad.write_text("[" * 100_000 + "]" * 100_000 if case == "nested" else json.dumps(d))
     with pytest.raises(error, match=message):
         load_design(bad)
     out = tmp_path / "out"
     assert main(["codegen", "--design", str(bad), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("fdi: error:") and len(err.strip().splitlines()) == 1
+    assert err.startswith(f"fdi: error: design file {bad}") and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 
 

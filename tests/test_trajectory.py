@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
+from fdi._jit import compiled
 from fdi.exceptions import ScenarioError
 from fdi.model import PAPER_TORQUES, Robot, RobotParams
 from fdi.trajectory import (
@@ -251,8 +252,12 @@ def test_feasibility_limits():
 
 # ----------------------------------------------------------------------------- controller
 
+_TRACK = compiled(track_command)
+
 @pytest.mark.parametrize("wn", [4.0, 30.0], ids=["default gains (kd = 0)", "wn 30 (kd > 0 on X, Y)"])
 def test_class_and_numba_agree_bit_for_bit(wn):
+    """The controller class (plain Python, as the Supervisor FMU runs it) and the kernel compiled inside a Numba
+    loop (as the compiled engine runs it) give the same torques bit for bit."""
     rng = np.random.default_rng(3)
     ctl = TrackingController(wn=wn, tau_max=0.5)
     assert (ctl.kd > 0).any() == (wn > 20)
@@ -263,7 +268,7 @@ def test_class_and_numba_agree_bit_for_bit(wn):
     def engine(coef, Y, P, V, A, kp, kd, tau_max, out):       # the compiled engine's use
         u = np.zeros(3)
         for k in range(Y.shape[0]):
-            track_command(coef, Y[k], P[k], V[k], A[k], kp, kd, tau_max, u)
+            _TRACK(coef, Y[k], P[k], V[k], A[k], kp, kd, tau_max, u)
             for j in range(3):
                 out[k, j] = u[j]
 

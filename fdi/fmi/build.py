@@ -319,12 +319,34 @@ def _probe(name, unzipdir, probes, key):
     return found
 
 
+def declared_ranges():
+    """``{distribution (lower case): version range}`` that fdi itself declares (its package metadata, the
+    ``dependencies`` of pyproject.toml): the lower bounds are the ones the test suite installs and runs every
+    FMU on, an upper bound is there only where a break is known."""
+    try:
+        reqs = importlib.metadata.requires("fdi") or []
+    except importlib.metadata.PackageNotFoundError:
+        reqs = []
+    out = {}
+    for r in reqs:
+        if ";" in r:  # extras and environment markers: not what an FMU runs on
+            continue
+        m = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)\s*(?:\[[^\]]*\])?\s*(.*)$", r)
+        if m:
+            out[m.group(1).lower().replace("_", "-")] = ",".join(sorted(x.strip() for x in m.group(2).split(",")
+                                                                      if x.strip()))
+    return out
+
+
 def _requirements(found, direct_tops):
     """What the FMU needs, from a probe's ``modules``: ``(requires, optional)``, each a sorted list of
-    ``{module, distribution, version, direct, brought_by}``.  Needed: what the FMU's own code imports (direct)
-    and what those distributions require (brought_by); optional: the rest it loaded, which some package
-    imports only when it is installed (numba and PyYAML, say)."""
-    rows = [{"module": m, "distribution": d, "version": v, "direct": m in direct_tops}
+    ``{module, distribution, version, range, direct, brought_by}`` (``version``: the one it was built with;
+    ``range``: what it accepts, from :func:`declared_ranges`, empty where fdi declares none).  Needed: what the
+    FMU's own code imports (direct) and what those distributions require (brought_by); optional: the rest it
+    loaded, which some package imports only when it is installed (numba and PyYAML, say)."""
+    ranges = declared_ranges()
+    rows = [{"module": m, "distribution": d, "version": v, "direct": m in direct_tops,
+             "range": ranges.get(d.lower().replace("_", "-"), "")}
             for m, (d, v) in sorted(found["modules"].items())]
     direct = sorted({r["distribution"] for r in rows if r["direct"]}, key=str.lower)
     closure = {d: _requires_closure(d) for d in direct}
@@ -337,26 +359,28 @@ def _requirements(found, direct_tops):
 
 
 def runtime_needs(requires, python_min=PYTHON_MIN):
-    """The text parts of the documentation's run-time section: ``(pins, direct, brought)``."""
+    """The text parts of the documentation's run-time section: ``(lines, direct, brought)``; ``lines`` are the
+    requirement specifiers of requirements.txt (``numpy>=1.24``; a name alone where fdi declares no range)."""
     dists = {}
     for r in requires:
         dists.setdefault(r["distribution"], r)
-    pins = [f"{d}=={r['version']}" for d, r in sorted(dists.items(), key=lambda kv: kv[0].lower())]
+    lines = [d + r.get("range", "") for d, r in sorted(dists.items(), key=lambda kv: kv[0].lower())]
     direct = [d for d, r in dists.items() if r["direct"]]
-    return pins, sorted(direct, key=str.lower), {d: r["brought_by"] for d, r in dists.items() if not r["direct"]}
+    return lines, sorted(direct, key=str.lower), {d: r["brought_by"] for d, r in dists.items() if not r["direct"]}
 
 
 def _runtime_html(name, requires, optional):
-    pins, direct, brought = runtime_needs(requires)
+    lines, direct, brought = runtime_needs(requires)
     rows = []
     everything = requires + optional
     for d, r in sorted({r["distribution"]: r for r in everything}.items(), key=lambda kv: kv[0].lower()):
         mods = ", ".join(sorted(x["module"] for x in everything if x["distribution"] == d))
         why = ("imported by fdi" if r["direct"] else "required by " + ", ".join(r["brought_by"]) if r["brought_by"]
                else "optional: imported when installed, not needed")
-        rows.append(f"<tr><td>{html.escape(d)}</td><td>{html.escape(r['version'])}</td><td>{html.escape(mods)}</td>"
+        rows.append(f"<tr><td>{html.escape(d)}</td><td>{html.escape(r.get('range') or 'any')}</td>"
+                    f"<td>{html.escape(r['version'])}</td><td>{html.escape(mods)}</td>"
                     f"<td>{html.escape(why)}</td></tr>")
-    items = "".join(f"<li><code>{html.escape(p)}</code></li>" for p in pins)
+    items = "".join(f"<li><code>{html.escape(p)}</code></li>" for p in lines)
     py = ".".join(map(str, PYTHON_MIN))
     built = ".".join(map(str, sys.version_info[:3]))
     return f"""<h2>What it needs at run time</h2>
@@ -368,11 +392,12 @@ directly; a C host must preload libpython (<code>LD_PRELOAD</code>) and set <cod
 name of its own, so other FMUs and the host's own <code>fdi</code> do not interfere) and pythonfmu
 {html.escape(pythonfmu.__version__)} (<code>resources/pythonfmu</code>, pure Python).</p>
 <p>That Python needs exactly these packages, which are what running the FMU loads ({html.escape(", ".join(direct))}
-directly, the others because those import them); the versions are those it was built and tested with
+directly, the others because those import them), in these version ranges: each lower bound is tested (the FMU
+run on exactly that version), an upper bound is given only where a break is known
 (<code>resources/requirements.txt</code>; <code>pip install -r requirements.txt</code> or
 <code>pythonfmu deploy -f {html.escape(name)}.fmu</code>):</p>
 <ul id="requirements">{items}</ul>
-<table><tr><th>distribution</th><th>version</th><th>modules</th><th>why</th></tr>
+<table><tr><th>distribution</th><th>accepts</th><th>built with</th><th>modules</th><th>why</th></tr>
 {chr(10).join(rows)}
 </table>
 <p>If any is missing, fmi2Instantiate fails (returns NULL) and logs, with status error and whether or not logging is
@@ -535,8 +560,8 @@ def _finish(name, out_dir, files, slave, module, manifest, needs):
     requires, optional = needs
     files = dict(files)
     manifest = {**manifest, "requires": requires}
-    pins, _, _ = runtime_needs(requires)
-    files["resources/requirements.txt"] = ("".join(f"{p}\n" for p in pins)).encode()
+    lines, _, _ = runtime_needs(requires)
+    files["resources/requirements.txt"] = ("".join(f"{p}\n" for p in lines)).encode()
     files["documentation/index.html"] = _documentation(name, module, slave, requires, optional).encode()
     md_blank = files.pop("modelDescription.xml")
     digest = _digest({**files, "modelDescription.xml": md_blank, MANIFEST: json.dumps(manifest, sort_keys=True).encode()})

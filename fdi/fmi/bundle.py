@@ -50,9 +50,12 @@ import atexit
 import ctypes
 import importlib.abc
 import importlib.machinery
+import importlib.metadata
 import importlib.util
 import json
 import os
+import re
+import shlex
 import sys
 import threading
 import types
@@ -103,9 +106,40 @@ def private_name(manifest):
     return "_fdi_" + manifest["fdi"][:16]
 
 
+def _release(version):
+    """The leading release numbers of a version string (``"2.4.6"`` -> ``(2, 4, 6)``, ``"1.26.0rc1"`` -> ``(1, 26, 0)``)."""
+    nums = []
+    for part in version.split("."):
+        m = re.match(r"\d+", part)
+        if not m:
+            break
+        nums.append(int(m.group()))
+        if m.end() < len(part):
+            break
+    return tuple(nums)
+
+
+def out_of_range(version, spec):
+    """The clause of ``spec`` (``">=1.24,<3"``) that ``version`` breaks, or None; ``>=, >, <=, <, ==, !=`` on
+    release numbers (what fdi's own ranges use)."""
+    have = _release(version)
+    for clause in filter(None, (c.strip() for c in spec.split(","))):
+        m = re.match(r"(>=|<=|==|!=|>|<)\s*([0-9][0-9.]*)", clause)
+        if not m:
+            continue
+        want = _release(m.group(2))
+        n = max(len(have), len(want))
+        a, b = have + (0,) * (n - len(have)), want + (0,) * (n - len(want))
+        ok = {">=": a >= b, "<=": a <= b, ">": a > b, "<": a < b, "==": a == b, "!=": a != b}[m.group(1)]
+        if not ok:
+            return clause
+    return None
+
+
 def missing_requirements(manifest):
     """What this process lacks to run the FMU: ``(problems, modules)``: one line per missing distribution
-    (``"control==0.10.2 (module control)"``) and one for a Python too old, and the missing module names."""
+    (``"numpy>=1.24 (module numpy)"``), one per distribution outside its range (``"numpy>=1.24 (module numpy;
+    1.21.0 is installed)"``), one for a Python too old, and the module names concerned."""
     out, modules, dists = [], [], {}
     need = tuple(manifest.get("python_min", (3, 10)))
     if sys.version_info[:len(need)] < need:
@@ -116,11 +150,23 @@ def missing_requirements(manifest):
             found = importlib.util.find_spec(req["module"]) is not None
         except (ImportError, ValueError):
             found = False
+        spec = req.get("range", f"=={req['version']}")
+        have = None
+        if found and spec:
+            try:
+                have = importlib.metadata.version(req["distribution"])
+            except importlib.metadata.PackageNotFoundError:
+                have = None  # the module is there without its metadata (a vendored copy): trust it
+            if have is not None and out_of_range(have, spec) is None:
+                have = None
+            found = have is None
         if not found:
             modules.append(req["module"])
-            dists.setdefault(f"{req['distribution']}=={req['version']}", []).append(req["module"])
-    for pin, mods in sorted(dists.items(), key=lambda kv: kv[0].lower()):
-        out.append(f"{pin} (module{'s' if len(mods) > 1 else ''} {', '.join(mods)})")
+            entry = dists.setdefault(req["distribution"] + spec, [[], have])
+            entry[0].append(req["module"])
+    for line, (mods, have) in sorted(dists.items(), key=lambda kv: kv[0].lower()):
+        out.append(f"{line} (module{'s' if len(mods) > 1 else ''} {', '.join(mods)}"
+                   + (f"; {have} is installed)" if have else ")"))
     return out, modules
 
 
@@ -405,7 +451,7 @@ def _unavailable(name, key, problems, manifest):
     if cls is not None:
         return cls
     layout = (manifest or {}).get("logger")
-    pins = [p.split(" ")[0] for p in problems if "==" in p.split(" ")[0]]
+    pins = [shlex.quote(p.split(" ")[0]) for p in problems if not p.startswith("Python ")]
     text = (f"{name} cannot run in this Python ({sys.executable}, {'.'.join(map(str, sys.version_info[:3]))}); it "
             f"is missing: " + "; ".join(problems) + "." +
             (f" Install them with: pip install {' '.join(pins)} (everything it needs: pip install -r "

@@ -37,6 +37,7 @@ from xml.sax.saxutils import escape as _escape
 import numpy as np
 
 from .. import __version__
+from .._checks import _floats, _short, as_matrix, as_vector, finite_scalar
 from ..decoupling import SIGNAL_ORDER, BodyFrameGenerator, MovingDesign, MovingOnlineDiagnoser, design_moving_bank
 from ..design import DECOUPLING_RTOL, DiscreteGenerator, ResidualGenerator, design_bank, discretize, zoh
 from ..evaluation import OnlineDiagnoser, window_samples
@@ -416,6 +417,30 @@ def _poles_from_json(p):
     return out
 
 
+def _floats_named(name, value):
+    return _floats(name, value, "a matrix of numbers")
+
+
+def _entries(data, name, path):
+    """``data[name]``: a list of JSON objects (absent: empty), or a one-line error naming the entry."""
+    items = data.get(name) or []
+    if not isinstance(items, list):
+        raise DesignError(f"design file {path}: {name!r} is {type(items).__name__} {_short(items)}; expected a list "
+                          "of objects")
+    for k, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise DesignError(f"design file {path}: {name}[{k}] is {type(item).__name__} {_short(item)}; expected "
+                              "an object (one generator's matrices)")
+    return items
+
+
+def _actuator(entry, k, where):
+    a = entry.get("actuator", k + 1)
+    if isinstance(a, bool) or not isinstance(a, (int, float)) or a != int(a) or not 1 <= a <= 64:
+        raise DesignError(f"{where}: actuator {_short(a)} is not a wheel number; expected 1, 2, 3, ...")
+    return int(a)
+
+
 def _body_frame_parts(data, path):
     """Signal map and coefficients of a body-frame design export (:meth:`fdi.decoupling.MovingDesign.as_dict`)."""
     where = f"design file {path}"
@@ -462,6 +487,9 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise
+    except RecursionError:
+        raise DesignError(f"design file {path}: nested too deeply to be a design; expected the export of "
+                          "`fdi design --json`") from None
     except (OSError, ValueError) as exc:
         raise DesignError(f"design file {path}: cannot be read as JSON ({exc}); expected the export of "
                           "`fdi design --json`") from None
@@ -471,66 +499,83 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
         raise DesignError(f"design file {path}: no 'B' (the fault signatures); expected the export of "
                           "`fdi design --json`")
     kind = data.get("kind", "fixed")
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise DesignError(f"design file {path}: kind {kind!r} is not known; expected one of {', '.join(KINDS)} "
                           "(the export of `fdi design --json` or of fdi.decoupling.MovingDesign.as_dict())",
                           condition="kind")
     body = kind == "body-frame"
     signals, coef = _body_frame_parts(data, path) if body else (None, None)
-    gens = data["generators"]
-    disc = {int(d.get("actuator", k + 1)): d for k, d in enumerate(data.get("discrete") or [])}
+    gens = _entries(data, "generators", path)
+    disc = {}
+    for k, d in enumerate(_entries(data, "discrete", path)):
+        disc[_actuator(d, k, f"design file {path}: discrete[{k}]")] = d
+        finite_scalar(f"design file {path}: discrete[{k}] h", d.get("h"), low=0.0, low_open=True, error=DesignError)
     use_disc = bool(disc) and (h is None or all(abs(float(d["h"]) - float(h)) <= 1e-12 * float(h)
                                                 for d in disc.values()))
     if not use_disc and h is None:
         raise DesignError(f"design file {path}: no 'discrete' section; give the sample time (--step) or export "
                           "with `fdi design --json FILE --step h`")
     out = []
-    try:
-        for k, g in enumerate(gens):
-            act = int(g.get("actuator", k + 1))
-            where = f"design file {path}: generator {act}"
-            mats = {n: np.array(g[n], dtype=float) for n in ("M", "H", "P")}
-            if use_disc:
-                if act not in disc:
-                    raise DesignError(f"{where}: no entry in 'discrete'")
-                d = disc[act]
-                out.append(DiscreteGenerator(act, float(d["h"]), np.array(d["Ad"], dtype=float),
-                                             np.array(d["Bd"], dtype=float), mats["M"], mats["H"], mats["P"]))
-            else:
-                F, E, G = (np.array(g[n], dtype=float) for n in ("F", "E", "G"))
-                Pc = np.array(g.get("Pc", np.zeros(F.shape[0])), dtype=float).ravel()
-                for n, a in (("F", F), ("E", E), ("G", G), ("Pc", Pc), ("P", mats["P"])):
-                    if not np.all(np.isfinite(a)):
-                        raise DesignError(f"{where}: {n} has non-finite entries; expected finite numbers",
-                                          act, "finite")
-                if body:
-                    q = F.shape[0]
-                    for n, a, cols in (("E", E, mats["H"].shape[1]), ("G", G, 3), ("P", mats["P"], 6)):
-                        if a.ndim != 2 or a.shape != (q, cols):
-                            raise DimensionError(f"{where}: {n} has shape {a.shape}; expected {(q, cols)}")
-                    Ad, Bd = zoh(F, np.hstack([-E, G, mats["P"]]), float(h))
-                    out.append(DiscreteGenerator(act, float(h), Ad, Bd, mats["M"], mats["H"], mats["P"]))
-                    continue
-                rg = ResidualGenerator(act, F, E, G, mats["M"], mats["H"], mats["P"], Pc, np.zeros((0, 0)),
-                                       np.array(_poles_from_json(g.get("poles", []))), np.zeros((0, 0)))
-                out.append(discretize(rg, float(h)))
-    except KeyError as exc:
-        raise DesignError(f"design file {path}: missing {exc} in a generator; expected the export of "
-                          "`fdi design --json`") from None
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, FDIError):
-            raise
-        raise DimensionError(f"design file {path}: a matrix is not a rectangular list of numbers ({exc})") from None
+    for k, g in enumerate(gens):
+        act = _actuator(g, k, f"design file {path}: generators[{k}]")
+        where = f"design file {path}: generator {act}"
+
+        def field(entry, name, of=where, check=None):
+            """``entry[name]`` as numbers (``check``: as_matrix/as_vector's shape and finiteness checks; else
+            check_spec checks them, naming the entry that is not finite)."""
+            if name not in entry:
+                raise DesignError(f"{of}: no {name!r}; expected the export of `fdi design --json`")
+            return (check or _floats_named)(f"{of} {name}", entry[name])
+
+        mats = {n: field(g, n) for n in ("M", "H", "P")}
+        if use_disc:
+            if act not in disc:
+                raise DesignError(f"{where}: no entry in 'discrete'")
+            d = disc[act]
+            out.append(DiscreteGenerator(act, float(d["h"]), field(d, "Ad", f"{where} discrete"),
+                                         field(d, "Bd", f"{where} discrete"), mats["M"], mats["H"], mats["P"]))
+            continue
+        F, E, G = (field(g, n, check=as_matrix) for n in ("F", "E", "G"))
+        mats["P"] = field(g, "P", check=as_matrix)
+        if body:
+            q = F.shape[0]
+            for n, a, cols in (("E", E, mats["H"].shape[1]), ("G", G, 3), ("P", mats["P"], 6)):
+                if a.shape != (q, cols):
+                    raise DimensionError(f"{where}: {n} has shape {a.shape}; expected {(q, cols)}")
+            Ad, Bd = zoh(F, np.hstack([-E, G, mats["P"]]), float(h))
+            out.append(DiscreteGenerator(act, float(h), Ad, Bd, mats["M"], mats["H"], mats["P"]))
+            continue
+        Pc = field(g, "Pc", check=as_vector) if "Pc" in g else np.zeros(F.shape[0])
+        try:
+            rg = ResidualGenerator(act, F, E, G, mats["M"], mats["H"], mats["P"], Pc, np.zeros((0, 0)),
+                                   np.array(_poles_from_json(g.get("poles", []))), np.zeros((0, 0)))
+            out.append(discretize(rg, float(h)))
+        except ValueError as exc:  # shapes that do not fit together (numpy's words, named here)
+            if isinstance(exc, FDIError):
+                raise
+            raise DimensionError(f"{where}: F, E, G, Pc do not fit together ({exc})") from None
     x0 = data.get("x0")
     nx = np.shape(out[0].P)[1] if np.ndim(out[0].P) == 2 else 0
     if x0 is None:
         x0 = OperatingPoint.paper().state() if body and nx == 6 else np.zeros(nx)
-    spec = NativeSpec(generators=out, window=window, threshold=threshold, x0=np.asarray(x0, dtype=float),
+    x0 = as_vector(f"design file {path}: x0", x0)
+    poles = []
+    for g in gens:
+        try:
+            poles.append(_poles_from_json(g.get("poles", [])))
+        except (TypeError, ValueError, IndexError):
+            raise DesignError(f"design file {path}: generator poles {_short(g.get('poles'))} are not numbers or "
+                              "[real, imaginary] pairs") from None
+    spec = NativeSpec(generators=out, window=window, threshold=threshold, x0=x0,
                       point=data.get("operating_point"), u0=data.get("u0"), params=data.get("params"),
-                      poles=[_poles_from_json(g.get("poles", [])) for g in gens],
-                      B=np.array(data["B"], dtype=float), source=f"design file {path.name}", kind=kind,
-                      signals=signals, coef=coef)
-    return check_spec(spec)
+                      poles=poles, B=_floats_named(f"design file {path}: B", data["B"]),
+                      source=f"design file {path.name}", kind=kind, signals=signals, coef=coef)
+    try:
+        return check_spec(spec)
+    except DesignError as exc:  # the file named in front of what check_spec found
+        raise type(exc)(f"design file {path}: {exc}", exc.fault, exc.condition) from None
+    except DimensionError as exc:
+        raise DimensionError(f"design file {path}: {exc}") from None
 
 
 def escape(s):

@@ -96,8 +96,12 @@ class Supervisor(Fmi2Slave):
                    "tracking controller (fdi.trajectory.TrackingController, fdi.evaluation.TrackingSupervisor); "
                    "stops the robot stop_delay after the first fault_detected")
     default_experiment = DEFAULT_EXPERIMENT
-    #: what fdi.fmi.build runs to find the modules the FMU needs (start values): constant torques, a trajectory
-    requirement_probes: ClassVar[list] = [{}, {"trajectory": '{"name": "circle", "radius": 0.2, "speed": 0.02}'}]
+    #: what fdi.fmi.build runs to find the modules the FMU needs (start values): constant torques, a trajectory,
+    #: a recording (its cubic spline is scipy's)
+    requirement_probes: ClassVar[list] = [
+        {}, {"trajectory": '{"name": "circle", "radius": 0.2, "speed": 0.02}'},
+        {"trajectory": '{"name": "recorded", "t": [0, 1, 2, 3], "X": [0, 0.01, 0.02, 0.03], "Y": [0, 0, 0, 0], '
+                       '"phi": [0, 0, 0, 0]}'}]
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
