@@ -64,7 +64,7 @@ import numpy as np
 from ._jit import kernel
 
 from ._checks import as_matrix, as_vector, finite_scalar
-from .design import DiagnoserDesign, DiscreteGenerator, design_bank, format_design, zoh
+from .design import DiagnoserDesign, DiscreteGenerator, design_bank, discrete_export, format_design, zoh
 from .evaluation import OnlineDiagnoser
 from .exceptions import DesignError, DimensionError, ScenarioError
 from .model import SQRT3, STATE_NAMES, T_U, Coefficients, LinearModel, RobotParams
@@ -421,6 +421,14 @@ class MovingDesign:
             "filter": "wdot = F w - E z + G u + P n, r = M w - H z, w(0) = P T(x0)",
             "discrete_input": "Bd multiplies [z (p); u (3); n (6)]",
         })
+        return out
+
+    def export(self, h=None):
+        """The design file (``fdi design --json``): :meth:`as_dict` with ``"scheme": "decoupled"`` and, for a
+        sample time ``h``, the exact ZOH of every generator (``discrete``: ``Ad``, ``Bd`` on ``[z; u; n]``)."""
+        out = {"scheme": "decoupled", **self.as_dict()}
+        if h is not None:
+            out["discrete"] = discrete_export(self.discretize(h), "z (p), u (3), n (6)")
         return out
 
     def __str__(self):

@@ -408,8 +408,22 @@ class DiagnoserDesign:
                "generators": [g.as_dict() for g in self.generators]}
         return out
 
+    def export(self, h=None):
+        """The design file (``fdi design --json``): :meth:`as_dict` with ``"scheme": "fixed"`` and, for a sample
+        time ``h``, the exact ZOH of every generator (``discrete``: ``Ad``, ``Bd`` on ``[y; u; 1]``)."""
+        out = {"scheme": "fixed", **self.as_dict()}
+        if h is not None:
+            out["discrete"] = discrete_export(self.discretize(h), "y (p), u (3), 1")
+        return out
+
     def __str__(self):
         return format_design(self)
+
+
+def discrete_export(generators, input_order):
+    """The ``discrete`` section of a design file: one entry per discretised generator."""
+    return [{"actuator": g.fault, "h": g.h, "Ad": g.Ad.tolist(), "Bd": g.Bd.tolist(), "M": g.M.tolist(),
+             "H": g.H.tolist(), "P": g.P.tolist(), "input_order": input_order} for g in generators]
 
 
 def design_bank(model, signatures=None, poles=None, atol=None):

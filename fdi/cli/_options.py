@@ -447,6 +447,43 @@ def poles_from_args(a):
     return None if a.poles is None else tuple(parse_float_list("--poles", a.poles))
 
 
+#: the states the decoupled (body-frame) scheme needs measured
+DECOUPLED_NEEDS = ("phi", "VX", "VY", "Vphi")
+
+
+def add_scheme_option(p, default_text="decoupled where phi, VX, VY and Vphi are measured and no design point is "
+                                      "given, else fixed"):
+    p.add_argument("--scheme", choices=SCHEMES, default=None,
+                   help=f"diagnoser scheme: decoupled (body frame, holds at every heading and speed) or fixed "
+                        f"(designed at one operating point); default: {default_text}")
+
+
+def scheme_from_args(a, C=None):
+    """``(scheme, why)`` for a design command: ``--scheme`` when given (refused with a design point for the
+    decoupled scheme); else ``fixed`` where ``--phi/--vx/--vy`` give a design point or phi, VX, VY, Vphi are
+    not all measured, ``decoupled`` otherwise."""
+    given = [f"--{n}" for n in ("phi", "vx", "vy") if getattr(a, n, None) is not None]
+    measured = list(STATE_NAMES) if C is None else \
+        [STATE_NAMES[int(np.argmax(row))] for row in np.asarray(C, float)]
+    missing = [n for n in DECOUPLED_NEEDS if n not in measured]
+    scheme = getattr(a, "scheme", None)
+    if scheme == "decoupled":
+        if given:
+            raise CLIError(f"{', '.join(given)} set the design point of the fixed scheme; --scheme decoupled "
+                           "(the body-frame bank) holds at every heading and speed and has none")
+        if missing:
+            raise CLIError(f"--scheme decoupled needs phi, VX, VY and Vphi measured; --measure leaves out "
+                           f"{', '.join(missing)} (expected them measured, or --scheme fixed)")
+        return "decoupled", "--scheme decoupled"
+    if scheme == "fixed":
+        return "fixed", "--scheme fixed"
+    if given:
+        return "fixed", f"{', '.join(given)} give{'s' if len(given) == 1 else ''} a design point"
+    if missing:
+        return "fixed", f"{', '.join(missing)} not measured (the decoupled scheme needs phi, VX, VY, Vphi)"
+    return "decoupled", "phi, VX, VY and Vphi are measured"
+
+
 def point_from_args(a):
     """The operating point of ``--phi --vx --vy`` (the paper's when none is given)."""
     if a.phi is None and a.vx is None and a.vy is None:

@@ -4,7 +4,15 @@ from ..fmi.contract import load_mapping
 from ..identification import EXCITATIONS
 from ..studies.calibrate import calibrate_fmu, calibrate_log, parse_far, write_calibration
 from ..studies.plantswap import parse_plant_parameters
-from ._options import CLIError, add_point_options, finite, point_from_args, poles_from_args
+from ._options import (
+    CLIError,
+    add_point_options,
+    add_scheme_option,
+    finite,
+    point_from_args,
+    poles_from_args,
+    scheme_from_args,
+)
 from .diagnose import add_log_options, log_from_args
 
 __all__ = ["register"]
@@ -58,7 +66,7 @@ def run(a):
         raise CLIError(f"--holdout must be in [0, 0.9); got {a.holdout}")
     kw = dict(point=point_from_args(a), far=a.far, window=a.window, threshold=a.threshold, confidence=a.confidence,
               far_hours=a.far_hours, far_method=a.far_method, holdout=a.holdout, delays=not a.no_delays,
-              poles=poles_from_args(a))
+              poles=poles_from_args(a), scheme=scheme_from_args(a)[0])
     if a.plant is not None:
         mapping = load_mapping(a.map, a.ssm) if (a.map or a.ssm) else None
         params = parse_plant_parameters(a.plant_param) if a.plant_param else None
@@ -102,6 +110,8 @@ def register(sub):
     t.add_argument("--threshold", type=finite("--threshold"), default=8e-4, help="threshold without --far (8e-4)")
     t.add_argument("--no-delays", action="store_true", help="skip the simulated detection delays")
     add_point_options(p)
+    add_scheme_option(p, "decoupled (the body-frame bank, for a robot that moves) unless --phi/--vx/--vy give a "
+                         "design point")
     p.add_argument("--holdout", type=finite("--holdout"), default=0.3,
                    help="share of the record at its end kept out of the fit to measure it (0.3)")
     p.add_argument("--out", help="write calibration.json, design.json, report.md and fit.png here")

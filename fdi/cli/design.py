@@ -1,17 +1,20 @@
 """``fdi design``: linearize, check isolability, design the generators, export the design."""
 
+from ..decoupling import design_moving_bank
 from ..design import design_bank
 from ..model import linearize
 from ..studies.report import write_json
 from ._options import (
     CLIError,
     add_point_options,
+    add_scheme_option,
     finite,
     measure_matrix,
     one_line_errors,
     parse_float_list,
     point_from_args,
     prepare_out_file,
+    scheme_from_args,
 )
 
 __all__ = ["register"]
@@ -26,15 +29,15 @@ def run(a):
         raise CLIError("--step exports the discretisation into the --json file; expected --json FILE with it")
     if a.json:
         prepare_out_file(a.json, "--json")
-    d = design_bank(linearize(point_from_args(a), C=C), poles=poles)
+    scheme, why = scheme_from_args(a, C)
+    if scheme == "decoupled":
+        d = design_moving_bank(C=C, poles=poles)
+    else:
+        d = design_bank(linearize(point_from_args(a), C=C), poles=poles)
+    print(f"scheme: {scheme} ({why})")
     print(d)
     if a.json:
-        out = d.as_dict()
-        if a.step is not None:
-            out["discrete"] = [{"actuator": g.fault, "h": g.h, "Ad": g.Ad.tolist(), "Bd": g.Bd.tolist(),
-                                "M": g.M.tolist(), "H": g.H.tolist(), "P": g.P.tolist(),
-                                "input_order": "y (p), u (3), 1"} for g in d.discretize(a.step)]
-        write_json(a.json, out)
+        write_json(a.json, d.export(a.step))
         print(f"\ndesign written to {a.json}")
     return 0
 
@@ -43,6 +46,7 @@ def register(sub):
     d = sub.add_parser("design", help="linearize, check isolability, design the generators")
     add_point_options(d)
     d.add_argument("--measure", help="measured states, e.g. X,Y,phi (default: all six)")
+    add_scheme_option(d)
     d.add_argument("--json", help="write the design export to this file")
     d.add_argument("--step", type=finite("--step"), help="also export the ZOH discretisation at this step [s]")
     d.set_defaults(func=run)

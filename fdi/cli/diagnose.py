@@ -6,7 +6,7 @@ from pathlib import Path
 from ..simulation import parse_faults
 from ..studies.logs import diagnose_log, read_log, write_diagnosis
 from ..studies.report import SUMMARY_KEYS
-from ._options import CLIError, finite
+from ._options import CLIError, add_scheme_option, finite
 
 __all__ = ["register", "add_log_options", "log_from_args"]
 
@@ -50,7 +50,7 @@ def run(a):
         raise CLIError(f"--threshold must be positive; got {a.threshold}")
     log = log_from_args(a)
     faults = parse_faults(a.faults, a.fault_time) if a.faults else ()
-    d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults)
+    d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults, scheme=a.scheme)
     out = Path(a.out or "out/diagnose")
     write_diagnosis(d, out, plot=not a.no_plot)
     print(json.dumps({k: d.summary[k] for k in SUMMARY_KEYS if k in d.summary} | {"flagged": d.summary["flagged"]},
@@ -63,8 +63,10 @@ def run(a):
 def register(sub):
     p = sub.add_parser("diagnose", help="run the diagnoser offline on a robot log (CSV or ROS 2 bag)")
     p.add_argument("log", help="the log: a CSV file (fdi simulate's run.csv columns by default) or a ROS 2 bag")
-    p.add_argument("--design", help="design export (fdi design --json, or fdi calibrate's design.json); default: the "
-                   "default design at the paper's point")
+    p.add_argument("--design", help="design export of either scheme (fdi design --json, or fdi calibrate's "
+                   "design.json); default: the default design of --scheme")
+    add_scheme_option(p, "the design file's; without --design, decoupled (the body-frame bank, which holds while "
+                         "the robot moves)")
     p.add_argument("--window", type=finite("--window"), default=None,
                    help="moving-average window [s] (default: the design file's, else 0.1)")
     p.add_argument("--threshold", type=finite("--threshold"), default=None,

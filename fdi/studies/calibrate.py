@@ -47,6 +47,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference
 from scipy.optimize import minimize
 from scipy.stats import norm
 
+from ..decoupling import MovingDesign, design_moving_bank
 from ..design import design_bank
 from ..evaluation import Fault, SensorNoise
 from ..exceptions import FDIError
@@ -285,20 +286,22 @@ def effective_plant(ident, params, point):
 
 
 def block_maxima(params, point, window, noise_variance, hours, block=10.0, h=1e-3, seed0=1000, poles=None,
-                 plant=None, offsets=()):
+                 plant=None, offsets=(), scheme="fixed"):
     """Fault-free maxima of ``max_i ||rbar_i||`` over consecutive ``block``-second runs.
 
     The diagnoser is designed on ``params``; the plant is ``plant`` (default
     ``params``) with the constant per-wheel ``offsets`` of :func:`effective_plant`.
     Each block is its own run (its own seed), without the stop, from the
     operating point's state: ``round(hours * 3600 / block)`` runs on the
-    compiled engine.
+    compiled engine, at the step ``h`` the diagnoser will run at, with the
+    diagnoser of ``scheme`` (the body-frame bank's residuals do not depend on
+    the motion, so the point's runs stand for a moving robot's too).
     """
     n = max(1, int(round(hours * 3600.0 / block)))
     out = np.zeros(n)
     base = Scenario(point=point, duration=block, h=h, noise_variance=noise_variance, window=window,
                     threshold=1e9, stop=False, plant_params=plant or params, design_params=params, poles=poles,
-                    faults=tuple(offsets))
+                    faults=tuple(offsets), scheme=scheme)
     for j in range(n):
         r = run_kernel(base.with_(seed=seed0 + j), record=False)
         out[j] = float(max(np.max(r["peak_pre"]), np.max(r["peak_post"])))
@@ -306,7 +309,7 @@ def block_maxima(params, point, window, noise_variance, hours, block=10.0, h=1e-
 
 
 def far_threshold(params, point=None, target=0.1, window=0.1, noise_variance=1e-6, confidence=0.95, hours=1.0,
-                  block=10.0, method="evt", h=1e-3, poles=None, maxima=None, plant=None, offsets=()):
+                  block=10.0, method="evt", h=1e-3, poles=None, maxima=None, plant=None, offsets=(), scheme="fixed"):
     """The threshold that keeps the false-alarm rate under ``target`` per hour, with confidence ``confidence``.
 
     Parameters
@@ -357,7 +360,7 @@ def far_threshold(params, point=None, target=0.1, window=0.1, noise_variance=1e-
                                    f"{target:g}/h at {confidence:.0%} (--far-hours); got {hours:g} (or use the "
                                    "extreme-value fit, --far-method evt)")
     m = block_maxima(params, point, window, noise_variance, hours, block, h, poles=poles, plant=plant,
-                     offsets=offsets) if maxima is None else np.asarray(maxima, float)
+                     offsets=offsets, scheme=scheme) if maxima is None else np.asarray(maxima, float)
     T = m.size * block / 3600.0
     mu, lb, cov = _gumbel_fit(m)
     beta = math.exp(lb)
@@ -384,8 +387,9 @@ def far_threshold(params, point=None, target=0.1, window=0.1, noise_variance=1e-
 
 
 def detection_delays(params, threshold, window=0.1, point=None, noise_variance=1e-6, seeds=(0, 1, 2),
-                     severities=(1.0, 0.5), fault_time=2.0, duration=3.5, poles=None):
-    """Detection and isolation delays of single faults on the model ``params`` at ``threshold``.
+                     severities=(1.0, 0.5), fault_time=2.0, duration=3.5, poles=None, scheme="fixed", h=1e-3):
+    """Detection and isolation delays of single faults on the model ``params`` at ``threshold``, with the
+    diagnoser of ``scheme`` at the step ``h``.
 
     Returns
     -------
@@ -402,7 +406,7 @@ def detection_delays(params, threshold, window=0.1, point=None, noise_variance=1
             for s in seeds:
                 sc = Scenario(point=point, faults=(Fault(i, fault_time, rho),), duration=duration,
                               noise_variance=noise_variance, seed=s, window=window, threshold=threshold,
-                              plant_params=params, design_params=params, poles=poles)
+                              plant_params=params, design_params=params, poles=poles, scheme=scheme, h=h)
                 sm = simulate(sc).summary
                 n += 1
                 fa += bool(sm["false_alarms"])
@@ -446,6 +450,11 @@ class Calibration:
     excitation: dict = None
     data: dict = None
 
+    @property
+    def scheme(self):
+        """``"decoupled"`` (the body-frame bank) or ``"fixed"``: the scheme of :attr:`design`."""
+        return "decoupled" if isinstance(self.design, MovingDesign) else "fixed"
+
     def as_dict(self):
         idn = self.identification
         d = idn.as_dict()
@@ -463,7 +472,7 @@ class Calibration:
             "physical": self.physical,
             "equivalent_params": self.params.as_dict(),
             "fit": {k: v for k, v in self.fit.items() if k not in ("simulated", "measured")},
-            "operating_point": self.point.as_dict(),
+            "operating_point": self.point.as_dict(), "scheme": self.scheme,
             "threshold": self.threshold, "window": self.window, "noise_variance": self.noise_variance,
             "far": self.far, "window_choice": self.windows,
             "delays": self.delays, "paper_threshold": PAPER_THRESHOLD, "paper_delays": self.paper_delays,
@@ -472,12 +481,10 @@ class Calibration:
 
 
 def design_export(design, h, threshold=None, window=None, extra=None):
-    """The design export of ``fdi design --json FILE --step h`` (docs/theory.md §6.4), plus ``threshold``,
+    """The design export of ``fdi design --json FILE --step h`` (docs/theory.md §6.4) of either scheme
+    (:class:`fdi.design.DiagnoserDesign` or :class:`fdi.decoupling.MovingDesign`), plus ``threshold``,
     ``window`` (read back by ``fdi diagnose``) and ``extra``."""
-    out = design.as_dict()
-    out["discrete"] = [{"actuator": g.fault, "h": g.h, "Ad": g.Ad.tolist(), "Bd": g.Bd.tolist(), "M": g.M.tolist(),
-                        "H": g.H.tolist(), "P": g.P.tolist(), "input_order": "y (p), u (3), 1"}
-                       for g in design.discretize(h)]
+    out = design.export(h)
     if threshold is not None:
         out["threshold"] = float(threshold)
     if window is not None:
@@ -489,13 +496,20 @@ def design_export(design, h, threshold=None, window=None, extra=None):
 
 def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_THRESHOLD, confidence=0.95,
                      far_hours=1.0, far_method="evt", holdout=0.3, delays=True, source=None, poles=None,
-                     identify_kw=None, hold=None):
+                     identify_kw=None, hold=None, scheme="decoupled"):
     """Calibrate from a fault-free record (measured states ``y``, commanded torques ``u`` at step ``h``).
+
+    The record may come from a robot at rest, at an operating point, under excitation or following any path:
+    the identification fits the nonlinear model along whatever the record holds.
 
     Parameters
     ----------
     point : OperatingPoint, optional
-        Where the diagnoser will run (the paper's point by default).
+        Where the fixed-scheme diagnoser is designed, and the threshold and delays simulated (the paper's point
+        by default).
+    scheme : {"decoupled", "fixed"}
+        The diagnoser designed on the identified model: the body-frame bank (default; it holds at every heading
+        and speed) or the bank fixed at ``point``.  Threshold and delays are those of that diagnoser at ``h``.
     far : float or str, optional
         False-alarm target per hour (``"0.1/h"``); without it the threshold is ``threshold``.
     window : float or "auto"
@@ -531,7 +545,10 @@ def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_
     fit["measured"] = y[n_fit:, 3:6] if holdout > 0 else y[:, 3:6]
     coef = ident.coefficients()
     params = equivalent_params(coef, ident.geometry)
-    design = design_bank(linearize_coefficients(coef, point), poles=poles)
+    if scheme not in ("decoupled", "fixed"):
+        raise CalibrationError(f"scheme must be decoupled or fixed; got {scheme!r}")
+    design = design_moving_bank(params, poles=poles) if scheme == "decoupled" else \
+        design_bank(linearize_coefficients(coef, point), poles=poles)
     noise_var = float(np.max(ident.sigma) ** 2)
     t_design = time.perf_counter()
     far_res, windows = None, []
@@ -541,11 +558,12 @@ def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_
         plant, offsets, ratio = effective_plant(ident, params, point)
         for w in cands:
             fr = far_threshold(params, point, target, w, noise_var, confidence, far_hours, method=far_method, h=h,
-                               poles=poles, plant=plant, offsets=offsets)
+                               poles=poles, plant=plant, offsets=offsets, scheme=scheme)
             fr["wheel_torque_ratio"] = ratio.tolist()
             entry = {"window": w, "threshold": fr["threshold"], "far": fr}
             if delays or window == "auto":
-                entry["delays"] = detection_delays(params, fr["threshold"], w, point, noise_var, poles=poles)
+                entry["delays"] = detection_delays(params, fr["threshold"], w, point, noise_var, poles=poles,
+                                                   scheme=scheme, h=h)
             windows.append(entry)
         if window == "auto":
             def score(e):
@@ -560,8 +578,10 @@ def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_
         if window == "auto":
             raise CalibrationError("--window auto needs a false-alarm target (--far)")
         window = float(window)
-        dl = detection_delays(params, threshold, window, point, noise_var, poles=poles) if delays else None
-    paper = detection_delays(params, PAPER_THRESHOLD, 0.1, point, noise_var, poles=poles) if delays else None
+        dl = detection_delays(params, threshold, window, point, noise_var, poles=poles, scheme=scheme,
+                              h=h) if delays else None
+    paper = detection_delays(params, PAPER_THRESHOLD, 0.1, point, noise_var, poles=poles, scheme=scheme,
+                             h=h) if delays else None
     hold_check = None
     if hold is not None:
         hold_check = _hold_check(hold, h, design, window, threshold, far_res, point)
@@ -804,6 +824,7 @@ def validate_calibrated(plant_fmu=None, out_dir="out/validate", base=None, fmu_d
         kw.setdefault("window", base.window)
         kw.setdefault("threshold", base.threshold)
         kw.setdefault("delays", False)
+        kw.setdefault("scheme", base.scheme)  # the validation campaign's diagnoser
         cal = calibrate_fmu(path, point=base.point, mapping=validate_kw.get("mapping"),
                             parameters=validate_kw.get("plant_parameters") or None, **kw)
         write_calibration(cal, out_dir / "calibration")

@@ -457,36 +457,50 @@ def _design_meta(path):
     return {k: data[k] for k in ("threshold", "window") if isinstance(data, dict) and k in data}
 
 
-def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=None):
-    """Run the diagnoser offline on a log, sample by sample (:class:`fdi.evaluation.OnlineDiagnoser`).
+def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=None, scheme=None):
+    """Run the diagnoser offline on a log, sample by sample (the spec's online diagnoser: the body-frame
+    :class:`fdi.decoupling.MovingOnlineDiagnoser` for a decoupled design, :class:`fdi.evaluation.OnlineDiagnoser`
+    for a fixed one).
 
     Parameters
     ----------
     log : RobotLog
     design : str or Path, optional
-        A design export (``fdi design --json`` or ``fdi calibrate``'s ``design.json``, read with
-        :func:`fdi.fmi.codegen.load_design` at the log's step); default: the default design at the paper's point.
+        A design export of either scheme (``fdi design --json`` or ``fdi calibrate``'s ``design.json``, read with
+        :func:`fdi.fmi.codegen.load_design` at the log's step: its continuous generators are discretised there).
+        Default: the default design of ``scheme``.
     window, threshold : float, optional
         Default: the design file's (``fdi calibrate`` writes them), else 0.1 s and 8e-4.
     faults : sequence of Fault, optional
         Known faults (for the summary's bookkeeping); default: none known, so every flag counts as an alarm.
     x0 : array_like, optional
-        Initial estimate (default: the log's first measured state).
+        Initial estimate (default: the log's first measured state: a log starts mid-motion, and the filters start
+        there).
+    scheme : {"decoupled", "fixed"}, optional
+        Without ``design``: the default body-frame bank (``"decoupled"``, the default: it holds while the robot
+        moves) or the bank fixed at the paper's point.  With ``design``: checked against the file's scheme.
     """
     meta = _design_meta(design) if design is not None else {}
     window = float(meta.get("window", 0.1) if window is None else window)
     threshold = float(meta.get("threshold", 8e-4) if threshold is None else threshold)
+    if scheme not in (None, "decoupled", "fixed"):
+        raise LogError(f"scheme must be decoupled or fixed; got {scheme!r}")
     if design is not None:
         spec = load_design(design, h=log.h, window=window, threshold=threshold)
         source = str(design)
+        if scheme is not None and spec.scheme != scheme:
+            raise LogError(f"scheme {scheme} contradicts the design {design}, a {spec.scheme} design; leave the "
+                           f"scheme out or give a {scheme} design")
     else:
-        spec = spec_from_options(h=log.h, window=window, threshold=threshold)
-        source = "default design (paper's point, Table I)"
+        scheme = scheme or "decoupled"
+        spec = spec_from_options(h=log.h, window=window, threshold=threshold, scheme=scheme)
+        source = ("default design (body frame, Table I)" if scheme == "decoupled"
+                  else "default design (paper's point, Table I)")
     if spec.ny != 6:
         raise LogError(f"design {source} measures {spec.ny} outputs; a log has the six states (expected a design "
                        "with every state measured)")
-    x0 = log.y[0] if x0 is None else np.asarray(x0, float)
-    diag = OnlineDiagnoser(spec.generators, window, threshold, x0)
+    spec.x0 = np.array(log.y[0] if x0 is None else x0, dtype=float)
+    diag = spec.diagnoser()
     N = log.n
     RN = np.zeros((N, 3))
     FL = np.zeros((N, 3), dtype=bool)
@@ -504,7 +518,8 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
     s["stop_time"] = None
     s["flagged"] = [i + 1 for i in range(3) if latch[i] is not None]
     s["log"] = log.describe()
-    s["design"] = {"source": source, "window": window, "threshold": threshold, "h": log.h}
+    s["design"] = {"source": source, "scheme": spec.scheme, "window": window, "threshold": threshold, "h": log.h}
+    s["scheme"] = spec.scheme
     s["engine"] = "diagnose"
     return Diagnosis(log, RN, FL, latch, s, threshold, window, source)
 
