@@ -11,20 +11,40 @@ import numpy as np
 import pytest
 
 from fdi.cli import main
+from fdi.fmi.codegen import load_design
 
 
-def test_design_prints_and_exports(tmp_path, capsys):
+@pytest.mark.parametrize("args, scheme, cols", [([], "decoupled", 15), (["--scheme", "fixed"], "fixed", 10),
+                                                (["--phi", "0.5"], "fixed", 10)],
+                         ids=["default: decoupled", "fixed on request", "a design point: fixed"])
+def test_design_prints_and_exports(tmp_path, capsys, args, scheme, cols):
+    """The export carries its scheme; the decoupled (body-frame) bank where phi, VX, VY, Vphi are measured and no
+    design point is given; its discretisation multiplies [z; u; n] (6 + 3 + 6), the fixed one's [y; u; 1]."""
     out = tmp_path / "design.json"
-    assert main(["design", "--json", str(out), "--step", "0.001"]) == 0
+    assert main(["design", *args, "--json", str(out), "--step", "0.001"]) == 0
     text = capsys.readouterr().out
+    assert text.startswith(f"scheme: {scheme} (")
     assert "Residual generator 1" in text and "isolable" in text and "F =" in text
     d = json.loads(out.read_text())
+    assert d["scheme"] == scheme and (d.get("kind") == "body-frame") == (scheme == "decoupled")
     assert np.array(d["A"]).shape == (6, 6) and np.array(d["c"]).shape == (6,)
     g = d["generators"][1]
     assert g["actuator"] == 2
     for key in ("F", "E", "G", "M", "H", "P", "poles"):
         assert key in g
-    assert np.array(d["discrete"][0]["Bd"]).shape == (4, 10)
+    assert np.array(d["discrete"][0]["Bd"]).shape == (4, cols)
+    spec = load_design(out)                       # what fdi diagnose and fdi codegen read
+    assert spec.scheme == scheme and spec.h == 1e-3
+
+
+def test_design_scheme_refusals(capsys):
+    assert main(["design", "--scheme", "decoupled", "--measure", "X,Y,phi"]) == 2
+    assert "--scheme decoupled needs phi, VX, VY and Vphi measured; --measure leaves out VX, VY, Vphi" in \
+        capsys.readouterr().err
+    assert main(["design", "--scheme", "decoupled", "--phi", "1"]) == 2
+    assert "--phi set the design point of the fixed scheme" in capsys.readouterr().err
+    assert main(["design", "--measure", "X,Y,phi"]) == 0  # the fixed scheme, which needs no velocities
+    assert "scheme: fixed (VX, VY, Vphi not measured" in capsys.readouterr().out
 
 
 def test_design_partial_measurement_and_unisolable(capsys):

@@ -28,7 +28,7 @@ def test_run_csv_round_trips_and_the_offline_diagnoser_reproduces_simulate(fault
     assert "as logged" in log.method
     assert np.allclose(log.y, res.y, rtol=1e-11, atol=1e-13)
     assert np.allclose(log.u, res.u_cmd, atol=1e-12)
-    d = diagnose_log(log, x0=res.scenario.initial_state(), faults=res.scenario.faults)
+    d = diagnose_log(log, x0=res.scenario.initial_state(), faults=res.scenario.faults, scheme=res.scenario.scheme)
     assert np.allclose(d.rnorm, res.rnorm, rtol=1e-8, atol=1e-12)
     assert d.latch_steps == res.latch_steps
     assert d.summary["latch_times"] == res.summary["latch_times"]
@@ -67,7 +67,7 @@ def test_a_bag_written_with_rosbags_reads_back(faulty_run, tmp_path):
     assert log.meta["twist_frame"] == "child" and "rotated" in log.method
     assert np.allclose(log.y, res.y, atol=1e-9)
     assert np.allclose(log.u, res.u_cmd, atol=1e-12)
-    d = diagnose_log(log, x0=res.scenario.initial_state())
+    d = diagnose_log(log, x0=res.scenario.initial_state(), scheme=res.scenario.scheme)
     assert d.latch_steps == res.latch_steps
 
 

@@ -2,7 +2,10 @@
 
 Each command module has ``register(subparsers)``, which adds its parser and
 sets ``func`` (the function that runs it) on it.  Every error from bad input
-exits with status 2 and one line ``fdi: error: ...``.
+exits with status 2 and one line ``fdi: error: ...``.  ``fdi COMMAND ...``
+imports that command's module alone (the others pull in what it does not
+need: scipy.signal, matplotlib, the FMU builder); ``fdi --help`` and an
+unknown command import them all.
 
 Nothing in the library imports this package: it sits on top of the math
 (``fdi``), the FMI layer (``fdi.fmi``) and the studies (``fdi.studies``).
@@ -10,24 +13,26 @@ Nothing in the library imports this package: it sits on top of the math
 
 import argparse
 import sys
+from importlib import import_module
 
 from .._startup import caused_by_interrupt, started
 from ..exceptions import FDIError
-from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
 from ._options import CLIError
 
 __all__ = ["main", "build_parser", "COMMANDS", "CLIError"]
 
-#: The commands, in the order ``fdi --help`` lists them.
-COMMANDS = (design, simulate, paper, build, cosim, demo, validate, campaign, codegen, calibrate, diagnose)
+#: The commands (module names in fdi.cli), in the order ``fdi --help`` lists them.
+COMMANDS = ("design", "simulate", "paper", "build", "cosim", "demo", "validate", "campaign", "codegen", "calibrate",
+            "diagnose")
 
 
-def build_parser():
+def build_parser(command=None):
+    """The ``fdi`` parser: every command's, or only ``command``'s when it is one of :data:`COMMANDS`."""
     p = argparse.ArgumentParser(prog="fdi", description="Fault detection and isolation for a three-wheel "
                                 "omnidirectional robot (Massoumnia residual generators).")
     sub = p.add_subparsers(dest="command", required=True)
-    for command in COMMANDS:
-        command.register(sub)
+    for name in (command,) if command in COMMANDS else COMMANDS:
+        import_module(f".{name}", __name__).register(sub)
 
     def error(message):  # one line, as every command's own errors (fdi.cli._options.one_line_errors)
         p.exit(2, f"fdi: error: {message} (fdi --help lists the commands)\n")
@@ -47,8 +52,9 @@ def _os_error(exc):
 def main(argv=None):
     """Run ``fdi`` with ``argv``; returns the exit status (0 success, 1 a failed check, 2 bad input, 130 Ctrl-C)."""
     started()  # from here a Ctrl-C is a KeyboardInterrupt, which each command handles
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv[0] if argv else None).parse_args(argv)
     except KeyboardInterrupt:
         print("fdi: interrupted while starting; nothing was run", file=sys.stderr)
         return 130

@@ -35,7 +35,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import chi2
 
 from ..evaluation import fault_step
 from .plotting import pyplot
@@ -81,6 +80,8 @@ def poisson_rate(events, hours, confidence=0.95):
     out = {"events": k, "hours": float(hours), "confidence": confidence, "method": "exact Poisson (Garwood)"}
     if hours <= 0:
         return dict(out, rate_per_hour=None, ci=[None, None], upper=None)
+    from scipy.stats import chi2  # lazy: scipy.stats costs ~1 s to import, and most commands count no alarms
+
     lo = 0.0 if k == 0 else chi2.ppf(a / 2, 2 * k) / 2
     hi = chi2.ppf(1 - a / 2, 2 * k + 2) / 2
     up = chi2.ppf(confidence, 2 * k + 2) / 2
