@@ -51,10 +51,37 @@ def begin():
         signal.signal(signal.SIGINT, _exit_now)
 
 
+def _in_import(frame):
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _interrupt_running(signum, frame):
+    # a command imports what it needs as it goes (scipy.signal for a design, matplotlib for a plot): a
+    # KeyboardInterrupt raised inside the import machinery comes out as "Exception ignored in ..." lines or an
+    # ImportError, so there the command ends at once with its one line (every file fdi writes is written to a
+    # temporary name and renamed, so nothing is left half written); anywhere else it is a KeyboardInterrupt
+    if _in_import(frame):
+        try:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            os.write(2, _RUNNING.encode())
+        finally:
+            os._exit(130)
+    raise KeyboardInterrupt
+
+
+_RUNNING = "fdi: interrupted; what was written so far is kept\n"
+
+
 def started():
-    """The command runs from here: SIGINT is a KeyboardInterrupt again (when :func:`begin` had changed it)."""
+    """The command runs from here: SIGINT is a KeyboardInterrupt again (when :func:`begin` had changed it), except
+    inside an import, where it ends the process at once with one line."""
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is _exit_now:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, _interrupt_running)
 
 
 def caused_by_interrupt(exc):

@@ -415,7 +415,7 @@ def test_fdi_codegen_scheme_decoupled(tmp_path, capsys):
     assert main(["codegen", "--scheme", "decoupled", "--vx", "0.03", "--out", str(tmp_path / "x")]) == 2
     assert "--vx set the design point of the fixed scheme" in capsys.readouterr().err
     fixed = tmp_path / "fixed.json"
-    assert main(["design", "--json", str(fixed), "--step", "0.001"]) == 0
+    assert main(["design", "--scheme", "fixed", "--json", str(fixed), "--step", "0.001"]) == 0
     assert main(["codegen", "--design", str(fixed), "--scheme", "decoupled", "--out", str(tmp_path / "y")]) == 2
     assert "contradicts --design" in capsys.readouterr().err
 

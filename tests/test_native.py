@@ -431,7 +431,7 @@ def test_codegen_from_design_file_equals_design_options(tmp_path, capsys):
 
 def _export(tmp_path):
     path = tmp_path / "design.json"
-    assert main(["design", "--json", str(path), "--step", "0.001"]) == 0
+    assert main(["design", "--scheme", "fixed", "--json", str(path), "--step", "0.001"]) == 0
     return json.loads(path.read_text())
 
 

@@ -3,7 +3,6 @@
 from pathlib import Path
 
 from ..fmi.codegen import (
-    KINDS,
     NATIVE_MODEL_NAME,
     design_comment,
     load_design,
@@ -14,9 +13,11 @@ from ..fmi.native import build_native_fmu
 from ._options import (
     CLIError,
     add_point_options,
+    add_scheme_option,
     finite,
     measure_matrix,
     parse_float_list,
+    scheme_from_args,
 )
 
 __all__ = ["register"]
@@ -31,12 +32,7 @@ def _spec_from_args(a):
             raise CLIError(f"--scheme {a.scheme} contradicts --design {a.design}, a {spec.scheme} design (kind "
                            f"{spec.kind!r}); leave --scheme out or give a {a.scheme} design")
         return spec
-    scheme = a.scheme or "fixed"
-    if scheme == "decoupled":
-        given = [f"--{n}" for n in ("phi", "vx", "vy") if getattr(a, n) is not None]
-        if given:
-            raise CLIError(f"{', '.join(given)} set the design point of the fixed scheme; --scheme decoupled "
-                           "(the body-frame bank) holds at every heading and speed and has none")
+    scheme, _ = scheme_from_args(a, measure_matrix(a.measure))
     poles = None if a.poles is None else parse_float_list("--poles", a.poles)
     return spec_from_options(a.phi, a.vx, a.vy, poles, h=a.step or 1e-3, window=a.window, threshold=a.threshold,
                              C=measure_matrix(a.measure), scheme=scheme)
@@ -62,9 +58,8 @@ def register(subparsers):
                               f"{NATIVE_MODEL_NAME}.fmu around it.")
     add_point_options(p)
     p.add_argument("--measure", help="measured states, e.g. X,Y,phi (default: all six; the FMU needs all six)")
-    p.add_argument("--scheme", choices=sorted(set(KINDS.values())), default=None,
-                   help="fixed (default: the bank designed at --phi/--vx/--vy) or decoupled (the body-frame bank of "
-                        "fdi.decoupling, exact at every heading and speed; needs phi, VX, VY, Vphi measured)")
+    add_scheme_option(p, "the design file's; else decoupled where phi, VX, VY and Vphi are measured and no "
+                         "design point --phi/--vx/--vy is given, fixed otherwise")
     p.add_argument("--design", help="a design export (fdi design --json FILE [--step h], or the JSON of "
                    "fdi.decoupling.MovingDesign.as_dict()) instead of the design options")
     p.add_argument("--step", type=finite("--step"), default=None,

@@ -42,6 +42,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import uuid
 import warnings
 import xml.etree.ElementTree as ET
@@ -252,13 +253,20 @@ def _variables(slave):
 # ---------------------------------------------------------------------------------------------------------
 # what an FMU needs at run time
 
+#: CPython 3.11's parser is not safe to run in two threads at once ("AST constructor recursion depth mismatch",
+#: seen when the FMUs' probes finish together): one parse at a time
+_PARSE_LOCK = threading.Lock()
+
+
 def _imported_tops(files):
     """Top-level names of the absolute imports in the Python files of ``{name: bytes}`` (what fdi imports itself)."""
     tops = set()
     for name, data in files.items():
         if not name.endswith(".py"):
             continue
-        for node in ast.walk(ast.parse(data)):
+        with _PARSE_LOCK:
+            tree = ast.parse(data)
+        for node in ast.walk(tree):
             if isinstance(node, ast.Import):
                 tops.update(a.name.split(".")[0] for a in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
