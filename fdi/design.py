@@ -13,7 +13,9 @@ containing ``sum_{j != i} Im L_j``; ``P`` projects onto ``X / S*``; ``D0`` makes
 ``A0 + D1 M``.
 """
 
+import hashlib
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -223,24 +225,66 @@ def default_poles(model, order):
     return np.array((base + extra)[:order])
 
 
+#: Pole placements already computed: the exact bytes of ``(A0, M, poles)`` -> the gain ``K``.  A placement is a
+#: pure function of those, so a hit gives what placing again would, bit for bit; the Diagnoser FMU ships the
+#: placements of its default designs (``resources/placements.json``, :func:`placement_record`) and so designs
+#: them without importing scipy.signal (about 1 s).
+_PLACEMENTS = {}
+_RECORDING = []
+
+
+def _placement_key(A0, Mm, poles):
+    parts = []
+    for a in (A0, Mm, poles):
+        a = np.ascontiguousarray(a)
+        parts += [a.dtype.str.encode(), repr(a.shape).encode(), a.tobytes()]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()
+
+
+@contextmanager
+def placement_record():
+    """Collect the pole placements computed or reused inside the block: yields a list that fills with entries
+    ``{"key", "K"}`` for :func:`add_placements` (``K`` as nested lists of floats; JSON keeps them exactly)."""
+    out = []
+    _RECORDING.append(out)
+    try:
+        yield out
+    finally:
+        _RECORDING.remove(out)
+
+
+def add_placements(entries):
+    """Make the placements of :func:`placement_record` known (what an FMU reads from its resources)."""
+    for e in entries:
+        _PLACEMENTS[str(e["key"])] = np.array(e["K"], dtype=float)
+
+
 def _place(A0, Mm, poles, fault):
     """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement).
 
     SciPy's Tits-Yang placement (``scipy.signal.place_poles(method="YT")``), which is what
     python-control's ``place`` wraps: the same gain, without python-control's import (and the
-    plotting stack it brings) in the Diagnoser FMU.
+    plotting stack it brings) in the Diagnoser FMU.  Each placement is remembered (``_PLACEMENTS``).
     """
-    from scipy.signal import place_poles  # lazy: scipy.signal costs ~0.2 s to import, only pole placement needs it
-    try:
-        with warnings.catch_warnings():
-            # scipy's YT iteration warns when it stops short of its robustness goal; the placed
-            # eigenvalues are checked against the request by the caller, which is what matters here
-            warnings.filterwarnings("ignore", message="Convergence was not reached")
-            K = place_poles(np.asarray(A0.T, dtype=float), np.asarray(Mm.T, dtype=float),
-                            np.atleast_1d(np.squeeze(np.asarray(poles))), method="YT").gain_matrix
-    except Exception as exc:  # scipy raises ValueError and others
-        raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: {exc}",
-                          fault, "placement") from exc
+    At = np.asarray(A0.T, dtype=float)
+    Mt = np.asarray(Mm.T, dtype=float)
+    p = np.atleast_1d(np.squeeze(np.asarray(poles)))
+    key = _placement_key(At, Mt, p)
+    K = _PLACEMENTS.get(key)
+    if K is None:
+        from scipy.signal import place_poles  # lazy: scipy.signal costs ~1 s to import; only a new placement needs it
+        try:
+            with warnings.catch_warnings():
+                # scipy's YT iteration warns when it stops short of its robustness goal; the placed
+                # eigenvalues are checked against the request by the caller, which is what matters here
+                warnings.filterwarnings("ignore", message="Convergence was not reached")
+                K = place_poles(At, Mt, p, method="YT").gain_matrix
+        except Exception as exc:  # scipy raises ValueError and others
+            raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: "
+                              f"{exc}", fault, "placement") from exc
+        _PLACEMENTS[key] = K = np.array(K, dtype=float)
+    for rec in _RECORDING:
+        rec.append({"key": key, "K": K.tolist()})
     return -np.asarray(K).T
 
 

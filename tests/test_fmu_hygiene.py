@@ -463,8 +463,12 @@ def test_each_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmu_d
                                  capture_output=True, text=True, check=True, cwd=tmp_path, env=CLEAN_ENV).stdout
         held = sorted(eval(listing), key=str.lower)
         assert [h.split("==")[0] for h in held] == sorted(NEEDS[name], key=str.lower)  # exactly what is listed
-        if bound == "lowest":
-            assert held == sorted(want, key=str.lower), held
+        if bound == "lowest":  # exactly the lower bounds (numpy 1.24 is numpy 1.24.0)
+            def release(pin):
+                name, version = pin.split("==")
+                nums = [int(x) for x in version.split(".")]
+                return name, tuple(nums + [0] * (3 - len(nums)))
+            assert sorted(map(release, held)) == sorted(map(release, want)), held
         unzipdir = extract(str(fmu_dir / f"{name}.fmu"), unzipdir=str(tmp_path / name))
         here = _rows(_cthost(sys.executable, unzipdir, "run", "--stop", "0.05"))
         there = _rows(_cthost(python, unzipdir, "run", "--stop", "0.05"))
@@ -570,3 +574,35 @@ def test_a_scenario_at_another_step_sets_every_fmus_sample_time(fmu_dir):
     assert res.latch_steps == ref.latch_steps and ref.latch_steps[0] is not None
     np.testing.assert_allclose(res.x, ref.x, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(res.rnorm, ref.rnorm, rtol=1e-9, atol=1e-15)
+
+
+def test_the_diagnoser_ships_the_pole_placements_of_its_default_designs(fmu_dir, tmp_path):
+    """Default parameters, either scheme: the bank designed with resources/placements.json, without importing
+    scipy.signal, giving the outputs of a Diagnoser that places its poles itself (the file removed) bit for bit;
+    other poles are placed as usual (scipy.signal imported)."""
+    code = """
+import json, shutil, sys
+from fmpy import extract
+from fdi.fmi.cthost import run
+import io
+d = extract(sys.argv[1], unzipdir=sys.argv[2])
+if sys.argv[3] == "without":
+    import os
+    os.remove(os.path.join(d, "resources", "placements.json"))
+values = json.loads(sys.argv[4])
+out = io.StringIO()
+assert run(d, 0.02, values=list(values.items()), out=out) == 0
+print(json.dumps({"signal": "scipy.signal" in sys.modules, "rows": out.getvalue().splitlines()[-2]}))
+"""
+    results = {}
+    for case, values in (("fixed", {}), ("decoupled", {"decoupled": True}), ("poles", {"pole1": -90.0})):
+        for how in ("with", "without"):
+            proc = subprocess.run([sys.executable, "-c", code, str(fmu_dir / "Diagnoser.fmu"),
+                                   str(tmp_path / f"{case}-{how}"), how, json.dumps(values)],
+                                  capture_output=True, text=True, timeout=600)
+            assert proc.returncode == 0, proc.stderr
+            results[case, how] = json.loads(proc.stdout.strip().splitlines()[-1])
+    for case in ("fixed", "decoupled"):
+        assert not results[case, "with"]["signal"] and results[case, "without"]["signal"], case
+        assert results[case, "with"]["rows"] == results[case, "without"]["rows"], case
+    assert results["poles", "with"]["signal"] and results["poles", "with"]["rows"] == results["poles", "without"]["rows"]

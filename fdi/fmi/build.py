@@ -27,7 +27,8 @@ Every folder ``fmu_src/<Name>/`` holding a script ``<Name>.py`` that defines
 Builds are reproducible: the same sources and the same installed packages give
 byte-identical FMUs (fixed zip timestamps, order and permissions).  A slave class may
 set ``fmu_options`` (pythonfmu model options) and ``requirement_probes`` (start values
-the requirement probe runs besides the defaults).
+the requirement probe runs besides the defaults), and define ``build_resources()``:
+``{name: bytes}`` of files computed at build time for its ``resources/``.
 """
 
 import ast
@@ -549,6 +550,14 @@ def _pythonfmu_build(name, script, out_dir, stage, fdi_files):
             sys.modules.pop(mod, None)
     files = {n: d for n, d in files.items() if "__pycache__" not in n and not n.startswith("documentation/")}
     files["resources/_fdi_fmu_loader.py"] = LOADER.encode()
+    extra = getattr(slave, "build_resources", None)
+    if callable(extra):  # files the slave computes at build time (the Diagnoser's default pole placements)
+        try:
+            made = extra()
+        except Exception as exc:
+            raise BuildError(f"building {name}: its build_resources() failed: {type(exc).__name__}: {exc}") from exc
+        for rel, data in sorted(made.items()):
+            files[f"resources/{rel}"] = data
     binary = files.get(f"binaries/linux64/{name}.so", b"")
     manifest = {"model": name, "fdi": _digest(fdi_files), "python_min": list(PYTHON_MIN),
                 "logger": _KNOWN_BINARIES.get(hashlib.sha256(binary).hexdigest())}

@@ -82,6 +82,7 @@ def _shared():
         m.failures = {}      # FMU content digest -> the reason it cannot run (the stand-in class reports it)
         m.unavailable = {}   # FMU content digest -> the class that reports it
         m.exit_guards = set()  # binaries whose exit-time state is released at Python's exit
+        m.versions = {}      # distribution -> installed version (None: no metadata), read once per process
         sys.modules[_SHARED] = m
     return m
 
@@ -136,6 +137,20 @@ def out_of_range(version, spec):
     return None
 
 
+def _installed_version(dist):
+    """The installed version of ``dist``, or None when it has no metadata (a vendored copy: trusted); read once per
+    process (importlib.metadata parses the METADATA file: 2 ms a call, at every instantiation otherwise)."""
+    versions = getattr(_shared(), "versions", None)
+    if versions is None:  # the shared state of an older fdi FMU in this process
+        versions = _shared().versions = {}
+    if dist not in versions:
+        try:
+            versions[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            versions[dist] = None
+    return versions[dist]
+
+
 def missing_requirements(manifest):
     """What this process lacks to run the FMU: ``(problems, modules)``: one line per missing distribution
     (``"numpy>=1.24 (module numpy)"``), one per distribution outside its range (``"numpy>=1.24 (module numpy;
@@ -153,10 +168,7 @@ def missing_requirements(manifest):
         spec = req.get("range", f"=={req['version']}")
         have = None
         if found and spec:
-            try:
-                have = importlib.metadata.version(req["distribution"])
-            except importlib.metadata.PackageNotFoundError:
-                have = None  # the module is there without its metadata (a vendored copy): trust it
+            have = _installed_version(req["distribution"])
             if have is not None and out_of_range(have, spec) is None:
                 have = None
             found = have is None

@@ -32,6 +32,8 @@ input, then evaluates y) and outputs those of the last.  A step that is not a wh
 is an error (the filters are discretised at h), not a silent re-discretisation.
 """
 
+import json
+import os
 import warnings
 from typing import ClassVar
 
@@ -48,7 +50,7 @@ if bundle is None:  # building from fmu_src/: the fdi that builds it
 with bundle.bundled_fdi():
     from fdi._checks import finite_scalar
     from fdi.decoupling import MovingOnlineDiagnoser, design_moving_bank
-    from fdi.design import default_poles, design_bank
+    from fdi.design import add_placements, default_poles, design_bank, placement_record
     from fdi.evaluation import OnlineDiagnoser
     from fdi.fmi.slave import (
         DEFAULT_EXPERIMENT,
@@ -70,6 +72,7 @@ PARAM = Fmi2Causality.parameter
 FLAG_NAMES = ("fault1", "fault2", "fault3")
 R_NAMES = ("r1", "r2", "r3")
 POLE_NAMES = ("pole1", "pole2", "pole3", "pole4")
+PLACEMENTS = "placements.json"  # in resources/: the default designs' pole placements (build_resources)
 X0_NAMES = tuple(n + "0" for n in STATE_NAMES)
 
 
@@ -84,6 +87,18 @@ class Diagnoser(Fmi2Slave):
     default_experiment = DEFAULT_EXPERIMENT
     #: what fdi.fmi.build runs to find the modules the FMU needs (start values; both schemes)
     requirement_probes: ClassVar[list] = [{}, {"decoupled": True}]
+
+    def build_resources(self):
+        """What fdi.fmi.build adds to resources/: ``placements.json``, the pole placements of the default designs of
+        both schemes (fdi.design.placement_record), so that an instance with the default parameters designs its
+        bank without importing scipy.signal; other parameters place their poles as usual."""
+        with placement_record() as placed:
+            for decoupled in (False, True):
+                self.decoupled = decoupled
+                self.exit_initialization_mode()
+        self.decoupled = False
+        self.diag = None
+        return {PLACEMENTS: json.dumps(placed, sort_keys=True).encode()}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -130,6 +145,10 @@ class Diagnoser(Fmi2Slave):
         self.y_prev = None
 
     def exit_initialization_mode(self):
+        known = os.path.join(self.resources or "", PLACEMENTS)
+        if self.resources and os.path.isfile(known):
+            with open(known, encoding="utf-8") as f:
+                add_placements(json.load(f))
         params = RobotParams(**dict(zip(ROBOT_PARAM_NAMES, self.p.tolist())))
         tau = None if self.op_equilibrium else tuple(self.op_tau.tolist())
         point = OperatingPoint(*self.op.tolist(), tau=tau)
