@@ -10,3 +10,19 @@ def fmu_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("fmus")
     build_fmus(out)
     return out
+
+
+#: What makes a test slow: building or running FMUs, other tools, subprocess loops.  Tests that use these fixtures,
+#: or live in these modules, are marked ``slow``; ``-m "not slow"`` is the quick subset for the edit-test loop
+#: (README, "Tests").
+SLOW_FIXTURES = {"fmu_dir", "native_fmu", "packed", "plants", "fmus", "tool", "venvs", "native_system", "system_fmus"}
+SLOW_MODULES = {"test_master_robustness", "test_external_tools", "test_fmu_hygiene", "test_steploop",
+                "test_native_system", "test_fmus", "test_fmu_moving", "test_cosim", "test_build", "test_plantswap",
+                "test_errors", "test_campaign", "test_calibrate", "test_contract", "test_native"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        if module in SLOW_MODULES or SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
