@@ -133,7 +133,8 @@ def test_missing_columns_are_named_and_a_mapping_reads_them(tmp_path):
 def test_missing_topics_are_named(faulty_run, tmp_path):
     res, _ = faulty_run
     bag = write_bag(tmp_path / "bag", res.t[:200], res.y[:200], res.u_cmd[:200], cmd_topic="/motors")
-    with pytest.raises(LogError, match=r"no topic /wheel_commands .*it has /motors, /odom"):
+    with pytest.raises(LogError, match=r"no topic /wheel_commands .*it has /motors \(sensor_msgs/msg/JointState\), "
+                       r"/odom \(nav_msgs/msg/Odometry\)"):
         read_bag(bag)
     assert read_bag(bag, cmd_topic="/motors").n == 200
 

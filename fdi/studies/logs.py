@@ -11,8 +11,13 @@ CSV
     Vphi=wz,tau1=m1,tau2=m2,tau3=m3`` (``--columns``; unmapped names keep their
     defaults).  If the CSV also has ``fdi simulate``'s true states ``X .. Vphi``
     and applied torques ``tau1 .. tau3`` they are kept (for the record only).
-ROS 2 bag (rosbag2 folder, ``.mcap`` or ``.db3``, read with the ``rosbags`` package)
-    odometry as ``nav_msgs/msg/Odometry`` on ``odom_topic`` (``/odom``): the
+ROS bag (read with the ``rosbags`` package)
+    as ``ros2 bag record`` writes it: the bag folder (``metadata.yaml`` with
+    sqlite3 ``.db3`` or MCAP storage; a folder whose recording was cut short,
+    without ``metadata.yaml``, is read from its one ``.mcap`` or ``.db3``), a
+    single ``.mcap`` or ``.db3`` file, or a ROS 1 ``.bag`` (or a folder of
+    split ROS 1 ``.bag`` files).  A bag without message definitions (sqlite3
+    bags up to Humble) is read with the Humble types.  Odometry as ``nav_msgs/msg/Odometry`` on ``odom_topic`` (``/odom``): the
     pose position ``x, y``, the yaw of the orientation quaternion
     (``atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))``, unwrapped), and the twist.  By
     the message's convention the twist is in the child (body) frame, so it is
@@ -34,8 +39,10 @@ already on that grid is taken as it is (no interpolation: a ``run.csv``
 round-trips exactly).
 
 Refused, with one line naming the file, the row or time and what was expected
-(:class:`LogError`), before anything is written: a missing column or topic,
-non-numeric or NaN/Inf values, times that do not increase, and a gap longer
+(:class:`LogError`), before anything is written: a missing column or topic
+(the line lists the bag's topics and their types), a bag that cannot be read
+(corrupt, truncated, not a bag), a topic of the wrong type or without
+messages, a message that cannot be decoded, non-numeric or NaN/Inf values, times that do not increase, and a gap longer
 than ``max_gap`` (5) times the log's own median sample period (or, when the log
 is on the step, than ``max_gap`` steps).
 """
@@ -57,13 +64,18 @@ from .plotting import plot_residuals, pyplot
 from .report import json_default, write_csv
 
 __all__ = ["LogError", "RobotLog", "read_log", "read_csv_log", "read_bag", "write_bag", "parse_columns",
-           "resample", "Diagnosis", "diagnose_log", "write_diagnosis", "LOG_FIELDS", "DEFAULT_COLUMNS"]
+           "resample", "Diagnosis", "diagnose_log", "write_diagnosis", "write_diagnosis_bag", "LOG_FIELDS",
+           "DEFAULT_COLUMNS", "BAG_SUFFIXES"]
 
 #: The fields a log provides: time, the six measured states and the three commanded torques.
 LOG_FIELDS = ("time",) + STATE_NAMES + ("tau1", "tau2", "tau3")
 #: Default CSV column of each field (``fdi simulate``'s run.csv).
 DEFAULT_COLUMNS = {"time": "time", **{n: f"y_{i + 1}" for i, n in enumerate(STATE_NAMES)},
                    "tau1": "tau1_cmd", "tau2": "tau2_cmd", "tau3": "tau3_cmd"}
+
+
+#: File suffixes read as bags (a folder is a bag too).
+BAG_SUFFIXES = (".mcap", ".db3", ".bag")
 
 
 class LogError(FDIError, ValueError):
@@ -262,37 +274,118 @@ def _stamp(msg, fallback_ns):
     return 1e-9 * fallback_ns
 
 
+def _bag_files(path):
+    """What to open for ``path``: ``([paths], is_ros2)``, or a :class:`LogError` naming what the folder lacks."""
+    where = f"bag {path.name}"
+    if not path.is_dir():
+        if path.suffix not in BAG_SUFFIXES:
+            raise LogError(f"{where}: unknown bag format {path.suffix!r}; expected a rosbag2 folder, a .mcap, "
+                           "a .db3 or a ROS 1 .bag")
+        return [path], path.suffix != ".bag"
+    if (path / "metadata.yaml").is_file():
+        return [path], True
+    found = {suf: sorted(path.glob("*" + suf)) for suf in BAG_SUFFIXES}
+    if found[".bag"] and not (found[".mcap"] or found[".db3"]):
+        return found[".bag"], False
+    files = found[".mcap"] + found[".db3"]
+    if len(files) == 1:
+        return files, True
+    if not files:
+        raise LogError(f"{where}: a folder without metadata.yaml, .mcap, .db3 or .bag files; expected a bag "
+                       "folder as ros2 bag record writes it")
+    raise LogError(f"{where}: no metadata.yaml and {len(files)} storage files ({', '.join(f.name for f in files)}); "
+                   "expected the folder's metadata.yaml, or one file given by name")
+
+
+def _open_bag(path, where):
+    """An open ``rosbags`` :class:`~rosbags.highlevel.AnyReader` of ``path``, every failure one :class:`LogError`."""
+    from rosbags.highlevel import AnyReader  # lazy: optional dependency, only for bags
+    from rosbags.rosbag2 import Reader as Reader2  # lazy: as above
+    from rosbags.typesys import Stores, get_typestore  # lazy: as above
+
+    files, ros2 = _bag_files(path)
+    try:
+        reader = AnyReader(files, default_typestore=get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC))
+        if ros2 and not reader.is2:  # a rosbag2 folder named like a ROS 1 file (run.bag/): AnyReader goes by suffix
+            reader.is2, reader.readers = True, [Reader2(files[0])]
+        reader.open()
+    except Exception as exc:  # rosbags raises many kinds (reader, YAML, sqlite, MCAP, type errors): each one line
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        kind = "ROS 2 bag (rosbag2 folder, .mcap or .db3)" if ros2 else "ROS 1 bag"
+        raise LogError(f"{where}: cannot be read as a {kind} ({msg})") from None
+    return reader
+
+
+def _topic_list(conns):
+    types = {}
+    for c in conns:
+        types.setdefault(c.topic, set()).add(c.msgtype)
+    return ", ".join(f"{t} ({', '.join(sorted(types[t]))})" for t in sorted(types)) or "no topics"
+
+
 def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", joints=None, twist_frame="child",
              max_gap=5.0):
-    """Read a ROS 2 bag (see the module docstring) into a :class:`RobotLog` at ``step``."""
-    from rosbags.highlevel import AnyReader  # lazy: optional dependency, only for bags
-    from rosbags.rosbag2 import ReaderError  # lazy: as above
+    """Read a ROS bag (see the module docstring) into a :class:`RobotLog` at ``step``.
 
+    Parameters
+    ----------
+    path : str or Path
+        A rosbag2 folder, a ``.mcap`` or ``.db3`` file, or a ROS 1 ``.bag``.
+    step : float
+        Diagnoser step [s].
+    odom_topic, cmd_topic : str
+        ``nav_msgs/msg/Odometry`` and wheel-command topics.
+    joints : sequence of str, optional
+        JointState names of wheels 1, 2, 3 (default: the first three efforts).
+    twist_frame : {"child", "parent"}
+        Frame of the odometry twist.
+    max_gap : float
+        Longest gap, in sample periods.
+
+    Returns
+    -------
+    RobotLog
+
+    Raises
+    ------
+    LogError
+        Every failure, in one line naming the bag and what was expected.
+    """
     path = Path(path)
     where = f"bag {path.name}"
     if twist_frame not in ("child", "parent"):
         raise LogError(f"twist frame must be 'child' or 'parent'; got {twist_frame!r}")
+    if not path.exists():
+        raise LogError(f"{where}: no such file or folder ({path})")
+    reader = _open_bag(path, where)
     try:
-        reader = AnyReader([path])
-        reader.open()
-    except (ReaderError, FileNotFoundError, OSError, ValueError) as exc:
-        raise LogError(f"{where}: cannot be read as a ROS 2 bag ({exc})") from None
-    try:
-        conns = {c.topic: c for c in reader.connections}
-        for topic, what in ((odom_topic, "odometry (nav_msgs/msg/Odometry)"),
-                            (cmd_topic, "wheel commands (sensor_msgs/msg/JointState or std_msgs/msg/Float64MultiArray)")):
+        conns = {}
+        for c in reader.connections:
+            conns.setdefault(c.topic, []).append(c)
+        wanted = ((odom_topic, "odometry", ("nav_msgs/msg/Odometry",)),
+                  (cmd_topic, "wheel commands", ("sensor_msgs/msg/JointState", "std_msgs/msg/Float64MultiArray")))
+        for topic, what, types in wanted:
             if topic not in conns:
-                raise LogError(f"{where}: no topic {topic} for the {what}; it has "
-                               f"{', '.join(sorted(conns)) or 'no topics'} (choose with --odom-topic/--cmd-topic)")
-        oc, cc = conns[odom_topic], conns[cmd_topic]
-        if oc.msgtype != "nav_msgs/msg/Odometry":
-            raise LogError(f"{where}: topic {odom_topic} carries {oc.msgtype}; expected nav_msgs/msg/Odometry")
-        if cc.msgtype not in ("sensor_msgs/msg/JointState", "std_msgs/msg/Float64MultiArray"):
-            raise LogError(f"{where}: topic {cmd_topic} carries {cc.msgtype}; expected sensor_msgs/msg/JointState "
-                           "or std_msgs/msg/Float64MultiArray")
+                raise LogError(f"{where}: no topic {topic} for the {what} ({' or '.join(types)}); it has "
+                               f"{_topic_list(reader.connections)} (choose with --odom-topic/--cmd-topic)")
+            for c in conns[topic]:
+                if c.msgtype not in types:
+                    raise LogError(f"{where}: topic {topic} carries {c.msgtype}; expected {' or '.join(types)}")
+        ocs, ccs = conns[odom_topic], conns[cmd_topic]
+        oc, cc = ocs[0], ccs[0]
         ts, rows, tc, cmds = [], [], [], []
-        for conn, stamp, raw in reader.messages(connections=[oc, cc]):
-            msg = reader.deserialize(raw, conn.msgtype)
+        messages = reader.messages(connections=ocs + ccs)
+        while True:
+            try:
+                conn, stamp, raw = next(messages)
+                msg = reader.deserialize(raw, conn.msgtype)
+            except StopIteration:
+                break
+            except Exception as exc:  # a truncated or corrupt chunk, a message that does not decode: one line
+                msg = " ".join(str(exc).split()) or type(exc).__name__
+                n = len(ts) + len(tc)
+                raise LogError(f"{where}: cannot read message {n + 1} ({msg}); expected a complete bag "
+                               f"({n} messages read before it)") from None
             if conn.topic == odom_topic:
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
                 tw = msg.twist.twist
@@ -337,23 +430,23 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
              else "twist taken as given in the odometry frame")
     return RobotLog(t, y, u, float(step), str(path),
                     "resampled: states linearly interpolated, commands held (zero-order hold); " + frame, None, None,
-                    {"format": "rosbag2", "odom_topic": odom_topic, "cmd_topic": cmd_topic,
+                    {"format": "rosbag2" if reader.is2 else "rosbag1", "odom_topic": odom_topic, "cmd_topic": cmd_topic,
                      "cmd_type": cc.msgtype, "twist_frame": twist_frame, "odom_messages": int(ts.size),
                      "cmd_messages": int(tc.size)})
 
 
 def read_log(path, step=None, columns=None, odom_topic="/odom", cmd_topic="/wheel_commands", joints=None,
              twist_frame="child", max_gap=5.0):
-    """A CSV (``.csv``) or a ROS 2 bag (a rosbag2 folder, ``.mcap``, ``.db3``) as a :class:`RobotLog`."""
+    """A CSV (``.csv``) or a ROS bag (a rosbag2 folder, ``.mcap``, ``.db3``, a ROS 1 ``.bag``) as a :class:`RobotLog`."""
     path = Path(path)
     if not path.exists():
         raise LogError(f"log {path}: no such file or folder")
-    if path.is_dir() or path.suffix in (".mcap", ".db3"):
+    if path.is_dir() or path.suffix in BAG_SUFFIXES:
         return read_bag(path, 1e-3 if step is None else step, odom_topic, cmd_topic, joints, twist_frame, max_gap)
     if path.suffix.lower() in (".csv", ".txt"):
         return read_csv_log(path, step, columns, max_gap)
-    raise LogError(f"log {path.name}: unknown format {path.suffix!r}; expected a .csv file or a ROS 2 bag "
-                   "(folder, .mcap or .db3)")
+    raise LogError(f"log {path.name}: unknown format {path.suffix!r}; expected a .csv file or a ROS bag "
+                   "(rosbag2 folder, .mcap, .db3 or ROS 1 .bag)")
 
 
 def _ros_time(t):
@@ -368,7 +461,8 @@ def write_bag(path, t, y, u, odom_topic="/odom", cmd_topic="/wheel_commands", cm
               twist_frame="child", joints=("wheel1", "wheel2", "wheel3"), t_cmd=None):
     """Write states and commands as a ROS 2 bag (the inverse of :func:`read_bag`), e.g. to export a run.
 
-    Odometry (one message per row of ``y`` at ``t``) carries the pose and the
+    ``storage``: ``"mcap"`` or ``"sqlite3"`` (a rosbag2 folder), or ``"ros1"`` (a
+    ROS 1 ``.bag`` file).  Odometry (one message per row of ``y`` at ``t``) carries the pose and the
     twist (in the child frame unless ``twist_frame="parent"``); commands (one
     per row of ``u``, at ``t_cmd``, default ``t``) are ``JointState`` efforts or
     ``Float64MultiArray`` data (``cmd_type="Float64MultiArray"``).
@@ -376,7 +470,10 @@ def write_bag(path, t, y, u, odom_topic="/odom", cmd_topic="/wheel_commands", cm
     from rosbags.rosbag2 import StoragePlugin, Writer  # lazy: optional dependency, only for bags
     from rosbags.typesys import Stores, get_typestore  # lazy: as above
 
-    ts = get_typestore(Stores.ROS2_HUMBLE)
+    if storage not in ("mcap", "sqlite3", "ros1"):
+        raise LogError(f"write_bag: storage {storage!r}; expected mcap, sqlite3 or ros1")
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     T = ts.types
     Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
     Pose, PoseC = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/PoseWithCovariance"]
@@ -390,12 +487,17 @@ def write_bag(path, t, y, u, odom_topic="/odom", cmd_topic="/wheel_commands", cm
     tc = t if t_cmd is None else np.asarray(t_cmd, float)
     if tc.size != u.shape[0]:
         raise LogError(f"write_bag: {u.shape[0]} commands for {tc.size} command times")
-    with Writer(Path(path), version=9, storage_plugin=plugin) as w:
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1  # lazy: optional dependency, only for bags
+        writer, serialize = Writer1(Path(path)), ts.serialize_ros1
+    else:
+        writer, serialize = Writer(Path(path), version=9, storage_plugin=plugin), ts.serialize_cdr
+    with writer as w:
         co = w.add_connection(odom_topic, Odom.__msgtype__, typestore=ts)
         cc = w.add_connection(cmd_topic, ctype, typestore=ts)
         for k in range(t.size):
             sec, ns = _ros_time(t[k])
-            hdr = Header(stamp=Time(sec=sec, nanosec=ns), frame_id="odom")
+            hdr = Header(stamp=Time(sec=sec, nanosec=ns), frame_id="odom", **({"seq": k} if ros1 else {}))
             X, Y, phi, VX, VY, Vp = y[k]
             if twist_frame == "child":
                 c, s = math.cos(phi), math.sin(phi)
@@ -408,16 +510,17 @@ def write_bag(path, t, y, u, odom_topic="/odom", cmd_topic="/wheel_commands", cm
                                   covariance=np.zeros(36)),
                        twist=TwistC(twist=Twist(linear=V3(x=vx, y=vy, z=0.0), angular=V3(x=0.0, y=0.0, z=Vp)),
                                     covariance=np.zeros(36)))
-            w.write(co, sec * 1_000_000_000 + ns, ts.serialize_cdr(msg, Odom.__msgtype__))
+            w.write(co, sec * 1_000_000_000 + ns, serialize(msg, Odom.__msgtype__))
         for k in range(tc.size):
             sec, ns = _ros_time(tc[k])
             if ctype == "sensor_msgs/msg/JointState":
-                cm = T[ctype](header=Header(stamp=Time(sec=sec, nanosec=ns), frame_id=""), name=list(joints),
+                cm = T[ctype](header=Header(stamp=Time(sec=sec, nanosec=ns), frame_id="", **({"seq": k} if ros1 else {})),
+                              name=list(joints),
                               position=np.zeros(3), velocity=np.zeros(3), effort=np.asarray(u[k], float))
             else:
                 cm = T[ctype](layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
                               data=np.asarray(u[k], float))
-            w.write(cc, sec * 1_000_000_000 + ns, ts.serialize_cdr(cm, ctype))
+            w.write(cc, sec * 1_000_000_000 + ns, serialize(cm, ctype))
     return Path(path)
 
 
