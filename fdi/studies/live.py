@@ -1,0 +1,626 @@
+"""The diagnoser live on a robot's ROS 2 topics (``fdi ros``, docs/ros.md).
+
+:class:`LiveDiagnoser` is the node's logic without ROS: it takes odometry and
+wheel commands as they arrive (each with its header stamp), puts them on the
+diagnoser's grid and says what ``/diagnostics`` shows.  :func:`run_node` wraps
+it in an ``rclpy`` node (imported only there: rclpy is optional).
+
+Timing
+------
+Everything is timed by the messages' header stamps, so a replayed bag gives
+what the robot gave.  The grid ``t_k = t_0 + k h`` starts at the first
+odometry stamp at or after the first command's stamp (the filters start from
+that odometry sample: the node can start mid-stream); each odometry message
+advances the diagnoser through every ``t_k`` up to its stamp, the states
+linearly interpolated between the last two odometry samples and the commands
+held (the last command stamped at or before ``t_k``), exactly as
+:func:`fdi.studies.logs.read_bag` resamples a recorded bag.  Odometry at 50 to
+100 Hz with a 1 ms design step is thus interpolated rather than the design
+re-made at the odometry step: the design (and its calibrated threshold) stays
+the one exported, and the node's residuals are those of ``fdi diagnose`` on
+the recorded bag (``--log-step`` puts the grid at another step, e.g. the
+odometry period, for a design made there).
+
+Bad input
+---------
+A message with a NaN or Inf, an odometry stamp not after the previous one
+(out of order or repeated), a command of the wrong length, a JointState
+without the configured joints: the message is dropped, and the statuses are
+WARN with the reason for ``warn_hold`` seconds.  A gap in the odometry longer
+than ``max_gap`` sample periods restarts the filters from the sample after it
+(WARN); latched flags are kept through all of that.  No odometry for
+``stale_timeout`` seconds (of the node's clock): STALE.  No command for as
+long: WARN (the last command is held).
+"""
+
+import json
+import math
+import os
+import sys
+import sysconfig
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..exceptions import FDIError
+from ..fmi.codegen import load_design, spec_from_options
+from ..model import STATE_NAMES
+
+__all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
+           "command_values", "stamp_seconds", "make_spec", "ros_environment", "import_rclpy", "run_node",
+           "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "RCLPY_MISSING"]
+
+#: diagnostic_msgs/msg/DiagnosticStatus levels.
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+
+#: The one line ``fdi ros`` prints when rclpy cannot be imported.
+RCLPY_MISSING = ("fdi ros needs rclpy (ROS 2): pip install 'fdi[ros]' (the ros-kilted wheels from PyPI), or source "
+                 "a ROS 2 installation (source /opt/ros/<distro>/setup.bash) and run fdi from there")
+
+
+class LiveError(FDIError, ValueError):
+    """A bad setting of the live node (one line naming it, its value and what was expected)."""
+
+
+@dataclass
+class LiveConfig:
+    """Settings of ``fdi ros`` (the names of its command-line options and of its parameters file).
+
+    Attributes
+    ----------
+    design : str or None
+        Design export (``fdi design --json``, ``fdi calibrate``'s design.json); None: the default design.
+    window, threshold : float or None
+        Moving-average window [s] and threshold; None: the design file's, else 0.1 s and 8e-4.
+    log_step : float
+        The diagnoser's step h [s].
+    odom_topic, cmd_topic : str
+        ``nav_msgs/msg/Odometry`` and the wheel torques (``std_msgs/msg/Float64MultiArray`` or
+        ``sensor_msgs/msg/JointState``).
+    cmd_type : str
+        ``Float64MultiArray`` or ``JointState``.
+    joints : list of str or None
+        JointState names of wheels 1, 2, 3 (default: the first three efforts).
+    twist_frame : str
+        ``child`` (the message's convention: the body frame) or ``parent``.
+    hardware_id : str
+        ``hardware_id`` of the statuses.
+    diagnostics_topic, residual_topic : str
+        Where the DiagnosticArray and the residual norms go.
+    stop_topic : str or None
+        Where a zero ``geometry_msgs/msg/TwistStamped`` goes when a fault latches (None: nowhere).
+    stale_timeout : float
+        Seconds without odometry before the statuses are STALE.
+    max_gap : float
+        Longest odometry gap, in sample periods, before the filters restart.
+    publish_period : float
+        Seconds between two DiagnosticArrays (besides one at once on every change).
+    warn_hold : float
+        Seconds a WARN for a bad message stays.
+    node_name : str
+    """
+
+    design: str = None
+    window: float = None
+    threshold: float = None
+    log_step: float = 1e-3
+    odom_topic: str = "/odom"
+    cmd_topic: str = "/wheel_commands"
+    cmd_type: str = "Float64MultiArray"
+    joints: list = None
+    twist_frame: str = "child"
+    hardware_id: str = "omnirobot"
+    diagnostics_topic: str = "/diagnostics"
+    residual_topic: str = "/fdi/residuals"
+    stop_topic: str = None
+    stale_timeout: float = 1.0
+    max_gap: float = 5.0
+    publish_period: float = 1.0
+    warn_hold: float = 1.0
+    node_name: str = "fdi"
+
+    def check(self):
+        """Refuse a bad setting with one :class:`LiveError`; returns ``self``."""
+        for name in ("log_step", "stale_timeout", "publish_period", "warn_hold"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise LiveError(f"{name} must be a positive number of seconds; got {v!r}")
+        for name in ("window", "threshold"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+                raise LiveError(f"{name} must be a positive number; got {v!r}")
+        if not isinstance(self.max_gap, (int, float)) or not math.isfinite(self.max_gap) or self.max_gap <= 1:
+            raise LiveError(f"max_gap must exceed 1 sample period; got {self.max_gap!r}")
+        if self.twist_frame not in ("child", "parent"):
+            raise LiveError(f"twist_frame must be child or parent; got {self.twist_frame!r}")
+        if self.cmd_type not in ("Float64MultiArray", "JointState"):
+            raise LiveError(f"cmd_type must be Float64MultiArray or JointState; got {self.cmd_type!r}")
+        if self.joints is not None:
+            if isinstance(self.joints, str):
+                self.joints = [j.strip() for j in self.joints.split(",") if j.strip()]
+            if len(self.joints) != 3 or not all(isinstance(j, str) and j for j in self.joints):
+                raise LiveError(f"joints: {self.joints!r}; expected the JointState names of wheels 1, 2, 3")
+        for name in ("odom_topic", "cmd_topic", "diagnostics_topic", "residual_topic", "stop_topic"):
+            v = getattr(self, name)
+            if v is None and name == "stop_topic":
+                continue
+            if not isinstance(v, str) or not v or any(c.isspace() for c in v):
+                raise LiveError(f"{name} must be a topic name such as /odom; got {v!r}")
+        if self.design is not None and not Path(self.design).is_file():
+            raise LiveError(f"design {self.design}: no such file; expected a design export (fdi design --json)")
+        return self
+
+
+def make_spec(config):
+    """The :class:`fdi.fmi.codegen.NativeSpec` of ``config`` at its step (the route of ``fdi diagnose``)."""
+    meta = {}
+    if config.design is not None:
+        try:
+            data = json.loads(Path(config.design).read_text())
+            meta = {k: data[k] for k in ("threshold", "window") if isinstance(data, dict) and k in data}
+        except (OSError, ValueError):
+            meta = {}
+    window = float(meta.get("window", 0.1) if config.window is None else config.window)
+    threshold = float(meta.get("threshold", 8e-4) if config.threshold is None else config.threshold)
+    if config.design is not None:
+        spec = load_design(config.design, h=config.log_step, window=window, threshold=threshold)
+    else:
+        spec = spec_from_options(h=config.log_step, window=window, threshold=threshold)
+    if spec.ny != 6:
+        raise LiveError(f"design {config.design} measures {spec.ny} outputs; odometry gives the six states "
+                        "(expected a design with every state measured)")
+    return spec
+
+
+# ----------------------------------------------------------------------------- messages (rclpy or rosbags alike)
+
+def stamp_seconds(msg):
+    """The header stamp of ``msg`` [s], or None when it has none or it is zero."""
+    st = getattr(getattr(msg, "header", None), "stamp", None)
+    if st is not None and (st.sec or st.nanosec):
+        return st.sec + 1e-9 * st.nanosec
+    return None
+
+
+def odometry_state(msg):
+    """``(x, y, yaw, vx, vy, wz)`` of a ``nav_msgs/msg/Odometry``: the pose and the twist as given (frame unchanged)."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    tw = msg.twist.twist
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return (float(p.x), float(p.y), yaw, float(tw.linear.x), float(tw.linear.y), float(tw.angular.z))
+
+
+def command_values(msg, joints=None):
+    """The three wheel torques of a ``Float64MultiArray`` (``data``) or ``JointState`` (``effort``).
+
+    Returns
+    -------
+    ndarray (3,) or str
+        The torques, or the reason the message cannot be used.
+    """
+    if hasattr(msg, "effort"):
+        eff = list(msg.effort)
+        if joints:
+            names = list(msg.name)
+            missing = [j for j in joints if j not in names]
+            if missing:
+                return f"a JointState without the joint{'s' if len(missing) > 1 else ''} {', '.join(missing)} " \
+                       f"(it names {', '.join(names) or 'none'})"
+            idx = [names.index(j) for j in joints]
+            if max(idx) >= len(eff):
+                return f"a JointState with {len(eff)} efforts for {len(names)} names"
+            eff = [eff[i] for i in idx]
+        values = eff
+    else:
+        values = list(msg.data)
+    if len(values) != 3:
+        return f"a command with {len(values)} values; expected 3 wheel torques"
+    u = np.asarray(values, float)
+    if not np.all(np.isfinite(u)):
+        return f"a command {u.tolist()} with non-finite values"
+    return u
+
+
+# ----------------------------------------------------------------------------- statuses
+
+@dataclass
+class WheelStatus:
+    """One ``diagnostic_msgs/msg/DiagnosticStatus``: level, name, message, hardware_id and key-values."""
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: list = field(default_factory=list)
+
+    def key(self):
+        """What a change is: the level and the message (not the residual's value)."""
+        return (self.level, self.message)
+
+
+def wheel_statuses(rnorm, latch_times, threshold, hardware_id="", level=None, message=None, sample_time=None):
+    """One :class:`WheelStatus` per wheel: ERROR when its flag has latched, else ``level`` (OK by default).
+
+    Parameters
+    ----------
+    rnorm : sequence of float
+        Residual norms ``||rbar_i||``.
+    latch_times : sequence of float or None
+        When each wheel's flag latched [s], None if it has not.
+    threshold : float
+    hardware_id : str
+    level, message : int and str, optional
+        The level and message of an unflagged wheel (OK, "no fault" by default); a flagged wheel's message gets
+        ``message`` appended.
+    sample_time : float, optional
+        Stamp of the diagnosed sample the residuals belong to.
+    """
+    out = []
+    for i, (r, lt) in enumerate(zip(rnorm, latch_times)):
+        values = [("residual", f"{float(r):.6g}"), ("threshold", f"{float(threshold):.6g}"),
+                  ("latch_time", "none" if lt is None else f"{lt:.6f}")]
+        if sample_time is not None:
+            values.append(("sample_time", f"{sample_time:.6f}"))
+        if lt is not None:
+            msg = f"fault latched at {lt:.3f} s"
+            if message and level not in (None, OK):
+                msg += f"; {message}"
+            out.append(WheelStatus(ERROR, f"fdi: wheel {i + 1}", msg, hardware_id, values))
+        else:
+            out.append(WheelStatus(OK if level is None else level, f"fdi: wheel {i + 1}",
+                                   "no fault" if level in (None, OK) and not message else message, hardware_id,
+                                   values))
+    return out
+
+
+# ----------------------------------------------------------------------------- the node's logic
+
+class LiveDiagnoser:
+    """The diagnoser fed message by message (see the module docstring).
+
+    Parameters
+    ----------
+    spec : fdi.fmi.codegen.NativeSpec
+        The design at the step ``spec.generators[0].h``.
+    config : LiveConfig
+
+    Attributes
+    ----------
+    rnorm : ndarray (3,)
+        Residual norms at the last diagnosed sample.
+    latch_times : list
+        When each wheel's flag latched [s] (message time), None if not.
+    t_last : float or None
+        Stamp of the last diagnosed sample.
+    samples, odom_messages, cmd_messages, dropped : int
+    """
+
+    def __init__(self, spec, config):
+        self.config = config
+        self.diag = spec.diagnoser()
+        self.h = float(self.diag.h)
+        self.threshold = float(self.diag.threshold)
+        self.rnorm = np.zeros(3)
+        self.latch_times = [None] * 3
+        self.new_latches = []
+        self.t_last = None
+        self.samples = self.odom_messages = self.cmd_messages = self.dropped = self.restarts = 0
+        self._cmds = deque()                 # (stamp, u), stamps increasing
+        self._odom = None                    # last accepted odometry: (stamp, y in the global frame)
+        self._prev = None                    # the one before it, once the grid runs
+        self._phi = None                     # last unwrapped heading
+        self._t0 = None                      # start of the current grid
+        self._k = 0                          # next grid index
+        self._periods = deque(maxlen=50)
+        self._odom_seen = self._cmd_seen = None   # node-clock time of the last odometry / command
+        self._warning = None                 # (node-clock time, reason)
+        self.warnings = []                   # every reason, in order (the node logs them)
+
+    # -- input
+    def _warn(self, now, reason):
+        self._warning = (now, reason)
+        self.warnings.append(reason)
+        self.dropped += 1
+        return reason
+
+    def on_command(self, stamp, u, now):
+        """A wheel command at ``stamp`` (``u`` from :func:`command_values`); returns a warning or None."""
+        self._cmd_seen = now
+        if isinstance(u, str):
+            return self._warn(now, f"{self.config.cmd_topic}: {u} at {stamp:.6f} s; dropped")
+        if self._cmds and stamp < self._cmds[-1][0]:
+            return self._warn(now, f"{self.config.cmd_topic}: stamp {stamp:.6f} s before the previous "
+                              f"{self._cmds[-1][0]:.6f} s (out of order); dropped")
+        if self._cmds and stamp == self._cmds[-1][0]:
+            self._cmds[-1] = (stamp, u)       # a repeated stamp: the newer command replaces the older
+        else:
+            self._cmds.append((stamp, u))
+        self.cmd_messages += 1
+        if self._t0 is None:
+            if self._odom is not None and self._odom[0] >= stamp:
+                self._start(*self._odom)
+        elif self._prev is not None:
+            self._advance()
+        return None
+
+    def on_odometry(self, stamp, state, now):
+        """An odometry sample at ``stamp`` (``state`` from :func:`odometry_state`); diagnoses every grid time up to
+        it.  Returns a warning or None."""
+        self._odom_seen = now
+        x = np.asarray(state, float)
+        if not np.all(np.isfinite(x)):
+            bad = [n for n, v in zip(("x", "y", "yaw", "vx", "vy", "wz"), x) if not math.isfinite(v)]
+            return self._warn(now, f"{self.config.odom_topic}: {', '.join(bad)} not finite at {stamp:.6f} s; dropped")
+        if self._odom is not None and stamp <= self._odom[0]:
+            what = "repeated" if stamp == self._odom[0] else "out of order"
+            return self._warn(now, f"{self.config.odom_topic}: stamp {stamp:.6f} s not after the previous "
+                              f"{self._odom[0]:.6f} s ({what}); dropped")
+        yaw = x[2]
+        phi = yaw if self._phi is None else yaw + 2 * math.pi * round((self._phi - yaw) / (2 * math.pi))
+        y = x.copy()
+        y[2] = phi
+        if self.config.twist_frame == "child":
+            c, s = math.cos(phi), math.sin(phi)
+            y[3], y[4] = c * x[3] - s * x[4], s * x[3] + c * x[4]
+        prev = self._odom
+        self._phi, self._odom = phi, (stamp, y)
+        self.odom_messages += 1
+        if self._t0 is None:
+            if self._cmds and stamp >= self._cmds[0][0]:
+                self._start(stamp, y)
+            return None
+        dt = stamp - prev[0]
+        period = float(np.median(self._periods)) if len(self._periods) >= 3 else None
+        self._periods.append(dt)
+        if period is not None and dt > self.config.max_gap * max(period, self.h):
+            self._start(stamp, y)
+            self.restarts += 1
+            return self._warn(now, f"{self.config.odom_topic}: a gap of {dt:.3f} s before {stamp:.6f} s (more than "
+                              f"{self.config.max_gap:g} x the period {period:.4g} s); filters restarted")
+        self._prev = prev
+        self._advance()
+        return None
+
+    # -- the grid
+    def _command_at(self, t):
+        """Zero-order hold: the last command stamped at or before ``t`` (the first one before them all)."""
+        eps = 1e-9 * self.h
+        while len(self._cmds) > 1 and self._cmds[1][0] <= t + eps:
+            self._cmds.popleft()
+        return self._cmds[0][1]
+
+    def _sample(self, t, y):
+        rn, fl = self.diag.evaluate(y)
+        self.diag.advance(y, self._command_at(t))
+        self.rnorm = rn
+        for i in range(3):
+            if fl[i] and self.latch_times[i] is None:
+                self.latch_times[i] = t
+                self.new_latches.append(i + 1)
+        self.t_last = t
+        self.samples += 1
+
+    def _start(self, stamp, y):
+        """(Re)start the grid and the filters at this odometry sample; latched flags are kept."""
+        flags = self.diag.flags.copy() if self._t0 is not None else None
+        latch = list(self.diag.latch_steps) if self._t0 is not None else None
+        self.diag.reset(y)
+        if flags is not None:
+            self.diag.flags[:] = flags
+            self.diag.latch_steps = latch
+        self._t0, self._k, self._prev = stamp, 0, None
+        self._sample(stamp, y)
+        self._k = 1
+
+    def _advance(self):
+        """Diagnose every grid time between the last two odometry samples that the commands allow: up to the
+        last odometry stamp when a command stamped at or after it is known, else short of it (the command of that
+        instant may still be on its way: it is diagnosed when that command or the next odometry arrives)."""
+        (ta, ya), (tb, yb) = self._prev, self._odom
+        eps = 1e-9 * self.h
+        limit = tb + eps if self._cmds[-1][0] >= tb - eps else tb - eps
+        span = tb - ta
+        while True:
+            t = self._t0 + self._k * self.h
+            if t > limit:
+                break
+            w = min(max((t - ta) / span, 0.0), 1.0)
+            self._sample(t, ya + w * (yb - ya))
+            self._k += 1
+
+    # -- what /diagnostics shows
+    @property
+    def started(self):
+        return self._t0 is not None
+
+    def take_new_latches(self):
+        """Wheels whose flag latched since the last call."""
+        out, self.new_latches = self.new_latches, []
+        return out
+
+    def statuses(self, now):
+        """The :class:`WheelStatus` of each wheel at node-clock time ``now``."""
+        c = self.config
+        level, message = None, None
+        if self._odom_seen is None:
+            level, message = STALE, f"waiting for {c.odom_topic}"
+        elif now - self._odom_seen > c.stale_timeout:
+            level, message = STALE, f"no odometry on {c.odom_topic} for more than {c.stale_timeout:g} s"
+        elif not self._cmds:
+            level, message = STALE, f"waiting for {c.cmd_topic}"
+        elif not self.started:
+            level, message = STALE, f"waiting for {c.odom_topic} after the first command"
+        elif self._warning is not None and now - self._warning[0] <= c.warn_hold:
+            level, message = WARN, self._warning[1]
+        elif self._cmd_seen is not None and now - self._cmd_seen > c.stale_timeout:
+            level, message = WARN, f"no command on {c.cmd_topic} for more than {c.stale_timeout:g} s; holding the last"
+        return wheel_statuses(self.rnorm, self.latch_times, self.threshold, c.hardware_id, level, message,
+                              self.t_last)
+
+
+# ----------------------------------------------------------------------------- rclpy
+
+def ros_environment(environ=None):
+    """The environment the PyPI ROS 2 wheels need, or None when ``environ`` already has it.
+
+    The ``ros-<distro>-*`` wheels put their shared libraries in ``<venv>/lib``
+    and ``site-packages/ros_*.libs``, which the dynamic loader finds only
+    through ``LD_LIBRARY_PATH`` (read once, when a process starts: so a process
+    that lacks it has to be started again with it).  A sourced ROS 2
+    installation sets it itself (nothing to add).
+    """
+    environ = dict(os.environ if environ is None else environ)
+    dirs = []
+    for key in ("purelib", "platlib"):
+        sp = Path(sysconfig.get_paths()[key])
+        dirs += [str(p) for p in sorted(sp.glob("ros_*.libs")) if p.is_dir()]
+    lib = Path(sys.prefix) / "lib"
+    if dirs and lib.is_dir():
+        dirs.insert(0, str(lib))
+    have = [p for p in environ.get("LD_LIBRARY_PATH", "").split(os.pathsep) if p]
+    need = [d for d in dict.fromkeys(dirs) if d not in have]
+    if not need:
+        return None
+    environ["LD_LIBRARY_PATH"] = os.pathsep.join(need + have)
+    return environ
+
+
+def import_rclpy():
+    """``rclpy`` and the message modules the node uses, or a :class:`LiveError` with :data:`RCLPY_MISSING`."""
+    try:
+        import rclpy  # lazy: optional dependency (the ros extra, or a sourced ROS 2)
+        from diagnostic_msgs.msg import DiagnosticArray  # noqa: F401  # lazy: as above
+        from geometry_msgs.msg import TwistStamped  # noqa: F401  # lazy: as above
+        from nav_msgs.msg import Odometry  # noqa: F401  # lazy: as above
+        from sensor_msgs.msg import JointState  # noqa: F401  # lazy: as above
+        from std_msgs.msg import Float64MultiArray  # noqa: F401  # lazy: as above
+    except ImportError as exc:
+        name = getattr(exc, "name", None) or str(exc).split("'")[1:2] or ["rclpy"]
+        first = " ".join(str(exc).split())[:200]
+        if isinstance(name, list):
+            name = name[0]
+        raise LiveError(f"{RCLPY_MISSING} (import {name} failed: {first})") from None
+    return rclpy
+
+
+def run_node(config, spec=None, stop=None):
+    """Run the ``fdi ros`` node until Ctrl-C, a shutdown (SIGTERM) or ``stop()`` returning True.
+
+    Returns the :class:`LiveDiagnoser` (its ``interrupted`` attribute says whether a Ctrl-C ended it).
+
+    Parameters
+    ----------
+    config : LiveConfig
+    spec : NativeSpec, optional
+        Default: :func:`make_spec` of ``config``.
+    stop : callable, optional
+        Checked at every timer tick.
+
+    Notes
+    -----
+    rclpy must be initialised (``rclpy.init``) by the caller, who also shuts it down.
+    """
+    rclpy = import_rclpy()
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # lazy: optional dependency
+    from geometry_msgs.msg import TwistStamped  # lazy: as above
+    from nav_msgs.msg import Odometry  # lazy: as above
+    from rclpy.qos import QoSProfile, ReliabilityPolicy  # lazy: as above
+    from sensor_msgs.msg import JointState  # lazy: as above
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # lazy: as above
+
+    config.check()
+    spec = make_spec(config) if spec is None else spec
+    live = LiveDiagnoser(spec, config)
+    node = rclpy.create_node(config.node_name)
+    log = node.get_logger()
+    clock = node.get_clock()
+
+    def now():
+        return clock.now().nanoseconds * 1e-9
+
+    sensor = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)  # matches reliable and best-effort
+    diag_pub = node.create_publisher(DiagnosticArray, config.diagnostics_topic, 10)
+    res_pub = node.create_publisher(Float64MultiArray, config.residual_topic, 10)
+    stop_pub = node.create_publisher(TwistStamped, config.stop_topic, 10) if config.stop_topic else None
+    last = {"keys": None, "published": -math.inf, "warned": 0}
+
+    def publish(statuses, t):
+        arr = DiagnosticArray()
+        arr.header.stamp = clock.now().to_msg()
+        for s in statuses:
+            st = DiagnosticStatus(level=bytes([s.level]), name=s.name, message=s.message, hardware_id=s.hardware_id)
+            st.values = [KeyValue(key=k, value=v) for k, v in s.values]
+            arr.status.append(st)
+        diag_pub.publish(arr)
+        last["keys"], last["published"] = [s.key() for s in statuses], t
+
+    def update(force=False):
+        t = now()
+        statuses = live.statuses(t)
+        keys = [s.key() for s in statuses]
+        if force or keys != last["keys"] or t - last["published"] >= config.publish_period:
+            publish(statuses, t)
+
+    def report_warnings():
+        for w in live.warnings[last["warned"]:]:
+            log.warning(w)
+        last["warned"] = len(live.warnings)
+
+    def latched():
+        for wheel in live.take_new_latches():
+            log.error(f"fault on wheel {wheel} latched at {live.latch_times[wheel - 1]:.3f} s "
+                      f"(residual {live.rnorm[wheel - 1]:.3g} > {live.threshold:g})")
+            if stop_pub is not None:
+                msg = TwistStamped()
+                msg.header.stamp = clock.now().to_msg()
+                msg.header.frame_id = "base_link"
+                stop_pub.publish(msg)
+
+    def on_odom(msg):
+        st = stamp_seconds(msg)
+        live.on_odometry(now() if st is None else st, odometry_state(msg), now())
+        report_warnings()
+        if live.started:
+            out = Float64MultiArray()
+            out.layout.dim = [MultiArrayDimension(label="wheel", size=3, stride=3)]
+            out.data = [float(v) for v in live.rnorm]
+            res_pub.publish(out)
+        latched()
+        update()
+
+    def on_cmd(msg):
+        st = stamp_seconds(msg)
+        live.on_command(now() if st is None else st, command_values(msg, config.joints), now())
+        report_warnings()
+        update()
+
+    ctype = JointState if config.cmd_type == "JointState" else Float64MultiArray
+    node.create_subscription(Odometry, config.odom_topic, on_odom, sensor)
+    node.create_subscription(ctype, config.cmd_topic, on_cmd, sensor)
+
+    def tick():
+        update()
+        if stop is not None and stop():
+            raise KeyboardInterrupt
+
+    node.create_timer(min(0.1, config.stale_timeout / 4, config.publish_period), tick)
+    log.info(f"diagnosing {config.odom_topic} (nav_msgs/Odometry, twist in the {config.twist_frame} frame) and "
+             f"{config.cmd_topic} ({ctype.__name__}) at h = {live.h:g} s, threshold {live.threshold:g}; statuses on "
+             f"{config.diagnostics_topic}, residuals on {config.residual_topic}"
+             + (f", a zero twist on {config.stop_topic} at a fault" if config.stop_topic else ""))
+    update(force=True)
+    from rclpy.executors import ExternalShutdownException  # lazy: optional dependency
+
+    live.interrupted = False
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        live.interrupted = True
+    except ExternalShutdownException:   # rclpy's own SIGINT/SIGTERM handler shut the context down
+        live.interrupted = True
+    finally:
+        node.destroy_node()
+    return live
