@@ -13,13 +13,13 @@ import sys
 
 from .._startup import caused_by_interrupt, started
 from ..exceptions import FDIError
-from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, simulate, validate
+from . import build, calibrate, campaign, codegen, cosim, demo, design, diagnose, paper, ros, simulate, validate
 from ._options import CLIError
 
 __all__ = ["main", "build_parser", "COMMANDS", "CLIError"]
 
 #: The commands, in the order ``fdi --help`` lists them.
-COMMANDS = (design, simulate, paper, build, cosim, demo, validate, campaign, codegen, calibrate, diagnose)
+COMMANDS = (design, simulate, paper, build, cosim, demo, validate, campaign, codegen, calibrate, diagnose, ros)
 
 
 def build_parser():

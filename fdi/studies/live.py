@@ -13,7 +13,9 @@ odometry stamp at or after the first command's stamp (the filters start from
 that odometry sample: the node can start mid-stream); each odometry message
 advances the diagnoser through every ``t_k`` up to its stamp, the states
 linearly interpolated between the last two odometry samples and the commands
-held (the last command stamped at or before ``t_k``), exactly as
+held (the last command stamped at or before ``t_k``; a command without a
+header, as ``std_msgs/msg/Float64MultiArray``, is stamped at its arrival in
+the odometry's time), exactly as
 :func:`fdi.studies.logs.read_bag` resamples a recorded bag.  Odometry at 50 to
 100 Hz with a 1 ms design step is thus interpolated rather than the design
 re-made at the odometry step: the design (and its calibrated threshold) stays
@@ -327,7 +329,19 @@ class LiveDiagnoser:
         return reason
 
     def on_command(self, stamp, u, now):
-        """A wheel command at ``stamp`` (``u`` from :func:`command_values`); returns a warning or None."""
+        """A wheel command at ``stamp`` (``u`` from :func:`command_values`); returns a warning or None.
+
+        A command without a stamp (``stamp`` None: ``Float64MultiArray`` has no header) is stamped at its arrival
+        in the odometry's time: the last odometry stamp plus the node-clock time since that odometry arrived (the
+        command the motors were given from then on); before any odometry, it holds from the start.
+        """
+        if stamp is None:
+            if self._odom is None:
+                stamp = -math.inf
+            else:
+                stamp = self._odom[0] + max(now - self._odom_seen, 0.0)
+                if self._cmds:
+                    stamp = max(stamp, self._cmds[-1][0])
         self._cmd_seen = now
         if isinstance(u, str):
             return self._warn(now, f"{self.config.cmd_topic}: {u} at {stamp:.6f} s; dropped")
@@ -592,8 +606,7 @@ def run_node(config, spec=None, stop=None):
         update()
 
     def on_cmd(msg):
-        st = stamp_seconds(msg)
-        live.on_command(now() if st is None else st, command_values(msg, config.joints), now())
+        live.on_command(stamp_seconds(msg), command_values(msg, config.joints), now())
         report_warnings()
         update()
 
