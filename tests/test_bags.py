@@ -132,3 +132,35 @@ def test_a_missing_topic_lists_the_topics_and_their_types(run100, tmp_path, caps
                    "--odom-topic/--cmd-topic)"]
     assert main(["diagnose", str(bag), "--cmd-topic", "/effort_controller/commands", "--no-plot",
                  "--out", str(tmp_path / "o")]) == 0
+
+
+def test_the_diagnosis_as_an_mcap_bag_the_node_would_have_published(run100, tmp_path):
+    """``write_diagnosis(..., bag=True)``: diagnosis.mcap with /diagnostics (a DiagnosticArray a second and at the
+    latch) and /fdi/residuals (the norms every 10 ms), readable by rosbags as a single MCAP file."""
+    from rosbags.highlevel import AnyReader
+
+    from fdi.studies.logs import diagnose_log, write_diagnosis
+    log = read_log(_bag("mcap folder", run100))
+    d = diagnose_log(log)
+    write_diagnosis(d, tmp_path, plot=False, bag=True)
+    path = tmp_path / "diagnosis.mcap"
+    assert path.is_file() and sorted(p.name for p in tmp_path.iterdir()) == ["diagnosis.mcap", "run.csv",
+                                                                              "summary.json"]
+    arrays, residuals = [], []
+    with AnyReader([path]) as r:
+        types = {c.topic: c.msgtype for c in r.connections}
+        assert types == {"/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+                         "/fdi/residuals": "std_msgs/msg/Float64MultiArray"}
+        for c, stamp, raw in r.messages():
+            m = r.deserialize(raw, c.msgtype)
+            (arrays if c.topic == "/diagnostics" else residuals).append((stamp * 1e-9, m))
+    lt2 = log.t[0] + d.latch_steps[1] * log.h
+    assert np.allclose([t for t, _ in arrays], [0.0, 1.0, lt2, lt2 + 1.0])      # 1 Hz, and at once at the latch
+    for t, m in arrays:
+        assert [s.name for s in m.status] == ["fdi: wheel 1", "fdi: wheel 2", "fdi: wheel 3"]
+        levels = [int(s.level) for s in m.status]
+        assert levels == ([0, 2, 0] if t >= lt2 - 1e-9 else [0, 0, 0])
+        kv = {k.key: k.value for k in m.status[1].values}
+        assert kv["latch_time"] == ("none" if t < lt2 - 1e-9 else f"{lt2:.6f}") and kv["threshold"] == "0.0008"
+    assert len(residuals) == len(range(0, log.n, 10))
+    assert np.allclose([m.data for _, m in residuals], d.rnorm[::10])

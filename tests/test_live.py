@@ -150,3 +150,25 @@ def test_bad_settings_are_one_line():
                     ({"design": "nope.json"}, "design nope.json: no such file")]:
         with pytest.raises(LiveError, match=msg.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
             LiveConfig(**kw).check()
+
+
+def test_parameters_come_from_the_defaults_then_the_params_file_then_the_options(tmp_path):
+    from fdi.cli import build_parser
+    from fdi.cli._options import CLIError
+    from fdi.cli.ros import config_from_args
+    params = tmp_path / "fdi.yaml"
+    params.write_text("fdi:\n  ros__parameters:\n    odom_topic: /robot/odom\n    joints: [w1, w2, w3]\n"
+                      "    stale_timeout: 2.0\n    hardware_id: from-file\n")
+    a = build_parser().parse_args(["ros", "--params-file", str(params), "--hardware-id", "from-cli"])
+    c = config_from_args(a)
+    assert (c.odom_topic, c.joints, c.cmd_type, c.stale_timeout, c.hardware_id, c.cmd_topic) == \
+        ("/robot/odom", ["w1", "w2", "w3"], "JointState", 2.0, "from-cli", "/wheel_commands")
+    params.write_text("/**:\n  ros__parameters:\n    odom_topics: /x\n")
+    with pytest.raises(CLIError, match=r"--params-file .*fdi.yaml: unknown parameter 'odom_topics'; expected some of"):
+        config_from_args(build_parser().parse_args(["ros", "--params-file", str(params)]))
+    params.write_text("fdi: [unclosed\n")
+    with pytest.raises(CLIError, match=r"cannot be read as YAML"):
+        config_from_args(build_parser().parse_args(["ros", "--params-file", str(params)]))
+    params.write_text("fdi:\n  ros__parameters:\n    stale_timeout: soon\n")
+    with pytest.raises(Exception, match=r"stale_timeout must be a positive number of seconds; got 'soon'"):
+        config_from_args(build_parser().parse_args(["ros", "--params-file", str(params)]))

@@ -512,11 +512,15 @@ def import_rclpy():
         from sensor_msgs.msg import JointState  # noqa: F401  # lazy: as above
         from std_msgs.msg import Float64MultiArray  # noqa: F401  # lazy: as above
     except ImportError as exc:
-        name = getattr(exc, "name", None) or str(exc).split("'")[1:2] or ["rclpy"]
-        first = " ".join(str(exc).split())[:200]
-        if isinstance(name, list):
-            name = name[0]
-        raise LiveError(f"{RCLPY_MISSING} (import {name} failed: {first})") from None
+        first = " ".join(str(exc).split())[:160]
+        import importlib.util  # lazy: only to word the failure
+
+        if importlib.util.find_spec("rclpy") is not None:
+            env = ros_environment()
+            fix = (f"export LD_LIBRARY_PATH={env['LD_LIBRARY_PATH']} (the fdi command sets it itself)" if env else
+                   "source the ROS 2 installation it belongs to")
+            raise LiveError(f"rclpy is installed but does not load ({first}); {fix}") from None
+        raise LiveError(f"{RCLPY_MISSING} ({first})") from None
     return rclpy
 
 

@@ -50,6 +50,7 @@ is on the step, than ``max_gap`` steps).
 import json
 import math
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +61,7 @@ from ..evaluation import OnlineDiagnoser, summarize
 from ..exceptions import FDIError
 from ..fmi.codegen import load_design, spec_from_options
 from ..model import STATE_NAMES
+from .live import wheel_statuses
 from .plotting import plot_residuals, pyplot
 from .report import json_default, write_csv
 
@@ -627,12 +629,96 @@ def _atomic(path, write):
     return path
 
 
-def write_diagnosis(diag, outdir, plot=True):
-    """``summary.json``, ``run.csv`` and ``residuals.png`` of a diagnosis, each written whole (temp file + rename)."""
+def write_diagnosis_bag(diag, path, hardware_id="omnirobot", status_period=1.0, residual_period=0.01,
+                        diagnostics_topic="/diagnostics", residual_topic="/fdi/residuals"):
+    """The diagnosis as ``fdi ros`` would have published it, as one MCAP file (Foxglove, ``ros2 bag``, rosbags).
+
+    ``diagnostic_msgs/msg/DiagnosticArray`` on ``diagnostics_topic``: one
+    status per wheel (``fdi: wheel N``, OK or ERROR, key-values ``residual``,
+    ``threshold``, ``latch_time``, ``sample_time``; see
+    :func:`fdi.studies.live.wheel_statuses`), every ``status_period`` seconds
+    of log time and at once when a flag latches; ``std_msgs/msg/Float64MultiArray``
+    of the three residual norms on ``residual_topic`` every ``residual_period``
+    seconds.  Message times are the log's.  Written whole (temp folder, then the
+    ``.mcap`` renamed into place).
+
+    Parameters
+    ----------
+    diag : Diagnosis
+    path : str or Path
+        The ``.mcap`` file to write.
+    hardware_id : str
+    status_period, residual_period : float
+        Seconds of log time between two DiagnosticArrays / residual messages.
+    diagnostics_topic, residual_topic : str
+
+    Returns
+    -------
+    Path
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer  # lazy: optional dependency, only for bags
+    from rosbags.typesys import Stores, get_typestore  # lazy: as above
+
+    path = Path(path)
+    if path.suffix != ".mcap":
+        raise LogError(f"diagnosis bag {path.name}: expected a .mcap file name")
+    for name, v in (("status_period", status_period), ("residual_period", residual_period)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise LogError(f"diagnosis bag: {name} must be a positive number of seconds; got {v!r}")
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    Array, Status, KV = (T["diagnostic_msgs/msg/DiagnosticArray"], T["diagnostic_msgs/msg/DiagnosticStatus"],
+                         T["diagnostic_msgs/msg/KeyValue"])
+    F64, Layout, Dim = (T["std_msgs/msg/Float64MultiArray"], T["std_msgs/msg/MultiArrayLayout"],
+                        T["std_msgs/msg/MultiArrayDimension"])
+    lg = diag.log
+    t, h = lg.t, lg.h
+    lt = [None if k is None else float(t[0] + k * h) for k in diag.latch_steps]
+    events = []                                   # (time, order, connection index, message)
+    last, latched = -math.inf, [False] * 3
+    for k in range(lg.n):
+        now = [lt[i] is not None and k >= diag.latch_steps[i] for i in range(3)]
+        if now != latched or t[k] - last >= status_period - 1e-9 * h:
+            sts = wheel_statuses(diag.rnorm[k], [lt[i] if now[i] else None for i in range(3)], diag.threshold,
+                                 hardware_id, sample_time=float(t[k]))
+            sec, ns = _ros_time(float(t[k]))
+            msg = Array(header=Header(stamp=Time(sec=sec, nanosec=ns), frame_id=""),
+                        status=[Status(level=s.level, name=s.name, message=s.message, hardware_id=s.hardware_id,
+                                       values=[KV(key=a, value=b) for a, b in s.values]) for s in sts])
+            events.append((sec * 1_000_000_000 + ns, 0, 0, ts.serialize_cdr(msg, Array.__msgtype__)))
+            last, latched = float(t[k]), now
+    every = max(1, int(round(residual_period / h)))
+    layout = Layout(dim=[Dim(label="wheel", size=3, stride=3)], data_offset=0)
+    for k in range(0, lg.n, every):
+        sec, ns = _ros_time(float(t[k]))
+        msg = F64(layout=layout, data=np.asarray(diag.rnorm[k], float))
+        events.append((sec * 1_000_000_000 + ns, 1, 1, ts.serialize_cdr(msg, F64.__msgtype__)))
+    events.sort(key=lambda e: (e[0], e[1]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="." + path.stem + ".", dir=path.parent))
+    try:
+        folder = tmp / path.stem
+        with Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            conns = [w.add_connection(diagnostics_topic, Array.__msgtype__, typestore=ts),
+                     w.add_connection(residual_topic, F64.__msgtype__, typestore=ts)]
+            for stamp, _, c, raw in events:
+                w.write(conns[c], stamp, raw)
+        os.replace(folder / (path.stem + ".mcap"), path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return path
+
+
+def write_diagnosis(diag, outdir, plot=True, bag=False):
+    """``summary.json``, ``run.csv`` and ``residuals.png`` of a diagnosis, each written whole (temp file + rename);
+    with ``bag``, also ``diagnosis.mcap`` (:func:`write_diagnosis_bag`)."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     names, data = diag.columns()
     _atomic(outdir / "run.csv", lambda p: write_csv(p, names, data))
+    if bag:
+        write_diagnosis_bag(diag, outdir / "diagnosis.mcap")
     if plot:
         lt = [diag.summary["latch_times"][str(i + 1)] for i in range(3)]
 
