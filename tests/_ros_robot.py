@@ -6,7 +6,7 @@ Replays a run (``--data run.npz``: ``t``, ``y`` (global-frame states), ``u`` (co
 /diagnostics, /fdi/residuals and /cmd_vel.  Writes what it heard to ``--out`` (JSON).
 
 Usage: python _ros_robot.py --data run.npz --out heard.json [--speed 2] [--odom-only 0.2] [--silence 1.5]
-       [--bad] [--wall-stamps]
+       [--bad] [--wall-stamps] [--echo]
 """
 
 import argparse
@@ -38,6 +38,7 @@ def main():
     ap.add_argument("--silence", type=float, default=0.5, help="seconds to listen after the replay")
     ap.add_argument("--bad", action="store_true", help="also a NaN odometry and a 2-value command at mid-run")
     ap.add_argument("--wall-stamps", action="store_true", help="stamp with the wall clock (lag measurement)")
+    ap.add_argument("--echo", action="store_true", help="also listen to /odom (the transport's own lag)")
     ap.add_argument("--wait", type=float, default=30.0, help="longest wait for the fdi node [s]")
     a = ap.parse_args()
     d = np.load(a.data)
@@ -63,6 +64,10 @@ def main():
     listener.create_subscription(TwistStamped, "/cmd_vel", lambda m: heard["cmd_vel"].append(
         {"wall": time.time(), "linear": [m.twist.linear.x, m.twist.linear.y, m.twist.linear.z],
          "angular": [m.twist.angular.x, m.twist.angular.y, m.twist.angular.z]}), 10)
+    if a.echo:                                           # the transport alone: /odom back to this process
+        heard["echo"] = []
+        listener.create_subscription(Odometry, "/odom", lambda m: heard["echo"].append(
+            [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, time.time()]), 1000)
     ex = SingleThreadedExecutor()
     ex.add_node(robot)
     ex.add_node(listener)

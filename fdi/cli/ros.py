@@ -89,8 +89,11 @@ def run(a):
     finally:
         rclpy.try_shutdown()
     flagged = [f"{i + 1} at {t:.3f} s" for i, t in enumerate(live.latch_times) if t is not None]
+    ms = sorted(live.handled_ms)
+    timing = f"; odometry handled in {ms[len(ms) // 2]:.2f} ms median, {ms[int(0.99 * (len(ms) - 1))]:.2f} ms p99" \
+        if ms else ""
     print(f"fdi: ros stopped after {live.odom_messages} odometry and {live.cmd_messages} command messages "
-          f"({live.samples} samples, {live.dropped} dropped); wheels flagged: {', '.join(flagged) or 'none'}",
+          f"({live.samples} samples, {live.dropped} dropped); wheels flagged: {', '.join(flagged) or 'none'}{timing}",
           file=sys.stderr)
     return 130 if live.interrupted else 0
 

@@ -40,6 +40,7 @@ import math
 import os
 import sys
 import sysconfig
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -597,7 +598,10 @@ def run_node(config, spec=None, stop=None):
                 msg.header.frame_id = "base_link"
                 stop_pub.publish(msg)
 
+    handled = live.handled_ms = deque(maxlen=100_000)   # the node's time per odometry message [ms]
+
     def on_odom(msg):
+        c0 = time.perf_counter()
         st = stamp_seconds(msg)
         live.on_odometry(now() if st is None else st, odometry_state(msg), now())
         report_warnings()
@@ -608,6 +612,7 @@ def run_node(config, spec=None, stop=None):
             res_pub.publish(out)
         latched()
         update()
+        handled.append((time.perf_counter() - c0) * 1e3)
 
     def on_cmd(msg):
         live.on_command(stamp_seconds(msg), command_values(msg, config.joints), now())
