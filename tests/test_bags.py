@@ -25,7 +25,7 @@ def _bag(kind, run):
     t, y, u, root = run
     dest = root / kind
     if dest.exists():
-        return dest if kind != "folder without metadata" else dest
+        return dest
     if kind == "mcap folder":
         return write_bag(dest, t, y, u, cmd_type="Float64MultiArray")
     if kind == "sqlite3 folder":
@@ -44,11 +44,23 @@ def _bag(kind, run):
         dest.mkdir()
         shutil.copy(_bag("mcap folder", run) / "mcap folder.mcap", dest / "rosbag2_0.mcap")
         return dest
+    if kind == "split ROS 1 bags":                  # rosbag record --split: one folder of .bag files
+        dest.mkdir()
+        n = t.size // 2
+        write_bag(dest / "run_0.bag", t[:n], y[:n], u[:n], storage="ros1", cmd_type="Float64MultiArray")
+        write_bag(dest / "run_1.bag", t[n:], y[n:], u[n:], storage="ros1", cmd_type="Float64MultiArray")
+        return dest
+    if kind == "sqlite3 without definitions":      # as Humble and earlier record: no message definitions stored
+        import sqlite3
+        write_bag(dest, t, y, u, storage="sqlite3")
+        with sqlite3.connect(dest / f"{kind}.db3") as db:
+            db.execute("delete from message_definitions")
+        return dest
     raise AssertionError(kind)
 
 
 KINDS = ["mcap folder", "sqlite3 folder", "single .mcap", "single .db3", "ROS 1 .bag", "rosbag2 folder named run.bag",
-         "folder without metadata"]
+         "folder without metadata", "split ROS 1 bags", "sqlite3 without definitions"]
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +76,7 @@ def test_every_form_of_bag_gives_the_same_diagnosis(run100, reference, kind, tmp
     ref_summary, ref_log = reference
     bag = _bag(kind, run100)
     log = read_log(bag)
-    assert log.meta["format"] == ("rosbag1" if kind == "ROS 1 .bag" else "rosbag2")
+    assert log.meta["format"] == ("rosbag1" if "ROS 1" in kind else "rosbag2")
     assert log.n == ref_log.n and np.array_equal(log.y, ref_log.y) and np.array_equal(log.u, ref_log.u)
     assert main(["diagnose", str(bag), "--no-plot", "--out", str(tmp_path / "d")]) == 0
     s = json.loads((tmp_path / "d" / "summary.json").read_text())

@@ -17,10 +17,10 @@ ROS bag (read with the ``rosbags`` package)
     without ``metadata.yaml``, is read from its one ``.mcap`` or ``.db3``), a
     single ``.mcap`` or ``.db3`` file, or a ROS 1 ``.bag`` (or a folder of
     split ROS 1 ``.bag`` files).  A bag without message definitions (sqlite3
-    bags up to Humble) is read with the Humble types.  Odometry as ``nav_msgs/msg/Odometry`` on ``odom_topic`` (``/odom``): the
-    pose position ``x, y``, the yaw of the orientation quaternion
-    (``atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))``, unwrapped), and the twist.  By
-    the message's convention the twist is in the child (body) frame, so it is
+    bags up to Humble) is read with the Humble types.  Odometry as
+    ``nav_msgs/msg/Odometry`` on ``odom_topic`` (``/odom``): the pose position
+    ``x, y``, the yaw of the orientation quaternion (``atan2(2 (w z + x y),
+    1 - 2 (y^2 + z^2))``, unwrapped), and the twist.  By the message's convention the twist is in the child (body) frame, so it is
     rotated to the global frame: ``VX = cos(yaw) vx - sin(yaw) vy``, ``VY =
     sin(yaw) vx + cos(yaw) vy``, ``Vphi = angular.z`` (``twist_frame="parent"``
     for a robot that publishes it in the odometry frame).  Wheel commands as
@@ -439,7 +439,7 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
 
 def read_log(path, step=None, columns=None, odom_topic="/odom", cmd_topic="/wheel_commands", joints=None,
              twist_frame="child", max_gap=5.0):
-    """A CSV (``.csv``) or a ROS bag (a rosbag2 folder, ``.mcap``, ``.db3``, a ROS 1 ``.bag``) as a :class:`RobotLog`."""
+    """A CSV (``.csv``) or a ROS bag (rosbag2 folder, ``.mcap``, ``.db3``, ROS 1 ``.bag``) as a :class:`RobotLog`."""
     path = Path(path)
     if not path.exists():
         raise LogError(f"log {path}: no such file or folder")
@@ -516,8 +516,8 @@ def write_bag(path, t, y, u, odom_topic="/odom", cmd_topic="/wheel_commands", cm
         for k in range(tc.size):
             sec, ns = _ros_time(tc[k])
             if ctype == "sensor_msgs/msg/JointState":
-                cm = T[ctype](header=Header(stamp=Time(sec=sec, nanosec=ns), frame_id="", **({"seq": k} if ros1 else {})),
-                              name=list(joints),
+                hdr = Header(stamp=Time(sec=sec, nanosec=ns), frame_id="", **({"seq": k} if ros1 else {}))
+                cm = T[ctype](header=hdr, name=list(joints),
                               position=np.zeros(3), velocity=np.zeros(3), effort=np.asarray(u[k], float))
             else:
                 cm = T[ctype](layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
