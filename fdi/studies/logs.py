@@ -20,8 +20,9 @@ ROS bag (read with the ``rosbags`` package)
     bags up to Humble) is read with the Humble types.  Odometry as
     ``nav_msgs/msg/Odometry`` on ``odom_topic`` (``/odom``): the pose position
     ``x, y``, the yaw of the orientation quaternion (``atan2(2 (w z + x y),
-    1 - 2 (y^2 + z^2))``, unwrapped), and the twist.  By the message's convention the twist is in the child (body) frame, so it is
-    rotated to the global frame: ``VX = cos(yaw) vx - sin(yaw) vy``, ``VY =
+    1 - 2 (y^2 + z^2))``, unwrapped), and the twist.  By the message's
+    convention the twist is in the child (body) frame, so it is rotated to the
+    global frame: ``VX = cos(yaw) vx - sin(yaw) vy``, ``VY =
     sin(yaw) vx + cos(yaw) vy``, ``Vphi = angular.z`` (``twist_frame="parent"``
     for a robot that publishes it in the odometry frame).  Wheel commands as
     ``sensor_msgs/msg/JointState`` (``effort``, in the order of ``joints`` when
