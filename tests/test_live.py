@@ -172,3 +172,43 @@ def test_parameters_come_from_the_defaults_then_the_params_file_then_the_options
     params.write_text("fdi:\n  ros__parameters:\n    stale_timeout: soon\n")
     with pytest.raises(Exception, match=r"stale_timeout must be a positive number of seconds; got 'soon'"):
         config_from_args(build_parser().parse_args(["ros", "--params-file", str(params)]))
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--stale-timeout", "0"], "stale_timeout must be a positive number of seconds; got 0.0"),
+    (["--joints", "a,b"], "joints: ['a', 'b']; expected the JointState names of wheels 1, 2, 3"),
+    (["--design", "missing.json"], "design missing.json: no such file"),
+    (["--params-file", "missing.yaml"], "--params-file missing.yaml: no such file"),
+    (["--odom-topic", "my odom"], "odom_topic must be a topic name such as /odom; got 'my odom'"),
+    (["--twist-frame", "body"], "ros: argument --twist-frame: invalid choice: 'body'"),
+])
+def test_bad_options_of_fdi_ros_are_one_line_before_ros_starts(argv, message, capsys):
+    from fdi.cli import main
+    try:
+        code = main(["ros", *argv])
+    except SystemExit as exc:                       # argparse's own refusals
+        code = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("fdi: error: ") and message in err[0], err
+
+
+def test_ros_args_go_to_ros():
+    from fdi.cli import build_parser
+    a = build_parser().parse_args(["ros", "--hardware-id", "x", "--ros-args", "-r", "__ns:=/r1", "-p",
+                                   "use_sim_time:=true"])
+    assert a.hardware_id == "x" and a.ros_args == ["-r", "__ns:=/r1", "-p", "use_sim_time:=true"]
+
+
+def test_time_going_back_restarts_and_commands_in_another_clock_are_taken_at_arrival():
+    live = _live(threshold=1e-9)
+    _feed(live, 100.0, 100.3, now0=-100.0)
+    lt = list(live.latch_times)
+    w = live.on_odometry(5.0, _state(5.0), 0.31)                        # a bag played again from its start
+    assert w == "/odom: time went back from 100.290000 s to 5.000000 s; filters restarted"
+    assert live.restarts == 1 and live.latch_times == lt and live.t_last == 5.0
+    live.on_odometry(5.01, _state(5.01), 0.32)
+    assert live.t_last == pytest.approx(5.009)
+    w = live.on_command(1.7e9, np.array([0.0, 0.0, 0.0]), 0.321)         # wall-clock stamps against bag time
+    assert w.startswith("/wheel_commands: stamp 1700000000.000000 s is +") and "taken at its arrival" in w
+    live.on_odometry(5.02, _state(5.02), 0.33)
+    assert live.t_last == pytest.approx(5.019) and live.dropped == 0     # its stamp: 5.011 s, the arrival

@@ -32,7 +32,11 @@ WARN with the reason for ``warn_hold`` seconds.  A gap in the odometry longer
 than ``max_gap`` sample periods restarts the filters from the sample after it
 (WARN); latched flags are kept through all of that.  No odometry for
 ``stale_timeout`` seconds (of the node's clock): STALE.  No command for as
-long: WARN (the last command is held).
+long: WARN (the last command is held).  Odometry stamps that go back by more
+than ``max(1 s, stale_timeout)`` (a bag played again, a simulation reset)
+restart the grid there (WARN); a command stamped that far from the odometry's
+time is in another clock and is taken at its arrival (WARN).  Any other
+message the node cannot use is dropped with a WARN: nothing stops the node.
 """
 
 import json
@@ -321,6 +325,9 @@ class LiveDiagnoser:
         self._odom_seen = self._cmd_seen = None   # node-clock time of the last odometry / command
         self._warning = None                 # (node-clock time, reason)
         self.warnings = []                   # every reason, in order (the node logs them)
+        #: A stamp this far [s] behind the last odometry is a jump of time (restart), not a message out of order;
+        #: a command stamp this far from the odometry's time is in another clock (taken at its arrival).
+        self.jump = max(1.0, float(config.stale_timeout))
 
     # -- input
     def _warn(self, now, reason):
@@ -336,6 +343,13 @@ class LiveDiagnoser:
         in the odometry's time: the last odometry stamp plus the node-clock time since that odometry arrived (the
         command the motors were given from then on); before any odometry, it holds from the start.
         """
+        note = None
+        if stamp is not None and self._odom is not None:
+            est = self._odom[0] + max(now - self._odom_seen, 0.0)
+            if abs(stamp - est) > self.jump:       # stamped in another clock than the odometry: arrival time
+                note = (f"{self.config.cmd_topic}: stamp {stamp:.6f} s is {stamp - est:+.3f} s from the odometry's "
+                        "time; taken at its arrival")
+                stamp = None
         if stamp is None:
             if self._odom is None:
                 stamp = -math.inf
@@ -359,7 +373,10 @@ class LiveDiagnoser:
                 self._start(*self._odom)
         elif self._prev is not None:
             self._advance()
-        return None
+        if note is not None:
+            self._warn(now, note)
+            self.dropped -= 1                  # used, not dropped
+        return note
 
     def on_odometry(self, stamp, state, now):
         """An odometry sample at ``stamp`` (``state`` from :func:`odometry_state`); diagnoses every grid time up to
@@ -369,10 +386,19 @@ class LiveDiagnoser:
         if not np.all(np.isfinite(x)):
             bad = [n for n, v in zip(("x", "y", "yaw", "vx", "vy", "wz"), x) if not math.isfinite(v)]
             return self._warn(now, f"{self.config.odom_topic}: {', '.join(bad)} not finite at {stamp:.6f} s; dropped")
+        jumped = None
         if self._odom is not None and stamp <= self._odom[0]:
-            what = "repeated" if stamp == self._odom[0] else "out of order"
-            return self._warn(now, f"{self.config.odom_topic}: stamp {stamp:.6f} s not after the previous "
-                              f"{self._odom[0]:.6f} s ({what}); dropped")
+            if self._odom[0] - stamp <= self.jump:
+                what = "repeated" if stamp == self._odom[0] else "out of order"
+                return self._warn(now, f"{self.config.odom_topic}: stamp {stamp:.6f} s not after the previous "
+                                  f"{self._odom[0]:.6f} s ({what}); dropped")
+            # time went back by more than a jump (a bag played again, a simulation reset): start again from here,
+            # the last command held from the start, the latched flags kept
+            jumped = self._odom[0]
+            self._odom = self._phi = self._prev = self._t0 = None
+            self._periods.clear()
+            if self._cmds:
+                self._cmds = deque([(-math.inf, self._cmds[-1][1])])
         yaw = x[2]
         phi = yaw if self._phi is None else yaw + 2 * math.pi * round((self._phi - yaw) / (2 * math.pi))
         y = x.copy()
@@ -386,6 +412,12 @@ class LiveDiagnoser:
         if self._t0 is None:
             if self._cmds and stamp >= self._cmds[0][0]:
                 self._start(stamp, y)
+            if jumped is not None:
+                self.restarts += 1
+                self._warn(now, f"{self.config.odom_topic}: time went back from {jumped:.6f} s to {stamp:.6f} s; "
+                           "filters restarted")
+                self.dropped -= 1              # restarted, not dropped
+                return self.warnings[-1]
             return None
         dt = stamp - prev[0]
         period = float(np.median(self._periods)) if len(self._periods) >= 3 else None
@@ -420,12 +452,10 @@ class LiveDiagnoser:
 
     def _start(self, stamp, y):
         """(Re)start the grid and the filters at this odometry sample; latched flags are kept."""
-        flags = self.diag.flags.copy() if self._t0 is not None else None
-        latch = list(self.diag.latch_steps) if self._t0 is not None else None
+        flags, latch = self.diag.flags.copy(), list(self.diag.latch_steps)
         self.diag.reset(y)
-        if flags is not None:
-            self.diag.flags[:] = flags
-            self.diag.latch_steps = latch
+        self.diag.flags[:] = flags
+        self.diag.latch_steps = latch
         self._t0, self._k, self._prev = stamp, 0, None
         self._sample(stamp, y)
         self._k = 1
@@ -600,11 +630,21 @@ def run_node(config, spec=None, stop=None):
 
     handled = live.handled_ms = deque(maxlen=100_000)   # the node's time per odometry message [ms]
 
-    def on_odom(msg):
-        c0 = time.perf_counter()
+    def guarded(what, fn, msg):
+        try:
+            fn(msg)
+        except Exception as exc:  # no input may stop the node: one log line and a WARN, the flags kept
+            live._warn(now(), f"{what}: a message could not be used ({type(exc).__name__}: "
+                       f"{' '.join(str(exc).split())[:200]}); dropped")
+        report_warnings()
+
+    def odom_in(msg):
         st = stamp_seconds(msg)
         live.on_odometry(now() if st is None else st, odometry_state(msg), now())
-        report_warnings()
+
+    def on_odom(msg):
+        c0 = time.perf_counter()
+        guarded(config.odom_topic, odom_in, msg)
         if live.started:
             out = Float64MultiArray()
             out.layout.dim = [MultiArrayDimension(label="wheel", size=3, stride=3)]
@@ -615,8 +655,8 @@ def run_node(config, spec=None, stop=None):
         handled.append((time.perf_counter() - c0) * 1e3)
 
     def on_cmd(msg):
-        live.on_command(stamp_seconds(msg), command_values(msg, config.joints), now())
-        report_warnings()
+        guarded(config.cmd_topic, lambda m: live.on_command(stamp_seconds(m), command_values(m, config.joints),
+                                                            now()), msg)
         update()
 
     ctype = JointState if config.cmd_type == "JointState" else Float64MultiArray
