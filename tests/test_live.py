@@ -212,3 +212,29 @@ def test_time_going_back_restarts_and_commands_in_another_clock_are_taken_at_arr
     assert w.startswith("/wheel_commands: stamp 1700000000.000000 s is +") and "taken at its arrival" in w
     live.on_odometry(5.02, _state(5.02), 0.33)
     assert live.t_last == pytest.approx(5.019) and live.dropped == 0     # its stamp: 5.011 s, the arrival
+
+
+def test_the_body_frame_design_runs_live_as_offline(faulty_bag, tmp_path):
+    """A body-frame (decoupled) design export: the node runs ``spec.diagnoser()`` (MovingOnlineDiagnoser) and gets,
+    message by message, what that diagnoser gives on the resampled bag."""
+    import json
+
+    from fdi.decoupling import MovingOnlineDiagnoser, design_moving_bank
+    design = tmp_path / "moving.json"
+    design.write_text(json.dumps(design_moving_bank().as_dict()))
+    live = _live(design=str(design))
+    assert isinstance(live.diag, MovingOnlineDiagnoser)
+    for n, (topic, msg, stamp) in enumerate(_messages(faulty_bag)):
+        if topic == "/odom":
+            live.on_odometry(stamp, odometry_state(msg), 0.005 * n)
+        else:
+            live.on_command(stamp, command_values(msg), 0.005 * n)
+    log = read_bag(faulty_bag)
+    ref = make_spec(LiveConfig(design=str(design))).diagnoser()
+    ref.reset(log.y[0])
+    for k in range(log.n):
+        rn, _ = ref.evaluate(log.y[k])
+        ref.advance(log.y[k], log.u[k])
+    assert np.allclose(live.rnorm, rn, rtol=1e-9, atol=1e-15)
+    assert live.latch_times == [None if s is None else log.t[0] + s * log.h for s in ref.latch_steps]
+    assert live.latch_times[0] is None and live.latch_times[2] is None and 1.5 < live.latch_times[1] < 1.7
