@@ -106,8 +106,8 @@ def test_a_faulty_replay_latches_the_right_wheel_and_stops_the_robot(ros_env, tm
 
 
 def test_a_fault_free_replay_with_bad_messages_warns_then_goes_stale(ros_env, tmp_path):
-    """No ERROR; the odometry first without commands ("waiting for /wheel_commands"), a NaN odometry and a
-    2-value command mid-run (WARN, the node goes on), then silence (STALE)."""
+    """No ERROR; the odometry first without commands ("waiting for /wheel_commands"), a 2-value command and a NaN
+    odometry mid-run (WARN at once, each logged, the node goes on), then silence (STALE)."""
     data = _run_npz(tmp_path / "run.npz", "", 2.0)
     heard, rc, err = _replay(ros_env, tmp_path, data, ["--stale-timeout", "0.5", "--warn-hold", "0.3"],
                              ["--odom-only", "0.3", "--bad", "--silence", "1.5"])
@@ -117,9 +117,10 @@ def test_a_fault_free_replay_with_bad_messages_warns_then_goes_stale(ros_env, tm
     assert ERROR not in levels
     messages = [s["message"] for _, s in st]
     assert "waiting for /wheel_commands" in messages
-    warns = [s["message"] for _, s in st if s["level"] == WARN]
-    assert any("/odom: vx not finite" in m for m in warns), warns
-    assert any("/wheel_commands: a command with 2 values" in m for m in warns), warns
+    warns = [s["message"] for _, s in st if s["level"] == WARN]     # at once on the change to WARN: the first
+    assert warns and (warns[0].startswith("/wheel_commands: a command with 2 values; expected 3 wheel torques")
+                      or warns[0].startswith("/odom: vx not finite at 1001.000000 s; dropped"))   # either comes first
+    assert "/wheel_commands: a command with 2 values" in err and "/odom: vx not finite" in err   # each logged
     assert OK in levels
     last = heard["diagnostics"][-1]["status"]
     assert [s["level"] for s in last] == [STALE] * 3

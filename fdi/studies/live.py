@@ -244,8 +244,9 @@ class WheelStatus:
     values: list = field(default_factory=list)
 
     def key(self):
-        """What a change is: the level and the message (not the residual's value)."""
-        return (self.level, self.message)
+        """What a change is: the level and the message, not the residual's value, nor the reason of a WARN (a
+        stream of bad messages changes the reason with every message: it is published at the period)."""
+        return (self.level, "" if self.level == WARN else self.message)
 
 
 def wheel_statuses(rnorm, latch_times, threshold, hardware_id="", level=None, message=None, sample_time=None):
