@@ -23,7 +23,7 @@ __all__ = ["main", "build_parser", "COMMANDS", "CLIError"]
 
 #: The commands (module names in fdi.cli), in the order ``fdi --help`` lists them.
 COMMANDS = ("design", "simulate", "paper", "build", "cosim", "demo", "validate", "campaign", "codegen", "calibrate",
-            "diagnose")
+            "diagnose", "ros")
 
 
 def build_parser(command=None):

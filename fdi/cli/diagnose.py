@@ -52,17 +52,18 @@ def run(a):
     faults = parse_faults(a.faults, a.fault_time) if a.faults else ()
     d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults, scheme=a.scheme)
     out = Path(a.out or "out/diagnose")
-    write_diagnosis(d, out, plot=not a.no_plot)
+    write_diagnosis(d, out, plot=not a.no_plot, bag=not a.no_bag)
     print(json.dumps({k: d.summary[k] for k in SUMMARY_KEYS if k in d.summary} | {"flagged": d.summary["flagged"]},
                      indent=1))
     print(f"{log.n} samples at {log.h:g} s ({log.method}); written to {out}/ (summary.json, run.csv"
-          f"{'' if a.no_plot else ', residuals.png'})")
+          f"{'' if a.no_plot else ', residuals.png'}{'' if a.no_bag else ', diagnosis.mcap'})")
     return 0
 
 
 def register(sub):
     p = sub.add_parser("diagnose", help="run the diagnoser offline on a robot log (CSV or ROS 2 bag)")
-    p.add_argument("log", help="the log: a CSV file (fdi simulate's run.csv columns by default) or a ROS 2 bag")
+    p.add_argument("log", help="the log: a CSV file (fdi simulate's run.csv columns by default), a ROS 2 bag (its "
+                   "folder, or one .mcap or .db3 file) or a ROS 1 .bag")
     p.add_argument("--design", help="design export of either scheme (fdi design --json, or fdi calibrate's "
                    "design.json); default: the default design of --scheme")
     add_scheme_option(p, "the design file's; without --design, decoupled (the body-frame bank, which holds while "
@@ -75,6 +76,8 @@ def register(sub):
                    "none known: every flag is reported)")
     p.add_argument("--fault-time", type=finite("--fault-time"), default=0.0, help="time of the known faults [s]")
     p.add_argument("--no-plot", action="store_true", help="skip residuals.png")
+    p.add_argument("--no-bag", action="store_true", help="skip diagnosis.mcap (the statuses and residuals as fdi ros "
+                   "publishes them, for Foxglove or ros2 bag)")
     p.add_argument("--out", default=None, help="output folder (out/diagnose)")
     add_log_options(p)
     p.set_defaults(func=run)
