@@ -2,15 +2,21 @@
 stamps, Float64MultiArray commands), ``fdi ros`` runs as a subprocess, a listener collects /diagnostics.
 
 Discovery stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in a domain of this test run's own.
-Skipped when rclpy is not installed.
+The processes run in the Python that has rclpy: this one when it has it (``pip install ".[ros]"`` or a sourced
+ROS 2), else a venv holding the ``ros`` extra's wheels (made from the package index once and cached,
+tests/_venvs.py) that also sees this venv's packages.  The wheels' start-up hook (``ros_wheels_bootstrapper.pth``,
+which starts every Python of its venv again with ``LD_LIBRARY_PATH`` set) then stays out of the development venv.
+Set ``FDI_TEST_ROS=skip`` to skip the module where the wheels cannot be had.
 """
 
+import importlib.metadata
 import importlib.util
 import json
 import os
 import signal
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +25,26 @@ import pytest
 from fdi.simulation import Scenario, parse_faults, simulate
 from fdi.studies.live import ERROR, OK, STALE, WARN, ros_environment
 
-if importlib.util.find_spec("rclpy") is None:
-    pytest.skip("rclpy is not installed (pip install 'fdi[ros]')", allow_module_level=True)
+if os.environ.get("FDI_TEST_ROS") == "skip":
+    pytest.skip("FDI_TEST_ROS=skip", allow_module_level=True)
+
+from _venvs import cached_venv  # noqa: E402  # tests/_venvs.py
+
+
+def _ros_python():
+    """A Python with rclpy and the messages: this one, or the cached venv of the ``ros`` extra."""
+    if importlib.util.find_spec("rclpy") is not None:
+        return sys.executable
+    wheels = sorted(r.split(";")[0].strip() for r in importlib.metadata.requires("fdi") or ()
+                    if 'extra == "ros"' in r)
+    assert wheels, "the fdi distribution declares no ros extra"
+    venv = cached_venv(wheels, pip=True)
+    site = next((venv / "lib").glob("python3*/site-packages"))
+    (site / "fdi-development-venv.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")  # numpy, rosbags, ...
+    return str(venv / "bin" / "python")
+
+
+ROS_PYTHON = _ros_python()
 
 ROBOT = Path(__file__).with_name("_ros_robot.py")
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,7 +60,7 @@ def ros_env(tmp_path):
     env.update(ROS_DOMAIN_ID=str(_domain[0]), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(tmp_path / "roslog"), RCUTILS_COLORIZED_OUTPUT="0", PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    probe = subprocess.run([sys.executable, "-c", "import rclpy; rclpy.init(); rclpy.shutdown()"], env=env,
+    probe = subprocess.run([ROS_PYTHON, "-c", "import rclpy; rclpy.init(); rclpy.shutdown()"], env=env,
                            capture_output=True, text=True, timeout=60)
     assert probe.returncode == 0, f"rclpy is installed but does not start: {probe.stderr.strip()[-500:]}"
     return env
@@ -52,11 +76,11 @@ def _run_npz(path, faults, duration, fault_time=2.0):
 def _replay(env, tmp_path, data, node_args=(), robot_args=()):
     """Start ``fdi ros``, replay ``data`` with the robot, stop the node with Ctrl-C; returns what the listener
     heard, the node's exit status and its stderr."""
-    node = subprocess.Popen([sys.executable, "-m", "fdi", "ros", "--hardware-id", "testbot", *node_args], env=env,
+    node = subprocess.Popen([ROS_PYTHON, "-m", "fdi", "ros", "--hardware-id", "testbot", *node_args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         out = tmp_path / "heard.json"
-        robot = subprocess.run([sys.executable, str(ROBOT), "--data", str(data), "--out", str(out),
+        robot = subprocess.run([ROS_PYTHON, str(ROBOT), "--data", str(data), "--out", str(out),
                                 "--stamp0", str(STAMP0), *robot_args], env=env, capture_output=True, text=True,
                                timeout=120)
         assert robot.returncode == 0, robot.stderr[-2000:]
