@@ -61,9 +61,9 @@ from dataclasses import dataclass, field
 from math import cos, sin
 
 import numpy as np
-from ._jit import kernel
 
 from ._checks import as_matrix, as_vector, finite_scalar
+from ._jit import kernel
 from .design import DiagnoserDesign, DiscreteGenerator, design_bank, discrete_export, format_design, zoh
 from .evaluation import OnlineDiagnoser
 from .exceptions import DesignError, DimensionError, ScenarioError

@@ -46,9 +46,9 @@ from math import cos, pi, sin, sqrt
 from typing import ClassVar
 
 import numpy as np
-from ._jit import kernel
 
 from ._checks import finite_scalar
+from ._jit import kernel
 from .exceptions import ScenarioError
 from .model import RobotParams
 

@@ -176,3 +176,35 @@ def test_the_diagnosis_as_an_mcap_bag_the_node_would_have_published(run100, tmp_
         assert kv["latch_time"] == ("none" if t < lt2 - 1e-9 else f"{lt2:.6f}") and kv["threshold"] == "0.0008"
     assert len(residuals) == len(range(0, log.n, 10))
     assert np.allclose([m.data for _, m in residuals], d.rnorm[::10])
+
+
+def test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves(tmp_path, capsys):
+    """The README's chain on bags as ROS writes them: a fault-free bag (folder, MCAP) of the robot driving a figure
+    eight and a circle, odometry and commands at 100 Hz; fdi calibrate from it (the decoupled scheme by default);
+    fdi diagnose with that design.json on other bags: no flag fault-free while turning, and wheel 3 alone when it
+    fails.  The fixed design at the paper's point false-alarms on the same fault-free bag."""
+    from fdi.trajectory import Circle, FigureEight
+
+    def bag(name, traj, faults, seed):
+        res = simulate(Scenario(trajectory=traj, duration=24.0, seed=seed, stop=False,
+                                faults=parse_faults(faults, 16.0) if faults else ()))
+        k = np.arange(0, res.t.size, 10)
+        return write_bag(tmp_path / name, res.t[k], res.y[k], res.u_cmd[k], storage="mcap")
+
+    calib = bag("calib_bag", FigureEight(0.3, 0.04), "", 11)
+    quiet = bag("quiet_bag", Circle(0.3, 0.04, direction=1.0), "", 12)
+    broken = bag("wheel3_bag", FigureEight(0.25, 0.035, direction=-0.5), "3", 13)
+    assert main(["calibrate", str(calib), "--far", "0.1/h", "--far-hours", "0.3", "--no-delays",
+                 "--out", str(tmp_path / "cal")]) == 0
+    design = json.loads((tmp_path / "cal" / "design.json").read_text())
+    assert design["scheme"] == "decoupled" and design["discrete"][0]["h"] == pytest.approx(1e-3)
+    for name, path, want in (("quiet", quiet, []), ("broken", broken, [3])):
+        assert main(["diagnose", str(path), "--design", str(tmp_path / "cal" / "design.json"), "--no-plot",
+                     "--out", str(tmp_path / name)]) == 0
+        s = json.loads((tmp_path / name / "summary.json").read_text())
+        assert s["flagged"] == want and s["scheme"] == "decoupled", (name, s["latch_times"])
+        if want:
+            assert 16.0 < s["latch_times"]["3"] < 16.2, s["latch_times"]
+    assert main(["diagnose", str(quiet), "--scheme", "fixed", "--no-plot", "--out", str(tmp_path / "fixed")]) == 0
+    assert json.loads((tmp_path / "fixed" / "summary.json").read_text())["flagged"]
+    capsys.readouterr()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _venvs import cached_venv  # tests/_venvs.py
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
@@ -31,8 +32,6 @@ from fdi.fmi.master import CoSimulation
 from fdi.fmi.ssp import fmpy_parameter_set, read_ssd
 from fdi.model import INPUT_NAMES, PAPER_TORQUES, STATE_NAMES
 from fdi.simulation import Scenario, parse_faults, simulate
-
-from _venvs import cached_venv  # tests/_venvs.py
 
 PYTHONFMU = ("Diagnoser", "FaultInjection", "RobotPlant", "RobotPlantHiFi", "RobotPlantLinear", "SensorNoise",
              "Supervisor")

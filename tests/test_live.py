@@ -7,8 +7,18 @@ import numpy as np
 import pytest
 
 from fdi.simulation import Scenario, parse_faults, simulate
-from fdi.studies.live import ERROR, OK, STALE, WARN, LiveConfig, LiveDiagnoser, command_values, make_spec, \
-    odometry_state, stamp_seconds
+from fdi.studies.live import (
+    ERROR,
+    OK,
+    STALE,
+    WARN,
+    LiveConfig,
+    LiveDiagnoser,
+    command_values,
+    make_spec,
+    odometry_state,
+    stamp_seconds,
+)
 from fdi.studies.logs import diagnose_log, read_bag, write_bag
 
 

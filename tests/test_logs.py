@@ -149,3 +149,24 @@ def test_nonuniform_csv_is_resampled_to_the_step(tmp_path):
     d = diagnose_log(log)
     write_diagnosis(d, tmp_path / "o")
     assert (tmp_path / "o" / "run.csv").is_file()
+
+
+@pytest.mark.parametrize("faults", ["", "2", "1,3"], ids=["fault-free", "wheel 2", "wheels 1 and 3"])
+def test_a_moving_robots_log_is_diagnosed_as_the_engine_diagnoses_it(tmp_path, faults):
+    """A figure eight (the robot turning all the time), fdi simulate's run.csv given to fdi diagnose with its
+    defaults: the body-frame diagnoser from the log's first sample latches at the engine's steps (none
+    fault-free), and its residuals are the engine's."""
+    from fdi.trajectory import FigureEight
+    sc = Scenario(trajectory=FigureEight(0.3, 0.045), duration=8.0, seed=5, stop=False,
+                  faults=parse_faults(faults, 5.0) if faults else ())
+    res = simulate(sc)
+    assert res.scenario.scheme == "decoupled"
+    write_simulation(res, tmp_path / "sim")
+    assert main(["diagnose", str(tmp_path / "sim" / "run.csv"), "--no-plot", "--no-bag",
+                 "--out", str(tmp_path / "d")]) == 0
+    s = json.loads((tmp_path / "d" / "summary.json").read_text())
+    assert s["scheme"] == "decoupled"
+    assert s["latch_times"] == res.summary["latch_times"]
+    assert s["flagged"] == [int(f) for f in faults.split(",") if f]
+    d = diagnose_log(read_log(tmp_path / "sim" / "run.csv"), x0=res.scenario.initial_state())
+    np.testing.assert_allclose(d.rnorm, res.rnorm, rtol=1e-8, atol=1e-12)

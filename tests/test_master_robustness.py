@@ -203,8 +203,9 @@ def test_in_process_runs_exit_0_every_time(fmu_dir):
 
 @pytest.mark.slow
 def test_fdi_cosim_exits_0_every_time(packed, tmp_path):
+    # --no-plot: what is tested is the exit of a process that ran the FMUs (matplotlib would double its time)
     results = _loop(lambda i: [sys.executable, "-m", "fdi", "cosim", "--ssp", str(packed), "--duration", "0.2",
-                               "--out", str(tmp_path / f"co{i}")], 30)
+                               "--no-plot", "--out", str(tmp_path / f"co{i}")], 30)
     bad = [r for r in results if r[0] != 0 or "written to" not in r[1]]
     assert not bad, bad[:3]
 

@@ -101,6 +101,15 @@ def add_scenario_options(p, duration=35.0):
     add_diagnoser_options(p)
     add_trajectory_options(p)
     p.add_argument("--out", default=None, help="output folder")
+    p.add_argument("--no-plot", action="store_true", help="write summary.json and run.csv only (no residuals.png, "
+                   "path.png: a second or two of matplotlib saved per run, for batch runs)")
+
+
+def scenario_files(sc, a):
+    """The files a scenario run of ``fdi simulate`` or ``fdi cosim`` writes, for its last line."""
+    if getattr(a, "no_plot", False):
+        return "summary.json, run.csv"
+    return "summary.json, run.csv, residuals.png" + (", path.png" if sc.trajectory is not None else "")
 
 
 def add_trajectory_options(p):

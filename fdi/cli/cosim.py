@@ -14,6 +14,7 @@ from ._options import (
     one_line_errors,
     order_arg,
     prepare_out,
+    scenario_files,
     scenario_from_args,
 )
 
@@ -40,13 +41,13 @@ def run(a):
     write_cosim_run(res, out, title=f"co-simulation, {moving}faults {a.faults or 'none'}"
                     + (", native system" if a.system == "native" else
                        ", native diagnoser" if a.diagnoser == "native" else ""),
-                    extra={"diagnoser": "native" if a.system == "native" else a.diagnoser, "system": a.system})
+                    extra={"diagnoser": "native" if a.system == "native" else a.diagnoser, "system": a.system},
+                    plot=not a.no_plot)
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
     c = res.cosim
     print(f"{c.steps} macro steps in {c.wall_time:.2f} s ({c.steps / c.wall_time:.0f} steps/s, "
           f"overhead {c.overhead:.2f} x the FMUs' do_step time)")
-    files = "summary.json, run.csv, residuals.png" + (", path.png" if sc.trajectory is not None else "")
-    print(f"written to {out}/ ({files})")
+    print(f"written to {out}/ ({scenario_files(sc, a)})")
     return 0
 
 

@@ -4,7 +4,15 @@ import json
 
 from ..simulation import simulate
 from ..studies.report import SUMMARY_KEYS, write_simulation
-from ._options import add_scenario_options, check_disk, csv_bytes, one_line_errors, prepare_out, scenario_from_args
+from ._options import (
+    add_scenario_options,
+    check_disk,
+    csv_bytes,
+    one_line_errors,
+    prepare_out,
+    scenario_files,
+    scenario_from_args,
+)
 
 __all__ = ["register"]
 
@@ -22,10 +30,9 @@ def run(a):
     out = prepare_out(a.out or "out/simulate")
     check_disk(out, csv_bytes(sc), "run.csv")
     res = simulate(sc, engine=a.engine)
-    write_simulation(res, out, title=_title(a, sc))
+    write_simulation(res, out, title=_title(a, sc), plot=not a.no_plot)
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
-    files = "summary.json, run.csv, residuals.png" + (", path.png" if sc.trajectory is not None else "")
-    print(f"written to {out}/ ({files})")
+    print(f"written to {out}/ ({scenario_files(sc, a)})")
     return 0
 
 

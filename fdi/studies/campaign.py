@@ -601,9 +601,18 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     runs.append(Run(run_id, len(runs), params))
     faulty = [r for r in runs if r.params["faults"]]  # fault time and severity of fault-free runs are None
     varying = [k for k in list(SETTINGS) + ["seed"]
-               if len({json.dumps(r.params[k]) for r in (faulty if k in ("fault_time", "severity") else runs)}) > 1]
+               if _varies([r.params[k] for r in (faulty if k in ("fault_time", "severity") else runs)])]
     return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
                     wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text, run_bytes=run_bytes)
+
+
+def _varies(values):
+    """Whether ``values`` hold two that JSON writes differently (a value shared by every run is compared once)."""
+    if not values:
+        return False
+    first = values[0]
+    text = json.dumps(first)
+    return any(v is not first and json.dumps(v) != text for v in values)
 
 
 def load_campaign(path, max_runs=None):

@@ -53,7 +53,6 @@ import numpy as np
 
 from ..exceptions import FDIError
 from ..fmi.codegen import load_design, spec_from_options
-from ..model import STATE_NAMES
 
 __all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
            "command_values", "stamp_seconds", "make_spec", "ros_environment", "import_rclpy", "run_node",

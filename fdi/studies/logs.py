@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..evaluation import OnlineDiagnoser, summarize
+from ..evaluation import summarize
 from ..exceptions import FDIError
 from ..fmi.codegen import load_design, spec_from_options
 from ..model import STATE_NAMES
@@ -375,7 +375,7 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
                 if c.msgtype not in types:
                     raise LogError(f"{where}: topic {topic} carries {c.msgtype}; expected {' or '.join(types)}")
         ocs, ccs = conns[odom_topic], conns[cmd_topic]
-        oc, cc = ocs[0], ccs[0]
+        cc = ccs[0]
         ts, rows, tc, cmds = [], [], [], []
         messages = reader.messages(connections=ocs + ccs)
         while True:

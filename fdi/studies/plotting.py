@@ -66,11 +66,19 @@ def plot_residuals(t, rnorm, threshold, path=None, fault_time=None, latch_times=
     axes[-1].set_xlabel("time [s]")
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
+    _margins(fig, top=0.45 if title or zoom else 0.15)
     if path is not None:
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
+
+
+def _margins(fig, left=0.95, right=0.15, bottom=0.5, top=0.15, hspace=0.45, wspace=0.2):
+    """Fixed margins in inches (the y labels, the time axis, a title) instead of ``tight_layout``, which costs
+    ~0.6 s a figure: most of what a short ``fdi simulate`` or ``fdi cosim`` spends after its run."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, hspace=hspace,
+                        wspace=wspace)
 
 
 def plot_states(t, x, path=None, title=None):

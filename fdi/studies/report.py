@@ -148,14 +148,14 @@ def write_run(outdir, summary, names, data, t, rnorm, threshold, title=None, sto
     return outdir
 
 
-def write_simulation(res, outdir, title=None):
-    """Write summary.json, run.csv and residuals.png of a :class:`fdi.simulation.SimulationResult`, and
-    ``path.png`` (:func:`fdi.studies.plotting.plot_path`) when the robot follows a trajectory."""
+def write_simulation(res, outdir, title=None, plot=True):
+    """Write summary.json, run.csv and (if ``plot``) residuals.png of a :class:`fdi.simulation.SimulationResult`,
+    and ``path.png`` (:func:`fdi.studies.plotting.plot_path`) when the robot follows a trajectory."""
     names, data = res.columns()
     summary = dict(res.summary, scenario=res.scenario.as_dict(), engine="simulate")
     outdir = write_run(outdir, summary, names, data, res.t, res.rnorm, res.scenario.threshold, title=title,
-                       stop_time=res.summary.get("stop_time"))
-    if res.scenario.trajectory is not None:
+                       stop_time=res.summary.get("stop_time"), plot=plot)
+    if plot and res.scenario.trajectory is not None:
         lt = [summary["latch_times"][str(i + 1)] for i in range(res.rnorm.shape[1])]
         plot_path(res.t, res.x, res.ref, res.rnorm, res.scenario.threshold, outdir / "path.png",
                   fault_time=summary.get("fault_time"), latch_times=lt, stop_time=summary.get("stop_time"),
