@@ -36,7 +36,7 @@ def paths(n, seed):
     for k in range(n):
         if k % 2:
             out.append(FigureEight(float(rng.uniform(0.25, 0.4)), float(rng.uniform(0.03, 0.045)),
-                                   direction=float(rng.uniform(-np.pi, np.pi))))
+                                   axis=float(rng.uniform(-np.pi, np.pi))))
         else:
             out.append(Circle(float(rng.uniform(0.2, 0.4)), float(rng.uniform(0.03, 0.05)),
                               direction=float(rng.uniform(-np.pi, np.pi))))

@@ -32,16 +32,20 @@ def is_fdi_command(argv=None, orig_argv=None):
     return any(a == "-m" and b == "fdi" for a, b in zip(orig, orig[1:]))
 
 
-def _exit_now(signum, frame):
+def _exit_with(message):
     # at once, without the interpreter's clean-up: an import cut in the middle can leave an extension module half
     # initialised, and cleaning that up at a normal exit aborted once in 20 runs ("free(): double free detected
-    # in tcache 2", status -6); nothing was run, so there is nothing else to close or write
+    # in tcache 2", status -6)
     try:
         for stream in (sys.stdout, sys.stderr):
             stream.flush()
-        os.write(2, _MESSAGE.encode())
+        os.write(2, message.encode())
     finally:
         os._exit(130)
+
+
+def _exit_now(signum, frame):
+    _exit_with(_MESSAGE)  # nothing was run, so there is nothing else to close or write
 
 
 def begin():
@@ -65,12 +69,7 @@ def _interrupt_running(signum, frame):
     # ImportError, so there the command ends at once with its one line (every file fdi writes is written to a
     # temporary name and renamed, so nothing is left half written); anywhere else it is a KeyboardInterrupt
     if _in_import(frame):
-        try:
-            for stream in (sys.stdout, sys.stderr):
-                stream.flush()
-            os.write(2, _RUNNING.encode())
-        finally:
-            os._exit(130)
+        _exit_with(_RUNNING)
     raise KeyboardInterrupt
 
 

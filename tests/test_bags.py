@@ -179,25 +179,25 @@ def test_the_diagnosis_as_an_mcap_bag_the_node_would_have_published(run100, tmp_
 
 
 def test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves(tmp_path, capsys):
-    """The README's chain on bags as ROS writes them: a fault-free bag (folder, MCAP) of the robot driving a figure
-    eight and a circle, odometry and commands at 100 Hz; fdi calibrate from it (the decoupled scheme by default);
+    """The README's chain on bags as ROS writes them: a fault-free bag (folder, MCAP) of a robot whose controller and
+    odometry run at 100 Hz driving a figure eight; fdi calibrate from it (the decoupled scheme by default, at the
+    bag's own rate);
     fdi diagnose with that design.json on other bags: no flag fault-free while turning, and wheel 3 alone when it
     fails.  The fixed design at the paper's point false-alarms on the same fault-free bag."""
     from fdi.trajectory import Circle, FigureEight
 
     def bag(name, traj, faults, seed):
-        res = simulate(Scenario(trajectory=traj, duration=24.0, seed=seed, stop=False,
+        res = simulate(Scenario(trajectory=traj, duration=24.0, seed=seed, stop=False, h=0.01,
                                 faults=parse_faults(faults, 16.0) if faults else ()))
-        k = np.arange(0, res.t.size, 10)
-        return write_bag(tmp_path / name, res.t[k], res.y[k], res.u_cmd[k], storage="mcap")
+        return write_bag(tmp_path / name, res.t, res.y, res.u_cmd, storage="mcap")
 
     calib = bag("calib_bag", FigureEight(0.3, 0.04), "", 11)
     quiet = bag("quiet_bag", Circle(0.3, 0.04, direction=1.0), "", 12)
-    broken = bag("wheel3_bag", FigureEight(0.25, 0.035, direction=-0.5), "3", 13)
+    broken = bag("wheel3_bag", FigureEight(0.3, 0.04, axis=-0.5), "3", 13)
     assert main(["calibrate", str(calib), "--far", "0.1/h", "--far-hours", "0.3", "--no-delays",
                  "--out", str(tmp_path / "cal")]) == 0
     design = json.loads((tmp_path / "cal" / "design.json").read_text())
-    assert design["scheme"] == "decoupled" and design["discrete"][0]["h"] == pytest.approx(1e-3)
+    assert design["scheme"] == "decoupled" and design["discrete"][0]["h"] == pytest.approx(0.01)  # the bag's own rate
     for name, path, want in (("quiet", quiet, []), ("broken", broken, [3])):
         assert main(["diagnose", str(path), "--design", str(tmp_path / "cal" / "design.json"), "--no-plot",
                      "--out", str(tmp_path / name)]) == 0

@@ -151,13 +151,22 @@ def test_nonuniform_csv_is_resampled_to_the_step(tmp_path):
     assert (tmp_path / "o" / "run.csv").is_file()
 
 
-@pytest.mark.parametrize("faults", ["", "2", "1,3"], ids=["fault-free", "wheel 2", "wheels 1 and 3"])
-def test_a_moving_robots_log_is_diagnosed_as_the_engine_diagnoses_it(tmp_path, faults):
-    """A figure eight (the robot turning all the time), fdi simulate's run.csv given to fdi diagnose with its
-    defaults: the body-frame diagnoser from the log's first sample latches at the engine's steps (none
+def _path(kind):
+    from fdi.trajectory import Circle, FigureEight, Line, Recorded, Spin, Waypoints
+    t = np.linspace(0.0, 8.0, 81)
+    return {"line": Line(0.04, direction=0.7, spin=0.2), "circle": Circle(0.3, 0.045), "figure8": FigureEight(0.3, 0.045),
+            "spin": Spin(0.4), "waypoints": Waypoints([(0, 0), (0.2, 0), (0.2, 0.2), (0, 0.2)], 0.04),
+            "recorded": Recorded(t, 0.1 * np.sin(0.5 * t), 0.05 * t, 0.3 * np.sin(0.3 * t))}[kind]
+
+
+@pytest.mark.parametrize("kind, faults", [("figure8", ""), ("figure8", "2"), ("figure8", "1,3"), ("line", ""),
+                                          ("circle", ""), ("spin", ""), ("waypoints", ""), ("recorded", ""),
+                                          ("circle", "3")])
+def test_a_moving_robots_log_is_diagnosed_as_the_engine_diagnoses_it(tmp_path, kind, faults):
+    """Every kind of path (the robot turning and moving), fdi simulate's run.csv given to fdi diagnose with its
+    defaults: the body-frame diagnoser from the log's first sample latches at the engine's steps (no flag
     fault-free), and its residuals are the engine's."""
-    from fdi.trajectory import FigureEight
-    sc = Scenario(trajectory=FigureEight(0.3, 0.045), duration=8.0, seed=5, stop=False,
+    sc = Scenario(trajectory=_path(kind), duration=8.0, seed=5, stop=False,
                   faults=parse_faults(faults, 5.0) if faults else ())
     res = simulate(sc)
     assert res.scenario.scheme == "decoupled"

@@ -74,7 +74,7 @@ def run(a):
                             seed=a.seed, noise_variance=a.noise_variance, mapping=mapping, parameters=params,
                             hold=a.hold, **kw)
     else:
-        cal = calibrate_log(log_from_args(a), **kw)
+        cal = calibrate_log(log_from_args(a, "own"), **kw)  # each sample a measured one (docs/calibration.md)
     _print(cal)
     if a.out:
         out = write_calibration(cal, a.out)

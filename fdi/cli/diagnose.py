@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from ..simulation import parse_faults
+from ..studies.live import design_step
 from ..studies.logs import diagnose_log, read_log, write_diagnosis
 from ..studies.report import SUMMARY_KEYS
 from ._options import CLIError, add_scheme_option, finite
@@ -25,13 +26,15 @@ def add_log_options(p):
     g.add_argument("--twist-frame", choices=("child", "parent"), default="child",
                    help="bag: frame of the odometry twist (child: the body frame, the message's convention)")
     g.add_argument("--log-step", type=finite("--log-step"), default=None,
-                   help="step the log is resampled to [s] (default: a CSV's own uniform step, else 0.001)")
+                   help="step the log is resampled to [s] (default: fdi calibrate: the log's own period; fdi diagnose: "
+                        "the design file's step, else a CSV's own uniform step, else 0.001)")
     g.add_argument("--max-gap", type=finite("--max-gap"), default=5.0,
                    help="longest gap allowed, in sample periods (5)")
 
 
-def log_from_args(a):
-    """The :class:`fdi.studies.logs.RobotLog` of the options of :func:`add_log_options`."""
+def log_from_args(a, default_step=None):
+    """The :class:`fdi.studies.logs.RobotLog` of the options of :func:`add_log_options` (``default_step`` without
+    ``--log-step``: see :func:`fdi.studies.logs.read_log`)."""
     if a.max_gap <= 1:
         raise CLIError(f"--max-gap must exceed 1 sample period; got {a.max_gap}")
     if a.log_step is not None and a.log_step <= 0:
@@ -39,7 +42,7 @@ def log_from_args(a):
     joints = [j.strip() for j in a.joints.split(",")] if a.joints else None
     if joints is not None and len(joints) != 3:
         raise CLIError(f"--joints: {len(joints)} names given; expected the joints of wheels 1, 2, 3")
-    return read_log(a.log, step=a.log_step, columns=a.columns, odom_topic=a.odom_topic, cmd_topic=a.cmd_topic,
+    return read_log(a.log, step=a.log_step if a.log_step is not None else default_step, columns=a.columns, odom_topic=a.odom_topic, cmd_topic=a.cmd_topic,
                     joints=joints, twist_frame=a.twist_frame, max_gap=a.max_gap)
 
 
@@ -48,7 +51,7 @@ def run(a):
         raise CLIError(f"--window must be positive; got {a.window}")
     if a.threshold is not None and a.threshold <= 0:
         raise CLIError(f"--threshold must be positive; got {a.threshold}")
-    log = log_from_args(a)
+    log = log_from_args(a, design_step(a.design) if a.design else None)
     faults = parse_faults(a.faults, a.fault_time) if a.faults else ()
     d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults, scheme=a.scheme)
     out = Path(a.out or "out/diagnose")

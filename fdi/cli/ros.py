@@ -116,7 +116,7 @@ def register(sub):
     g.add_argument("--threshold", type=finite("--threshold"), help="threshold on ||r_i|| (default: the design "
                    "file's, else 8e-4)")
     g.add_argument("--log-step", type=finite("--log-step"), help="diagnoser step h [s]; odometry is interpolated "
-                   "to it (0.001)")
+                   "to it (default: the design file's step, the rate fdi calibrate set its threshold for; else 0.001)")
     g.add_argument("--max-gap", type=finite("--max-gap"), help="longest odometry gap, in sample periods, before the "
                    "filters restart (5)")
     g = p.add_argument_group("topics")

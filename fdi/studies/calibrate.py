@@ -50,7 +50,7 @@ from scipy.stats import norm
 from ..decoupling import MovingDesign, design_moving_bank
 from ..design import design_bank
 from ..evaluation import Fault, SensorNoise
-from ..exceptions import FDIError
+from ..exceptions import FDIError, ScenarioError
 from ..fmi.contract import check_plant
 from ..fmi.log import logging_callbacks
 from ..identification import (
@@ -68,6 +68,7 @@ from ..identification import (
 from ..model import STATE_NAMES, OperatingPoint, RobotParams
 from ..plants import wheel_jacobian
 from ..simulation import Scenario, run_kernel, simulate
+from ..trajectory import Recorded, check_feasible
 from .campaign_stats import poisson_rate
 from .logs import RobotLog, diagnose_log
 from .plantswap import _resolve_plant, validate_plant
@@ -76,7 +77,7 @@ from .report import json_default
 
 __all__ = ["CalibrationError", "CalibrationFaultError", "Calibration", "parse_far", "record_fmu", "far_threshold",
            "effective_plant", "block_maxima",
-           "detection_delays", "calibrate_record", "calibrate_log", "calibrate_fmu", "design_and_threshold",
+           "detection_delays", "calibrate_record", "calibrate_log", "calibrate_fmu", "design_and_threshold", "logged_path",
            "write_calibration", "design_export", "validate_calibrated", "WINDOWS", "PAPER_THRESHOLD"]
 
 #: The windows ``--window auto`` chooses from [s].
@@ -245,7 +246,12 @@ def _gumbel_fit(m):
             e_i, e_j = np.eye(2)[i] * d[i], np.eye(2)[j] * d[j]
             Hm[i, j] = (nll(p + e_i + e_j) - nll(p + e_i - e_j) - nll(p - e_i + e_j) + nll(p - e_i - e_j)) / (
                 4 * d[i] * d[j])
-    cov = np.linalg.inv(Hm)
+    try:
+        cov = np.linalg.inv(Hm)
+    except np.linalg.LinAlgError:
+        raise CalibrationError(f"the fault-free maxima ({m.size} blocks, spread {float(np.ptp(m)):.3g}) do not "
+                               "determine a Gumbel law; simulate more hours (--far-hours) or check the noise "
+                               "estimate") from None
     return p[0], p[1], cov
 
 
@@ -286,7 +292,7 @@ def effective_plant(ident, params, point):
 
 
 def block_maxima(params, point, window, noise_variance, hours, block=10.0, h=1e-3, seed0=1000, poles=None,
-                 plant=None, offsets=(), scheme="fixed"):
+                 plant=None, offsets=(), scheme="fixed", trajectory=None):
     """Fault-free maxima of ``max_i ||rbar_i||`` over consecutive ``block``-second runs.
 
     The diagnoser is designed on ``params``; the plant is ``plant`` (default
@@ -295,13 +301,15 @@ def block_maxima(params, point, window, noise_variance, hours, block=10.0, h=1e-
     operating point's state: ``round(hours * 3600 / block)`` runs on the
     compiled engine, at the step ``h`` the diagnoser will run at, with the
     diagnoser of ``scheme`` (the body-frame bank's residuals do not depend on
-    the motion, so the point's runs stand for a moving robot's too).
+    the motion in continuous time; at a log's coarser step the known input
+    held over a step does, so a moving robot's log passes its own path as
+    ``trajectory``: every block then follows it, from its start).
     """
     n = max(1, int(round(hours * 3600.0 / block)))
     out = np.zeros(n)
     base = Scenario(point=point, duration=block, h=h, noise_variance=noise_variance, window=window,
                     threshold=1e9, stop=False, plant_params=plant or params, design_params=params, poles=poles,
-                    faults=tuple(offsets), scheme=scheme)
+                    faults=tuple(offsets), scheme=scheme, trajectory=trajectory)
     for j in range(n):
         r = run_kernel(base.with_(seed=seed0 + j), record=False)
         out[j] = float(max(np.max(r["peak_pre"]), np.max(r["peak_post"])))
@@ -309,7 +317,8 @@ def block_maxima(params, point, window, noise_variance, hours, block=10.0, h=1e-
 
 
 def far_threshold(params, point=None, target=0.1, window=0.1, noise_variance=1e-6, confidence=0.95, hours=1.0,
-                  block=10.0, method="evt", h=1e-3, poles=None, maxima=None, plant=None, offsets=(), scheme="fixed"):
+                  block=10.0, method="evt", h=1e-3, poles=None, maxima=None, plant=None, offsets=(), scheme="fixed",
+                  trajectory=None):
     """The threshold that keeps the false-alarm rate under ``target`` per hour, with confidence ``confidence``.
 
     Parameters
@@ -360,7 +369,7 @@ def far_threshold(params, point=None, target=0.1, window=0.1, noise_variance=1e-
                                    f"{target:g}/h at {confidence:.0%} (--far-hours); got {hours:g} (or use the "
                                    "extreme-value fit, --far-method evt)")
     m = block_maxima(params, point, window, noise_variance, hours, block, h, poles=poles, plant=plant,
-                     offsets=offsets, scheme=scheme) if maxima is None else np.asarray(maxima, float)
+                     offsets=offsets, scheme=scheme, trajectory=trajectory) if maxima is None else np.asarray(maxima, float)
     T = m.size * block / 3600.0
     mu, lb, cov = _gumbel_fit(m)
     beta = math.exp(lb)
@@ -496,7 +505,7 @@ def design_export(design, h, threshold=None, window=None, extra=None):
 
 def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_THRESHOLD, confidence=0.95,
                      far_hours=1.0, far_method="evt", holdout=0.3, delays=True, source=None, poles=None,
-                     identify_kw=None, hold=None, scheme="decoupled"):
+                     identify_kw=None, hold=None, scheme="decoupled", path=None):
     """Calibrate from a fault-free record (measured states ``y``, commanded torques ``u`` at step ``h``).
 
     The record may come from a robot at rest, at an operating point, under excitation or following any path:
@@ -510,6 +519,9 @@ def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_
     scheme : {"decoupled", "fixed"}
         The diagnoser designed on the identified model: the body-frame bank (default; it holds at every heading
         and speed) or the bank fixed at ``point``.  Threshold and delays are those of that diagnoser at ``h``.
+    path : Trajectory, optional
+        The path the record follows (:func:`logged_path`): the fault-free runs that set the threshold follow it
+        too (blocks as long as the path), so the threshold covers what the motion adds at this step.
     far : float or str, optional
         False-alarm target per hour (``"0.1/h"``); without it the threshold is ``threshold``.
     window : float or "auto"
@@ -550,15 +562,23 @@ def calibrate_record(y, u, h, point=None, far=None, window=0.1, threshold=PAPER_
     design = design_moving_bank(params, poles=poles) if scheme == "decoupled" else \
         design_bank(linearize_coefficients(coef, point), poles=poles)
     noise_var = float(np.max(ident.sigma) ** 2)
+    if not noise_var > 1e-20:
+        raise CalibrationError(f"the record shows no measurement noise (variance {noise_var:.3g} at the step {h:g} s): "
+                               "a log interpolated to a finer step than it was recorded at hides its noise, and the "
+                               "threshold would be set for a noise-free robot; calibrate at the log's own step "
+                               "(--log-step, the default for bags)")
     t_design = time.perf_counter()
     far_res, windows = None, []
     if far is not None:
         target = parse_far(far)
         cands = WINDOWS if window == "auto" else (float(window),)
         plant, offsets, ratio = effective_plant(ident, params, point)
+        block = 10.0 if path is None else float(path.duration)
         for w in cands:
             fr = far_threshold(params, point, target, w, noise_var, confidence, far_hours, method=far_method, h=h,
-                               poles=poles, plant=plant, offsets=offsets, scheme=scheme)
+                               poles=poles, plant=plant, offsets=offsets, scheme=scheme, trajectory=path,
+                               block=block)
+            fr["path"] = None if path is None else path.describe()
             fr["wheel_torque_ratio"] = ratio.tolist()
             entry = {"window": w, "threshold": fr["threshold"], "far": fr}
             if delays or window == "auto":
@@ -614,9 +634,29 @@ def _hold_check(hold, h, design, window, threshold, far_res, point):
     return out
 
 
+def logged_path(log, knot=0.5, moving=0.005):
+    """The path a log follows, as a :class:`fdi.trajectory.Recorded` cubic spline through its measured poses every
+    ``knot`` seconds (smooth: the noise is not followed), or None when the robot hardly moves (below ``moving``
+    m/s and rad/s everywhere)."""
+    if float(np.max(np.abs(log.y[:, 3:6]))) < moving:
+        return None
+    every = max(1, int(round(knot / log.h)))
+    k = np.unique(np.r_[np.arange(0, log.n, every), log.n - 1])
+    return Recorded(log.t[k] - log.t[0], log.y[k, 0], log.y[k, 1], log.y[k, 2])
+
+
 def calibrate_log(log, **kw):
-    """:func:`calibrate_record` on a :class:`fdi.studies.logs.RobotLog`."""
+    """:func:`calibrate_record` on a :class:`fdi.studies.logs.RobotLog`; a robot that moves has its fault-free
+    threshold runs follow the log's own path (:func:`logged_path`)."""
     src = {"kind": "log", **log.describe()}
+    if "path" not in kw and kw.get("scheme", "decoupled") == "decoupled":
+        path = logged_path(log)
+        if path is not None:
+            try:  # a path the tracking controller can follow within the torque limit; excitation data is not one
+                check_feasible(path, path.duration)
+            except ScenarioError:
+                path = None
+        kw["path"] = path
     return calibrate_record(log.y, log.u, log.h, source=src, **kw)
 
 

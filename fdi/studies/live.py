@@ -54,7 +54,7 @@ import numpy as np
 from ..exceptions import FDIError
 from ..fmi.codegen import load_design, spec_from_options
 
-__all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
+__all__ = ["design_step", "LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
            "command_values", "stamp_seconds", "make_spec", "ros_environment", "import_rclpy", "run_node",
            "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "RCLPY_MISSING"]
 
@@ -85,8 +85,9 @@ class LiveConfig:
         ``fixed``; with a design, checked against the file's.
     window, threshold : float or None
         Moving-average window [s] and threshold; None: the design file's, else 0.1 s and 8e-4.
-    log_step : float
-        The diagnoser's step h [s].
+    log_step : float or None
+        The diagnoser's step h [s]; None: the design file's discretisation step (``fdi calibrate`` sets the threshold
+        for it: the log's own rate), else 1 ms.
     odom_topic, cmd_topic : str
         ``nav_msgs/msg/Odometry`` and the wheel torques (``std_msgs/msg/Float64MultiArray`` or
         ``sensor_msgs/msg/JointState``).
@@ -117,7 +118,7 @@ class LiveConfig:
     scheme: str = None
     window: float = None
     threshold: float = None
-    log_step: float = 1e-3
+    log_step: float = None
     odom_topic: str = "/odom"
     cmd_topic: str = "/wheel_commands"
     cmd_type: str = "Float64MultiArray"
@@ -137,6 +138,8 @@ class LiveConfig:
         """Refuse a bad setting with one :class:`LiveError`; returns ``self``."""
         for name in ("log_step", "stale_timeout", "publish_period", "warn_hold"):
             v = getattr(self, name)
+            if v is None and name == "log_step":
+                continue
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise LiveError(f"{name} must be a positive number of seconds; got {v!r}")
         for name in ("window", "threshold"):
@@ -167,6 +170,16 @@ class LiveConfig:
         return self
 
 
+def design_step(path):
+    """The step of a design file's ``discrete`` section (the rate ``fdi calibrate`` set its threshold for), or None
+    when it has none (or cannot be read: :func:`fdi.fmi.codegen.load_design` then says why)."""
+    try:
+        data = json.loads(Path(path).read_text())
+        return float(data["discrete"][0]["h"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError, RecursionError):
+        return None
+
+
 def make_spec(config):
     """The :class:`fdi.fmi.codegen.NativeSpec` of ``config`` at its step (the route of ``fdi diagnose``)."""
     meta = {}
@@ -179,12 +192,13 @@ def make_spec(config):
     window = float(meta.get("window", 0.1) if config.window is None else config.window)
     threshold = float(meta.get("threshold", 8e-4) if config.threshold is None else config.threshold)
     if config.design is not None:
-        spec = load_design(config.design, h=config.log_step, window=window, threshold=threshold)
+        h = config.log_step if config.log_step is not None else (design_step(config.design) or 1e-3)
+        spec = load_design(config.design, h=h, window=window, threshold=threshold)
         if config.scheme is not None and spec.scheme != config.scheme:
             raise LiveError(f"scheme {config.scheme} contradicts the design {config.design}, a {spec.scheme} "
                             f"design; leave the scheme out or give a {config.scheme} design")
     else:
-        spec = spec_from_options(h=config.log_step, window=window, threshold=threshold,
+        spec = spec_from_options(h=config.log_step or 1e-3, window=window, threshold=threshold,
                                  scheme=config.scheme or "decoupled")
     if spec.ny != 6:
         raise LiveError(f"design {config.design} measures {spec.ny} outputs; odometry gives the six states "

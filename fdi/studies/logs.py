@@ -334,8 +334,10 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
     ----------
     path : str or Path
         A rosbag2 folder, a ``.mcap`` or ``.db3`` file, or a ROS 1 ``.bag``.
-    step : float
-        Diagnoser step [s].
+    step : float or "own"
+        Diagnoser step [s] (1 ms, the default design's); ``"own"``: the odometry's own (median) period, so each
+        sample is a measured one (what ``fdi calibrate`` uses: a finer step interpolates between measurements,
+        which hides their noise; docs/calibration.md, "Logs at their own rate").
     odom_topic, cmd_topic : str
         ``nav_msgs/msg/Odometry`` and wheel-command topics.
     joints : sequence of str, optional
@@ -421,8 +423,9 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
     tc, cm = tc[sc], np.asarray(cmds, float)[sc]
     _check_finite(f"{where} {odom_topic}", list(STATE_NAMES), st, ts)
     _check_finite(f"{where} {cmd_topic}", ["tau1", "tau2", "tau3"], cm, tc)
-    _check_times(f"{where} {odom_topic}", ts, max_gap)
+    period = _check_times(f"{where} {odom_topic}", ts, max_gap)
     _check_times(f"{where} {cmd_topic}", tc, max_gap)
+    step = float(f"{period:.6g}") if step == "own" else float(step)
     st[:, 2] = np.unwrap(st[:, 2])
     if twist_frame == "child":
         c, s = np.cos(st[:, 2]), np.sin(st[:, 2])
@@ -432,7 +435,8 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
     frame = ("twist rotated from the child (body) frame to the global frame" if twist_frame == "child"
              else "twist taken as given in the odometry frame")
     return RobotLog(t, y, u, float(step), str(path),
-                    "resampled: states linearly interpolated, commands held (zero-order hold); " + frame, None, None,
+                    f"resampled to {step:g} s ({'the odometry period' if abs(step - period) <= 1e-6 * period else 'given'}"
+                    "): states linearly interpolated, commands held (zero-order hold); " + frame, None, None,
                     {"format": "rosbag2" if reader.is2 else "rosbag1", "odom_topic": odom_topic, "cmd_topic": cmd_topic,
                      "cmd_type": cc.msgtype, "twist_frame": twist_frame, "odom_messages": int(ts.size),
                      "cmd_messages": int(tc.size)})
@@ -440,14 +444,17 @@ def read_bag(path, step=1e-3, odom_topic="/odom", cmd_topic="/wheel_commands", j
 
 def read_log(path, step=None, columns=None, odom_topic="/odom", cmd_topic="/wheel_commands", joints=None,
              twist_frame="child", max_gap=5.0):
-    """A CSV (``.csv``) or a ROS bag (rosbag2 folder, ``.mcap``, ``.db3``, ROS 1 ``.bag``) as a :class:`RobotLog`."""
+    """A CSV (``.csv``) or a ROS bag (rosbag2 folder, ``.mcap``, ``.db3``, ROS 1 ``.bag``) as a :class:`RobotLog`.
+
+    ``step``: the diagnoser's step; None: a CSV's own uniform step (else 1 ms), 1 ms for a bag; ``"own"``: the
+    log's own sample period (a CSV's median one, a bag's odometry's)."""
     path = Path(path)
     if not path.exists():
         raise LogError(f"log {path}: no such file or folder")
     if path.is_dir() or path.suffix in BAG_SUFFIXES:
         return read_bag(path, 1e-3 if step is None else step, odom_topic, cmd_topic, joints, twist_frame, max_gap)
     if path.suffix.lower() in (".csv", ".txt"):
-        return read_csv_log(path, step, columns, max_gap)
+        return read_csv_log(path, None if step == "own" else step, columns, max_gap)
     raise LogError(f"log {path.name}: unknown format {path.suffix!r}; expected a .csv file or a ROS bag "
                    "(rosbag2 folder, .mcap, .db3 or ROS 1 .bag)")
 
