@@ -20,6 +20,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 
@@ -40,6 +41,8 @@ def main():
     ap.add_argument("--wall-stamps", action="store_true", help="stamp with the wall clock (lag measurement)")
     ap.add_argument("--echo", action="store_true", help="also listen to /odom (the transport's own lag)")
     ap.add_argument("--wait", type=float, default=30.0, help="longest wait for the fdi node [s]")
+    ap.add_argument("--joint-state", help="send the commands as sensor_msgs/JointState efforts, stamped, with these "
+                    "joint names for wheels 1, 2, 3, listed in the message as wheels 2, 3, 1")
     a = ap.parse_args()
     d = np.load(a.data)
     t, y, u = d["t"], d["y"], d["u"]
@@ -48,7 +51,8 @@ def main():
     robot = rclpy.create_node("robot")
     listener = rclpy.create_node("listener")
     odom_pub = robot.create_publisher(Odometry, "/odom", 100)
-    cmd_pub = robot.create_publisher(Float64MultiArray, "/wheel_commands", 100)
+    joints = a.joint_state.split(",") if a.joint_state else None
+    cmd_pub = robot.create_publisher(JointState if joints else Float64MultiArray, "/wheel_commands", 100)
     heard = {"diagnostics": [], "residuals": [], "cmd_vel": [], "sent": []}
 
     def on_diag(msg):
@@ -92,9 +96,16 @@ def main():
         m.twist.twist.angular.z = float(W)
         odom_pub.publish(m)
 
-    def cmd(k, n=3):
-        m = Float64MultiArray()
-        m.data = [float(v) for v in u[k][:n]]
+    def cmd(k, stamp, n=3):
+        if joints:  # the message's own order need not be the wheels': rotated here, the node maps by name
+            m = JointState()
+            m.header.stamp.sec, m.header.stamp.nanosec = stamp_of(stamp)
+            order = [j for j in (1, 2, 0) if j < n]
+            m.name = [joints[j] for j in order]
+            m.effort = [float(u[k][j]) for j in order]
+        else:
+            m = Float64MultiArray()
+            m.data = [float(v) for v in u[k][:n]]
         cmd_pub.publish(m)
 
     start = time.time()
@@ -108,10 +119,10 @@ def main():
             ex.spin_once(timeout_sec=min(left, 0.01))
         stamp = time.time() if a.wall_stamps else a.stamp0 + t[k]
         if t[k] - t[0] >= a.odom_only:
-            cmd(k)
+            cmd(k, stamp)
         if a.bad and k == mid:
             odom(k, stamp, nan=True)
-            cmd(k, 2)
+            cmd(k, stamp, 2)
             continue
         odom(k, stamp)
         heard["sent"].append([stamp, time.time()])

@@ -105,9 +105,17 @@ def _check_clean_stop(rc, err):
     assert len(lines) == 1 and lines[0].startswith("fdi: ros stopped after"), err
 
 
-def test_a_faulty_replay_latches_the_right_wheel_and_stops_the_robot(ros_env, tmp_path):
+@pytest.mark.parametrize("commands", ["Float64MultiArray", "JointState"])
+def test_a_faulty_replay_latches_the_right_wheel_and_stops_the_robot(ros_env, tmp_path, commands):
+    """Wheel 2 fails at 2 s: its status alone goes to ERROR, after the fault, and the stop twist is sent; the
+    commands as ros2_control's effort controllers take them, or as stamped JointState efforts named per wheel (in
+    another order in the message than the wheels')."""
     data = _run_npz(tmp_path / "run.npz", "2", 3.0)
-    heard, rc, err = _replay(ros_env, tmp_path, data, ["--stop-topic", "/cmd_vel", "--stale-timeout", "1"])
+    joints = ["wheel_front", "wheel_left", "wheel_right"]
+    node = ["--joints", ",".join(joints)] if commands == "JointState" else []
+    robot = ["--joint-state", ",".join(joints)] if commands == "JointState" else []
+    heard, rc, err = _replay(ros_env, tmp_path, data, ["--stop-topic", "/cmd_vel", "--stale-timeout", "1", *node],
+                             robot)
     _check_clean_stop(rc, err)
     st = _statuses(heard)
     assert {s["name"] for _, s in st} == {"fdi: wheel 1", "fdi: wheel 2", "fdi: wheel 3"}
