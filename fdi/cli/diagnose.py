@@ -3,8 +3,8 @@
 import json
 from pathlib import Path
 
+from ..fmi.codegen import design_meta
 from ..simulation import parse_faults
-from ..studies.live import design_step
 from ..studies.logs import diagnose_log, read_log, write_diagnosis
 from ..studies.report import SUMMARY_KEYS
 from ._options import CLIError, add_scheme_option, finite
@@ -51,7 +51,7 @@ def run(a):
         raise CLIError(f"--window must be positive; got {a.window}")
     if a.threshold is not None and a.threshold <= 0:
         raise CLIError(f"--threshold must be positive; got {a.threshold}")
-    log = log_from_args(a, design_step(a.design) if a.design else None)
+    log = log_from_args(a, design_meta(a.design).get("step") if a.design else None)
     faults = parse_faults(a.faults, a.fault_time) if a.faults else ()
     d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults, scheme=a.scheme)
     out = Path(a.out or "out/diagnose")

@@ -46,7 +46,8 @@ from ..model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linea
 from ..simulation import bank_arrays
 
 __all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
-           "load_design", "check_spec", "generate_library", "write_library", "design_comment", "NATIVE_MODEL_NAME",
+           "load_design", "design_meta", "design_spec", "check_spec", "generate_library", "write_library",
+           "design_comment", "NATIVE_MODEL_NAME",
            "TEMPLATE_DIR", "template_dir", "FMU_PREFIX", "PARAM_NAMES", "KINDS", "c_literal", "escape"]
 
 #: Largest moving-average window of the generated C, in samples (its ring buffer is static storage:
@@ -576,6 +577,56 @@ def load_design(path, h=None, window=0.1, threshold=8e-4):
         raise type(exc)(f"design file {path}: {exc}", exc.fault, exc.condition) from None
     except DimensionError as exc:
         raise DimensionError(f"design file {path}: {exc}") from None
+
+
+def design_meta(path):
+    """What a design file says besides its generators: ``threshold`` and ``window`` (``fdi calibrate`` writes them)
+    and ``step``, its ``discrete`` section's (the rate its threshold was set for); only the keys it has (none for a
+    file that cannot be read: :func:`load_design` then says why)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError, RecursionError):
+        return {}
+    if not isinstance(data, dict):
+        return {}
+    out = {k: data[k] for k in ("threshold", "window") if k in data}
+    try:
+        out["step"] = float(data["discrete"][0]["h"])
+    except (KeyError, IndexError, TypeError, ValueError):
+        pass
+    return out
+
+
+def design_spec(design=None, h=1e-3, window=None, threshold=None, scheme=None, error=None):
+    """The checked :class:`NativeSpec` the data path runs (``fdi diagnose``, ``fdi ros``):
+    ``(spec, source)``.
+
+    ``design``: a design export of either scheme, discretised at ``h`` (``scheme``, if given, checked against the
+    file's), or None for the default design of ``scheme`` (decoupled: the body-frame bank, which holds while the
+    robot moves).  ``window``, ``threshold``: default the file's, else 0.1 s and 8e-4.  Refusals are ``error``
+    (default :class:`fdi.exceptions.DesignError`), one line each.
+    """
+    error = error or DesignError
+    meta = design_meta(design) if design is not None else {}
+    window = float(meta.get("window", 0.1) if window is None else window)
+    threshold = float(meta.get("threshold", 8e-4) if threshold is None else threshold)
+    if scheme not in (None, "decoupled", "fixed"):
+        raise error(f"scheme must be decoupled or fixed; got {scheme!r}")
+    if design is not None:
+        spec = load_design(design, h=h, window=window, threshold=threshold)
+        source = str(design)
+        if scheme is not None and spec.scheme != scheme:
+            raise error(f"scheme {scheme} contradicts the design {design}, a {spec.scheme} design; leave the "
+                        f"scheme out or give a {scheme} design")
+    else:
+        scheme = scheme or "decoupled"
+        spec = spec_from_options(h=h, window=window, threshold=threshold, scheme=scheme)
+        source = ("default design (body frame, Table I)" if scheme == "decoupled"
+                  else "default design (paper's point, Table I)")
+    if spec.ny != 6:
+        raise error(f"design {source} measures {spec.ny} outputs; odometry gives the six states (expected a design "
+                    "with every state measured)")
+    return spec, source
 
 
 def escape(s):

@@ -39,7 +39,6 @@ time is in another clock and is taken at its arrival (WARN).  Any other
 message the node cannot use is dropped with a WARN: nothing stops the node.
 """
 
-import json
 import math
 import os
 import sys
@@ -52,9 +51,9 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import FDIError
-from ..fmi.codegen import load_design, spec_from_options
+from ..fmi.codegen import design_meta, design_spec
 
-__all__ = ["design_step", "LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
+__all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
            "command_values", "stamp_seconds", "make_spec", "ros_environment", "import_rclpy", "run_node",
            "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "RCLPY_MISSING"]
 
@@ -170,40 +169,13 @@ class LiveConfig:
         return self
 
 
-def design_step(path):
-    """The step of a design file's ``discrete`` section (the rate ``fdi calibrate`` set its threshold for), or None
-    when it has none (or cannot be read: :func:`fdi.fmi.codegen.load_design` then says why)."""
-    try:
-        data = json.loads(Path(path).read_text())
-        return float(data["discrete"][0]["h"])
-    except (OSError, ValueError, KeyError, IndexError, TypeError, RecursionError):
-        return None
-
-
 def make_spec(config):
-    """The :class:`fdi.fmi.codegen.NativeSpec` of ``config`` at its step (the route of ``fdi diagnose``)."""
-    meta = {}
-    if config.design is not None:
-        try:
-            data = json.loads(Path(config.design).read_text())
-            meta = {k: data[k] for k in ("threshold", "window") if isinstance(data, dict) and k in data}
-        except (OSError, ValueError):
-            meta = {}
-    window = float(meta.get("window", 0.1) if config.window is None else config.window)
-    threshold = float(meta.get("threshold", 8e-4) if config.threshold is None else config.threshold)
-    if config.design is not None:
-        h = config.log_step if config.log_step is not None else (design_step(config.design) or 1e-3)
-        spec = load_design(config.design, h=h, window=window, threshold=threshold)
-        if config.scheme is not None and spec.scheme != config.scheme:
-            raise LiveError(f"scheme {config.scheme} contradicts the design {config.design}, a {spec.scheme} "
-                            f"design; leave the scheme out or give a {config.scheme} design")
-    else:
-        spec = spec_from_options(h=config.log_step or 1e-3, window=window, threshold=threshold,
-                                 scheme=config.scheme or "decoupled")
-    if spec.ny != 6:
-        raise LiveError(f"design {config.design} measures {spec.ny} outputs; odometry gives the six states "
-                        "(expected a design with every state measured)")
-    return spec
+    """The :class:`fdi.fmi.codegen.NativeSpec` of ``config`` (the route of ``fdi diagnose``,
+    :func:`fdi.studies.logs.design_spec`) at its step: ``log_step``, else the design file's, else 1 ms."""
+    step = config.log_step
+    if step is None:
+        step = (design_meta(config.design).get("step") if config.design is not None else None) or 1e-3
+    return design_spec(config.design, step, config.window, config.threshold, config.scheme, error=LiveError)[0]
 
 
 # ----------------------------------------------------------------------------- messages (rclpy or rosbags alike)

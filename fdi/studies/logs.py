@@ -60,7 +60,7 @@ import numpy as np
 
 from ..evaluation import summarize
 from ..exceptions import FDIError
-from ..fmi.codegen import load_design, spec_from_options
+from ..fmi.codegen import design_spec
 from ..model import STATE_NAMES
 from .live import wheel_statuses
 from .plotting import plot_residuals, pyplot
@@ -562,14 +562,6 @@ class Diagnosis:
         return names, data
 
 
-def _design_meta(path):
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return {}
-    return {k: data[k] for k in ("threshold", "window") if isinstance(data, dict) and k in data}
-
-
 def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=None, scheme=None):
     """Run the diagnoser offline on a log, sample by sample (the spec's online diagnoser: the body-frame
     :class:`fdi.decoupling.MovingOnlineDiagnoser` for a decoupled design, :class:`fdi.evaluation.OnlineDiagnoser`
@@ -593,25 +585,8 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
         Without ``design``: the default body-frame bank (``"decoupled"``, the default: it holds while the robot
         moves) or the bank fixed at the paper's point.  With ``design``: checked against the file's scheme.
     """
-    meta = _design_meta(design) if design is not None else {}
-    window = float(meta.get("window", 0.1) if window is None else window)
-    threshold = float(meta.get("threshold", 8e-4) if threshold is None else threshold)
-    if scheme not in (None, "decoupled", "fixed"):
-        raise LogError(f"scheme must be decoupled or fixed; got {scheme!r}")
-    if design is not None:
-        spec = load_design(design, h=log.h, window=window, threshold=threshold)
-        source = str(design)
-        if scheme is not None and spec.scheme != scheme:
-            raise LogError(f"scheme {scheme} contradicts the design {design}, a {spec.scheme} design; leave the "
-                           f"scheme out or give a {scheme} design")
-    else:
-        scheme = scheme or "decoupled"
-        spec = spec_from_options(h=log.h, window=window, threshold=threshold, scheme=scheme)
-        source = ("default design (body frame, Table I)" if scheme == "decoupled"
-                  else "default design (paper's point, Table I)")
-    if spec.ny != 6:
-        raise LogError(f"design {source} measures {spec.ny} outputs; a log has the six states (expected a design "
-                       "with every state measured)")
+    spec, source = design_spec(design, log.h, window, threshold, scheme, error=LogError)
+    window, threshold = spec.window, spec.threshold
     spec.x0 = np.array(log.y[0] if x0 is None else x0, dtype=float)
     diag = spec.diagnoser()
     N = log.n
