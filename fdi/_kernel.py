@@ -27,10 +27,11 @@ functions it calls in other modules (``body_signals``, ``track_command``,
 import numpy as np
 from numba import njit
 
-from . import decoupling, trajectory
+from . import decoupling, sensors, trajectory
 from ._jit import compiled
 
 body_signals = compiled(decoupling.body_signals)
+apply_sensor_faults = compiled(sensors.apply_sensor_faults)
 _track = compiled(trajectory._track)
 hold_command = compiled(trajectory.hold_command)
 
@@ -71,7 +72,7 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
 
 
 @njit(cache=True)
-def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, Ad, Bd, Mm, H, w0, nw, threshold, stop,
+def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, sf_kind, sf_k, sf_t, sf_size, Ad, Bd, Mm, H, w0, nw, threshold, stop,
                 stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
                 hold, rpos, rvel, racc, kp, kd, tau_max):
     """Run one scenario; fills the output arrays, returns the stop step (-1: never).
@@ -80,7 +81,9 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     generator ``rng`` (``rng.normal(0, sigma)``: numpy's own stream, so the same
     values as ``rng.normal(0, sigma, (N, p))``), and kept in ``noise`` (N, p) when
     ``record`` (else ``noise`` is empty: a run without traces holds no per-sample
-    array but the reference).  ``coef`` are the plant's coefficients, ``coefd`` the diagnoser's and
+    array but the reference).  ``sf_kind, sf_k, sf_t, sf_size`` (p each) are the
+    sensor faults of :func:`fdi.sensors.sensor_fault_arrays`, applied to ``y``
+    after the noise (:func:`fdi.sensors.apply_sensor_faults`).  ``coef`` are the plant's coefficients, ``coefd`` the diagnoser's and
     controller's (``(a1, a2, a4, b1, b2)``); ``sig`` the signal map of the
     measurement (mode 1); ``rpos, rvel, racc`` the reference ``(N, 3)`` (when
     ``track``), ``kp, kd`` (3,) the controller's gains, ``tau_max`` its limit.
@@ -92,6 +95,12 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     w = w0.copy()
     wn = np.zeros(q)
     y = np.zeros(p)
+    v = np.zeros(p)
+    sf_last = np.zeros(p)
+    sensor_faulty = False
+    for a in range(p):
+        if sf_kind[a] != 0:
+            sensor_faulty = True
     yo = np.zeros(p)
     nb = np.zeros(6)
     z = np.zeros(nin)
@@ -116,9 +125,12 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
             acc = rng.normal(0.0, sigma)
             if record:
                 noise[k, a] = acc
+            v[a] = acc
             for b in range(6):
                 acc += C[a, b] * x[b]
             y[a] = acc
+        if sensor_faulty:
+            apply_sensor_faults(k, h, y, v, sf_kind, sf_k, sf_t, sf_size, sf_last)
         # what H multiplies: y, or z and the known input n
         if mode == 1:
             body_signals(y, sig, coefd, yo, nb)

@@ -52,6 +52,7 @@ from .evaluation import (
 from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
+from .sensors import SensorFaults, parse_sensor_faults, sensor_fault_arrays
 from .trajectory import (
     STOP_MODES,
     TrackingController,
@@ -122,6 +123,12 @@ class Scenario:
         the fixed scheme is designed where the robot starts.
     faults : tuple of Fault
         Actuator faults (empty: fault-free).
+    sensor_faults : tuple of fdi.sensors.SensorFault
+        Sensor faults on measured channels (bias, drift, stuck, more noise;
+        :mod:`fdi.sensors`), at most one per channel; the diagnoser and the
+        tracking controller both see the faulty measurement.  Also accepted as
+        text (``"VX:bias:10:0.005"``) or dicts.  A channel ``C`` does not measure
+        is refused.
     duration : float
         Run length [s].
     h : float
@@ -174,6 +181,7 @@ class Scenario:
 
     point: OperatingPoint = None
     faults: tuple = ()
+    sensor_faults: tuple = ()
     duration: float = 35.0
     h: float = 1e-3
     noise_variance: float = 1e-6
@@ -259,6 +267,13 @@ class Scenario:
         if len(set(acts)) != len(acts):
             raise ScenarioError(f"an actuator has more than one fault: {acts}")
         set_("faults", tuple(sorted(faults, key=lambda f: f.actuator)))
+        sensor = parse_sensor_faults(self.sensor_faults)
+        for f in sensor:
+            if fault_step(f.time, self.h) >= self.steps:
+                raise ScenarioError(f"onset of the sensor fault on {f.channel} is {f.time:g} s, after the last sample "
+                                    f"of the run ({(self.steps - 1) * self.h:g} s at step h {self.h:g} s); expected "
+                                    "a time at or before the last sample")
+        set_("sensor_faults", tuple(sorted(sensor, key=lambda f: STATE_NAMES.index(f.channel))))
         if self.poles is not None:
             set_("poles", tuple(np.asarray(self.poles).ravel().tolist()))
         if self.C is not None:
@@ -273,8 +288,25 @@ class Scenario:
             raise ScenarioError(
                 f"the tracking controller needs every state measured in order ({', '.join(STATE_NAMES)}: C = I); "
                 f"C measures {', '.join(_measured(self.C))}: drop the trajectory (constant torques) or measure all six")
+        if self.sensor_faults:
+            self.sensor_fault_model()   # refuses a channel that is not measured, or noise to multiply without noise
         if traj is not None:
             check_feasible(traj, self.duration, self.tau_max, self.plant_params)
+
+    def measured(self):
+        """Names of the measured states in the order of ``y`` (``C`` must select states one by one)."""
+        if self.C is None:
+            return STATE_NAMES
+        names = _measured(self.C)
+        odd = [n for n in names if n not in STATE_NAMES]
+        if odd:
+            raise ScenarioError(f"C row {odd[0]} is not a row of the identity: the outputs are not states one by "
+                                "one, so no channel can be named (sensor faults need C to select measured states)")
+        return tuple(names)
+
+    def sensor_fault_model(self):
+        """The scenario's sensor faults as a :class:`fdi.sensors.SensorFaults` on its measurement."""
+        return SensorFaults(self.sensor_faults, self.measured(), self.h, self.noise_variance)
 
     @property
     def steps(self):
@@ -360,6 +392,7 @@ class Scenario:
     def as_dict(self):
         return {"point": self.point.as_dict(),
                 "faults": [{"actuator": f.actuator, "time": f.time, "severity": f.severity} for f in self.faults],
+                "sensor_faults": [f.as_dict() for f in self.sensor_faults],
                 "duration": self.duration, "h": self.h, "noise_variance": self.noise_variance, "seed": self.seed,
                 "window": self.window, "threshold": self.threshold, "stop": self.stop,
                 "stop_delay": self.stop_delay, "poles": None if self.poles is None else list(self.poles),
@@ -526,6 +559,8 @@ def _scenario_inputs(scenario):
         fk[f.actuator - 1] = fault_step(f.time, scenario.h)
         fg[f.actuator - 1] = 1.0 - f.severity
     x0 = scenario.initial_state()
+    measured = scenario.measured() if scenario.sensor_faults else ("",) * p   # names matter only with faults
+    arr["sensor"] = sensor_fault_arrays(scenario.sensor_faults, measured, scenario.h)
     w0 = np.einsum("iqn,n->iq", arr["P"], body_state(x0) if arr["mode"] == "decoupled" else x0)
     return d, disc, arr, C, noise, fk, fg, x0, w0
 
@@ -586,7 +621,7 @@ def run_kernel(scenario, record=True, grid=None):
     kd = ctl.kd if ctl is not None else np.zeros(3)
     kept = np.zeros((N if record else 0, C.shape[0]))  # the noise drawn, kept with the traces only
     stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, N, noise.rng, noise.sigma, kept,
-                            arr["Ad"], arr["Bd"], arr["M"],
+                            *arr["sensor"], arr["Ad"], arr["Bd"], arr["M"],
                             arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
                             bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
                             grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
@@ -616,6 +651,7 @@ def _reference(scenario, plant=None):
         sup = TrackingSupervisor(ctl, ref, scenario.h, scenario.stop, scenario.stop_delay, scenario.stop_mode)
         u0 = required_torques(scenario.trajectory, [0.0], scenario.diagnoser_params)[0]
     inj = FaultInjector(scenario.faults, scenario.h)
+    sensors = scenario.sensor_fault_model() if scenario.sensor_faults else None
     X, U, UA, RN = (np.zeros((N, k)) for k in (6, 3, 3, 3))
     s = plant.initial(x0, inj.apply(0, u0))
     kf_min = int(fk.min())
@@ -623,6 +659,8 @@ def _reference(scenario, plant=None):
     for k in range(N):
         x = plant.output(s)
         y = C @ x + noise[k]
+        if sensors is not None:
+            y = sensors.apply(k, y, noise[k])
         rn, flags = diag.evaluate(y)
         u = sup.command(k, bool(flags.any()), y)
         ua = inj.apply(k, u)
@@ -697,5 +735,7 @@ def simulate(scenario, engine="fast", plant=None):
             flags[k:, i] = True
     x = out["x"]
     y = x @ out["C"].T + out["noise"]
+    if scenario.sensor_faults:
+        y = scenario.sensor_fault_model().apply_rows(y, out["noise"])
     return SimulationResult(scenario, t, x, y, out["u_cmd"], out["u_applied"], out["rnorm"], flags,
                             latch, out["stop_step"], summary, out["design"], out.get("ref"))

@@ -96,6 +96,10 @@ def add_scenario_options(p, duration=35.0):
     p.add_argument("--fault-time", type=finite("--fault-time"), default=25.0, help="fault time [s] (25)")
     p.add_argument("--severity", type=finite("--severity"), default=1.0,
                    help="loss of effectiveness rho in (0, 1] (1: complete failure)")
+    p.add_argument("--sensor-faults", default="", metavar="CHANNEL:KIND:TIME[:SIZE],...",
+                   help="sensor faults on measured channels (X, Y, phi, VX, VY, Vphi), KIND bias (SIZE the offset), "
+                        "drift (SIZE per second), stuck (no SIZE) or noise (SIZE the factor on the noise's standard "
+                        "deviation), e.g. VX:bias:10:0.005,phi:stuck:12 (default: none)")
     p.add_argument("--duration", type=finite("--duration"), default=duration, help=f"run length [s] ({duration})")
     p.add_argument("--seed", type=seed_arg, default=0, help="noise seed (0)")
     add_diagnoser_options(p)
@@ -435,7 +439,18 @@ def scenario_from_args(a):
                                  noise_variance=a.noise_variance, h=a.step, trajectory=traj,
                                  scheme=getattr(a, "scheme", None), stop_mode=getattr(a, "stop_mode", None),
                                  tau_max=getattr(a, "tau_max", 0.5),
+                                 sensor_faults=_sensor_faults(a),
                                  C=None if measure is None else measure_matrix(measure), **calibrated)
+
+
+def _sensor_faults(a):
+    """``--sensor-faults``, each onset checked against ``--duration`` as ``--fault-time`` is."""
+    from ..sensors import parse_sensor_faults
+    faults = parse_sensor_faults(getattr(a, "sensor_faults", None))
+    for f in faults:
+        if f.time >= a.duration:
+            raise CLIError(f"--sensor-faults: the onset of {f} ({f.time:g} s) is beyond --duration {a.duration} s")
+    return faults
 
 
 def measure_matrix(measure):

@@ -51,7 +51,8 @@ from .._checks import check_fits, fmt_bytes
 from ..evaluation import fault_step, window_samples
 from ..exceptions import FDIError
 from ..fmi.master import CosimError, CoSimulation
-from ..model import RobotParams
+from ..model import STATE_NAMES, RobotParams
+from ..sensors import SENSOR_FAULT_KINDS, SensorFault
 from ..simulation import MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
 from .campaign_stats import write_summary
@@ -233,6 +234,27 @@ def _trajectory_params(where, v):
     return dict(sorted((k, _trajectory_value(f"{where}.{k}", k, x)) for k, x in v.items()))
 
 
+def _sensor_faults(where, v):
+    """A list of ``"CHANNEL:KIND"`` (``"VX:bias"``, ``"phi:stuck"``): the channels and kinds of a run's sensor
+    faults, each with ``sensor_fault_time`` and ``sensor_fault_size``."""
+    if isinstance(v, str):
+        v = [] if v.strip().lower() in ("", "none") else [p for p in v.split(",") if p.strip()]
+    if not isinstance(v, list):
+        raise CampaignError(f"{where} = {v!r}: expected a list of \"CHANNEL:KIND\" such as [\"VX:bias\", "
+                            "\"phi:stuck\"] (KIND bias, drift, stuck or noise)")
+    out = []
+    for item in v:
+        parts = str(item).strip().split(":") if isinstance(item, str) else []
+        if len(parts) != 2 or parts[0] not in STATE_NAMES or parts[1] not in SENSOR_FAULT_KINDS:
+            raise CampaignError(f"{where}: {item!r} is not CHANNEL:KIND; expected a channel among "
+                                f"{', '.join(STATE_NAMES)} and a kind among {', '.join(SENSOR_FAULT_KINDS)}")
+        out.append(f"{parts[0]}:{parts[1]}")
+    channels = [x.split(":")[0] for x in out]
+    if len(set(channels)) != len(channels):
+        raise CampaignError(f"{where} = {v!r} names a channel twice; expected one fault per channel")
+    return out
+
+
 def _choice_of(where, v, allowed):
     if v is None or v in allowed:
         return v
@@ -262,12 +284,17 @@ SETTINGS = {
     "scheme": (lambda w, v: _choice_of(w, v, SCHEMES), None),
     "stop_mode": (lambda w, v: _choice_of(w, v, STOP_MODES), None),
     "tau_max": (lambda w, v: _number(w, v, low=0.0, low_open=True), 0.5),
+    "sensor_faults": (_sensor_faults, []),
+    "sensor_fault_time": (lambda w, v: _number(w, v, low=0.0), 25.0),
+    "sensor_fault_size": (lambda w, v: _number(w, v), 0.0),
 }
 #: Settings drawn per entry in ``[random]`` (a table of distributions).
 NESTED = ("plant_scale", "design_scale", "trajectory_params")
 #: Settings of the moving robot; left out of a run's id while at their defaults, so that the ids of
 #: campaigns written before them do not change.
 MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max")
+#: Settings of the sensor faults (:mod:`fdi.sensors`), left out of a run's id at their defaults as MOVING.
+SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 
 
@@ -440,6 +467,10 @@ def _check_run(params, index, origin):
         raise CampaignError(f"run {index}: {name('fault_time')} is not before {name('duration')}: the fault would "
                             "never happen and the run would be an error; expected fault_time < duration")
     steps = round(d / h)
+    if params["sensor_faults"] and fault_step(params["sensor_fault_time"], h) >= steps:
+        raise CampaignError(f"run {index}: {name('sensor_fault_time')} is not before the last sample of "
+                            f"{name('duration')}: the sensor fault would never act; expected "
+                            "sensor_fault_time <= duration - h")
     if params["faults"] and fault_step(params["fault_time"], h) >= steps:
         raise CampaignError(f"run {index}: {name('fault_time')} is after the last sample of the run "
                             f"({(steps - 1) * h:g} s at {name('h')}): the fault would never act and the run would "
@@ -581,6 +612,9 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     params.update(fault_time=None, severity=None)
                 if params["trajectory"] is None:  # nor do the trajectory's parameters matter without one
                     params["trajectory_params"] = {}
+                if not params["sensor_faults"]:  # nor onset and size without a sensor fault
+                    params.update(sensor_fault_time=SETTINGS["sensor_fault_time"][1],
+                                  sensor_fault_size=SETTINGS["sensor_fault_size"][1])
                 _check_trajectory(params, len(runs), base_dir)
                 need = footprint(round(params["duration"] / params["h"]), 6,
                                  window_samples(params["window"], params["h"]), params["trajectory"] is not None,
@@ -600,8 +634,10 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     ids.add(run_id)
                     runs.append(Run(run_id, len(runs), params))
     faulty = [r for r in runs if r.params["faults"]]  # fault time and severity of fault-free runs are None
+    sensed = [r for r in runs if r.params["sensor_faults"]]  # nor do sensor-fault-free runs' onset and size
     varying = [k for k in list(SETTINGS) + ["seed"]
-               if _varies([r.params[k] for r in (faulty if k in ("fault_time", "severity") else runs)])]
+               if _varies([r.params[k] for r in (faulty if k in ("fault_time", "severity") else
+                                                 sensed if k in SENSOR[1:] else runs)])]
     return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
                     wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text, run_bytes=run_bytes)
 
@@ -651,7 +687,7 @@ def load_campaign(path, max_runs=None):
 
 
 def _run_id(params, extra):
-    params = {k: v for k, v in params.items() if not (k in MOVING and v == SETTINGS[k][1])}
+    params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR and v == SETTINGS[k][1])}
     blob = json.dumps({"params": params, **extra}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
@@ -736,8 +772,21 @@ def scenario_from_params(params):
         seed=p["seed"], phi=p["phi"], vx=p["vx"], vy=p["vy"], window=p["window"], threshold=p["threshold"],
         stop=p["stop"], h=p["h"], noise_variance=p["noise_variance"], stop_delay=p["stop_delay"],
         poles=None if p["poles"] is None else tuple(p["poles"]),
+        sensor_faults=sensor_faults_from_params(p),
         plant_params=RobotParams().scaled(**p["plant_scale"]),
         design_params=RobotParams().scaled(**p["design_scale"]))
+
+
+def sensor_faults_from_params(params):
+    """The :class:`fdi.sensors.SensorFault` of a run's ``sensor_faults`` at ``sensor_fault_time``, each of size
+    ``sensor_fault_size`` (a stuck sensor takes none).  Refused in one line, as a run error, when a size does not fit
+    its kind (a zero bias, a noise factor below 1)."""
+    out = []
+    for item in params.get("sensor_faults") or ():
+        channel, kind = item.split(":")
+        size = 0.0 if kind == "stuck" else params["sensor_fault_size"]
+        out.append(SensorFault(channel, kind, params["sensor_fault_time"], size))
+    return tuple(out)
 
 
 def first_crossings(rnorm, thresholds):

@@ -28,6 +28,13 @@ Definitions (every rate is over the runs that finished without an error):
   stop), and an approximation otherwise.  Every trade-off point reports the
   fraction of runs it is exact for; run trade-off campaigns with
   ``stop = false``.
+* Sensor faults (runs with ``sensor_faults``, :mod:`fdi.sensors`) are tallied
+  apart, by class (``"VX:bias"``; with wheel faults too, ``"1+VX:bias"``): what
+  the diagnoser said after the onset, ``wheel`` (a wheel flag latched: a sensor
+  fault blamed on a wheel) or ``none``, a flag before the onset counting as a
+  false alarm; the delay from the onset to the first wheel flag.  Their time
+  before the onset is fault-free time at risk; they are left out of the fault
+  sets, the severity table, the trade-off and the isolation map.
 """
 
 import json
@@ -45,6 +52,7 @@ __all__ = [
     "distribution",
     "fault_set_label",
     "poisson_rate",
+    "sensor_label",
     "summarize_rows",
     "tradeoff",
     "write_summary",
@@ -114,11 +122,43 @@ def _outcome(row, horizon):
     return "isolated" if row["isolated"] and not wrong else "wrong"
 
 
+def sensor_label(row):
+    """A row's sensor-fault class: ``""`` (none), ``"VX:bias"``, ``"phi:stuck,VX:bias"``."""
+    return ",".join(row["params"].get("sensor_faults") or ())
+
+
+def _onset(row):
+    """The first fault of a row: the wheel fault or the sensor fault, whichever comes first (None: fault-free)."""
+    times = [row["fault_time"]] if row["fault_time"] is not None else []
+    if sensor_label(row):
+        times.append(row["params"]["sensor_fault_time"])
+    return min(times) if times else None
+
+
 def _fault_free_exposure(row):
     """Seconds of fault-free operation at risk in a run, and whether it ended in a false alarm."""
-    end = row["fault_time"] if row["fault_time"] is not None else row["params"]["duration"]
-    fa = [row["latch_times"][str(i)] for i in row["false_alarms"]]
+    onset = _onset(row)
+    end = onset if onset is not None else row["params"]["duration"]
+    fa = [t for t in (row["latch_times"][str(i)] for i in (1, 2, 3)) if t is not None and t < end]
     return (min(fa), True) if fa else (end, False)
+
+
+def _sensor_stats(rows):
+    """What the wheel bank said on runs of one sensor-fault class (module docstring)."""
+    out = {"runs": len(rows), "wheel": 0, "none": 0, "false_alarm_before_onset": 0}
+    delays = []
+    for r in rows:
+        onset = _onset(r)
+        latches = [t for t in r["latch_times"].values() if t is not None]
+        if any(t < onset for t in latches):
+            out["false_alarm_before_onset"] += 1
+        elif latches:
+            out["wheel"] += 1
+            delays.append(min(latches) - onset)
+        else:
+            out["none"] += 1
+    out["wheel_flag_delay"] = distribution(delays)
+    return out
 
 
 def _fault_set_stats(rows, horizon):
@@ -286,16 +326,23 @@ def summarize_rows(campaign, rows):
     if len({g[0]["scheme"] for g in groups.values()}) > 1 and "scheme" not in varying:
         varying.append("scheme")
     out_groups = []
-    for s, grows in groups.values():
+    for s, every in groups.values():
+        grows = [r for r in every if not sensor_label(r)]
+        by_sensor = {}
+        for r in every:
+            if sensor_label(r):
+                by_sensor.setdefault("+".join(filter(None, (fault_set_label(r["faulty"]) if r["faulty"] else "",
+                                                            sensor_label(r)))), []).append(r)
         sets = {}
         for r in grows:
             sets.setdefault(fault_set_label(r["faulty"]), []).append(r)
         order = sorted(sets, key=lambda k: (k != "none", len(k), k))
-        exposure = [_fault_free_exposure(r) for r in grows]
+        exposure = [_fault_free_exposure(r) for r in every]
         axes = _map_axes(campaign, grows)
         out_groups.append({
-            "label": _label(s, varying), "settings": s, "runs": len(grows),
+            "label": _label(s, varying), "settings": s, "runs": len(every),
             "fault_sets": {k: _fault_set_stats(sets[k], campaign.wrong_flag_horizon) for k in order},
+            "sensor_faults": {k: _sensor_stats(v) for k, v in sorted(by_sensor.items())},
             "by_severity": _severity_stats(grows, campaign.wrong_flag_horizon),
             "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
             "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
@@ -449,6 +496,15 @@ def _markdown(summary, plots):
                          f"{st['missed_detections']} | {st['wrong_isolations']} | {st['false_alarms_before_fault']} | "
                          f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
                          f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
+        if g.get("sensor_faults"):
+            lines += ["", "Sensor faults: what was flagged after the onset (`wheel`: a sensor fault blamed on a wheel):",
+                      "", ("| sensor fault | runs | wheel | none | false alarm before onset | first wheel flag after "
+                           "onset median / p95 / max (ms) |"), "|---|---|---|---|---|---|"]
+            for name, st in g["sensor_faults"].items():
+                dd = st["wheel_flag_delay"]
+                lines.append(f"| {name} | {st['runs']} | {st['wheel']} | {st['none']} | "
+                             f"{st['false_alarm_before_onset']} | {_ms(dd['median'])} / {_ms(dd['p95'])} / "
+                             f"{_ms(dd['max'])} |")
         if len(g["by_severity"]) > 1:
             lines += ["", "By severity, single and concurrent faults:", "",
                       ("| severity | faults | runs | isolation rate | missed | wrong isolation | detection delay median / "
@@ -495,7 +551,7 @@ def write_summary(campaign, rows, out):
     for n, g in enumerate(summary["groups"]):
         sfx = "" if len(summary["groups"]) == 1 else f"_{n + 1}"
         files = {}
-        grows = [r for r in ok if _settings(r) == g["settings"]]
+        grows = [r for r in ok if _settings(r) == g["settings"] and not sensor_label(r)]
         delays = {}
         for r in grows:
             if _outcome(r, campaign.wrong_flag_horizon) == "isolated":

@@ -40,8 +40,8 @@ _ROBOT_PARAMS = ("Rw", "M", "R", "Io", "IQ", "beta", "K")
 def scenario_parameters(scenario):
     """FMU parameters ``{"Component.name": value}`` that run ``scenario`` (the scenario options of docs/theory.md §6).
 
-    Faults go to FaultInjection (``fault_time1..3``, ``severity1..3``), seed and
-    variance to SensorNoise, the scheme (``decoupled``), design point, robot
+    Faults go to FaultInjection (``fault_time1..3``, ``severity1..3``), seed,
+    variance and the sensor faults (``<state>_fault``, ``_fault_time``, ``_fault_size``) to SensorNoise, the scheme (``decoupled``), design point, robot
     parameters, poles, window, threshold, ``h`` and initial estimate to the
     Diagnoser, the initial state (the trajectory's start when there is one) and
     robot parameters to RobotPlant, and to the Supervisor the operating-point
@@ -67,6 +67,9 @@ def scenario_parameters(scenario):
         p[f"FaultInjection.severity{i}"] = float(f.severity) if f else 0.0
     p["SensorNoise.variance"] = float(sc.noise_variance)
     p["SensorNoise.seed"] = int(sc.seed)
+    for f in sc.sensor_faults:  # only with sensor faults: a system without them needs no fault parameters
+        p.update({f"SensorNoise.{f.channel}_fault": f.code, f"SensorNoise.{f.channel}_fault_time": f.time,
+                  f"SensorNoise.{f.channel}_fault_size": f.size})
     pt = sc.point
     p.update({"Diagnoser.op_phi": pt.phi, "Diagnoser.op_VX": pt.vx, "Diagnoser.op_VY": pt.vy})
     p["Diagnoser.op_equilibrium"] = pt.tau is None
