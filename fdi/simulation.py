@@ -679,7 +679,8 @@ def run_summary(scenario, out):
 
     :func:`fdi.evaluation.summarize` (wrong flags within 1 s listed apart) plus
     ``peak_pre_fault``, ``peak_post_fault``, ``stop_time``, ``scheme``,
-    ``stop_mode`` and ``trajectory`` (its ``as_dict()``, or None).
+    ``stop_mode`` and ``trajectory`` (its ``as_dict()``, or None), and with
+    sensor faults ``injected_sensor_faults`` (their ``as_dict()``).
     """
     h = scenario.h
     summary = summarize([None if k is None else k * h for k in out["latch"]], scenario.faults,
@@ -690,6 +691,8 @@ def run_summary(scenario, out):
     summary["scheme"] = scenario.scheme
     summary["stop_mode"] = scenario.stop_mode
     summary["trajectory"] = None if scenario.trajectory is None else scenario.trajectory.as_dict()
+    if scenario.sensor_faults:
+        summary["injected_sensor_faults"] = [f.as_dict() for f in scenario.sensor_faults]
     return summary
 
 
