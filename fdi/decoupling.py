@@ -499,7 +499,7 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
         Initial state (6); the filters start at ``w_i = P_i T(x0)`` (zero if not given).
     """
 
-    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None):
+    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None, elevated=None):
         generators = list(generators)
         if not generators or any(getattr(g, "signals", None) is None for g in generators):
             raise ScenarioError("MovingOnlineDiagnoser needs body-frame generators (MovingDesign.discretize); "
@@ -507,7 +507,7 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
         self.signals = generators[0].signals
         self.coef = generators[0].coef
         self._k = float(self.coef[2] - 1.0)
-        super().__init__(generators, window, threshold, x0)
+        super().__init__(generators, window, threshold, x0, elevated)
 
     @classmethod
     def from_design(cls, design, h, window=0.1, threshold=8e-4, x0=None):

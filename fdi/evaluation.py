@@ -100,6 +100,9 @@ class OnlineDiagnoser:
         Threshold on ``||rbar_i||``.
     x0 : array_like, optional
         Initial state estimate; the filters start at ``w_i = P_i x0`` (zero if not given).
+    elevated : float, optional
+        A lower threshold: ``elevated_steps[i]`` is the first sample ``||rbar_i||`` exceeded it (None: never);
+        the structured bank's verdict uses it (:func:`fdi.structured.decide`).  Default: ``threshold``.
 
     Notes
     -----
@@ -110,11 +113,13 @@ class OnlineDiagnoser:
     :meth:`_initial` (what ``P`` multiplies in :meth:`reset`, default ``x0``).
     """
 
-    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None):
+    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None, elevated=None):
         self.generators = list(generators)
         self.h = self.generators[0].h
         self.window = window
         self.threshold = finite_scalar("threshold", threshold, low=0.0, low_open=True)
+        self.elevated = self.threshold if elevated is None else finite_scalar("elevated threshold", elevated,
+                                                                               low=0.0, low_open=True)
         self.nw = window_samples(window, self.h)
         self.mas = [MovingAverage(g.M.shape[0], self.nw) for g in self.generators]
         self.x0 = None if x0 is None else as_vector("x0", x0)
@@ -146,6 +151,7 @@ class OnlineDiagnoser:
             ma.reset()
         self.flags = np.zeros(self.nfaults, dtype=bool)
         self.latch_steps = [None] * self.nfaults
+        self.elevated_steps = [None] * self.nfaults
         self.k = 0
         self.rnorm = np.zeros(self.nfaults)
 
@@ -168,6 +174,8 @@ class OnlineDiagnoser:
             if not self.flags[i] and self.rnorm[i] > self.threshold:
                 self.flags[i] = True
                 self.latch_steps[i] = self.k
+            if self.elevated_steps[i] is None and self.rnorm[i] > self.elevated:
+                self.elevated_steps[i] = self.k
         return self.rnorm.copy(), self.flags.copy()
 
     def advance(self, y, u):

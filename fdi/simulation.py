@@ -53,6 +53,7 @@ from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
 from .sensors import SensorFaults, parse_sensor_faults, sensor_fault_arrays
+from .structured import ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
 from .trajectory import (
     STOP_MODES,
     TrackingController,
@@ -129,6 +130,11 @@ class Scenario:
         tracking controller both see the faulty measurement.  Also accepted as
         text (``"VX:bias:10:0.005"``) or dicts.  A channel ``C`` does not measure
         is refused.
+    sensor_isolation : bool
+        Run the structured bank of :mod:`fdi.structured` (wheel generators on
+        ``phi, VX, VY, Vphi``, the kinematic and yaw generators) and declare wheel
+        and sensor faults from its latches (:func:`fdi.structured.decide`)
+        instead of the wheel bank alone.  Needs ``phi, VX, VY, Vphi`` measured.
     duration : float
         Run length [s].
     h : float
@@ -182,6 +188,7 @@ class Scenario:
     point: OperatingPoint = None
     faults: tuple = ()
     sensor_faults: tuple = ()
+    sensor_isolation: bool = False
     duration: float = 35.0
     h: float = 1e-3
     noise_variance: float = 1e-6
@@ -288,6 +295,12 @@ class Scenario:
             raise ScenarioError(
                 f"the tracking controller needs every state measured in order ({', '.join(STATE_NAMES)}: C = I); "
                 f"C measures {', '.join(_measured(self.C))}: drop the trajectory (constant torques) or measure all six")
+        set_("sensor_isolation", bool(self.sensor_isolation))
+        if self.sensor_isolation:
+            missing = [n for n in ("phi", "VX", "VY", "Vphi") if n not in self.measured()]
+            if missing:
+                raise ScenarioError(f"sensor isolation needs phi, VX, VY and Vphi measured; {', '.join(missing)} "
+                                    f"{'is' if len(missing) == 1 else 'are'} not")
         if self.sensor_faults:
             self.sensor_fault_model()   # refuses a channel that is not measured, or noise to multiply without noise
         if traj is not None:
@@ -393,6 +406,7 @@ class Scenario:
         return {"point": self.point.as_dict(),
                 "faults": [{"actuator": f.actuator, "time": f.time, "severity": f.severity} for f in self.faults],
                 "sensor_faults": [f.as_dict() for f in self.sensor_faults],
+                "sensor_isolation": self.sensor_isolation,
                 "duration": self.duration, "h": self.h, "noise_variance": self.noise_variance, "seed": self.seed,
                 "window": self.window, "threshold": self.threshold, "stop": self.stop,
                 "stop_delay": self.stop_delay, "poles": None if self.poles is None else list(self.poles),
@@ -448,6 +462,13 @@ def _design_cached(point, params, C, poles, h):
 
 
 @lru_cache(maxsize=64)
+def _structured_cached(scheme, point, params, C, poles, h, window):
+    d = design_structured_bank(params, None if C is None else np.array(C), scheme=scheme, point=point,
+                               poles=None if poles is None else np.array(poles), h=h, window=window)
+    return d, d.discretize(h)
+
+
+@lru_cache(maxsize=64)
 def _moving_cached(params, C, poles, h):
     d = design_moving_bank(params, None if C is None else np.array(C), poles=None if poles is None else np.array(poles))
     return d, d.discretize(h)
@@ -478,7 +499,11 @@ def bank_arrays(scenario):
         (decoupled) for the initial filter state.
     """
     params = scenario.diagnoser_params
-    if scenario.scheme == "decoupled":
+    if scenario.sensor_isolation:
+        d, disc = _structured_cached(scenario.scheme, scenario.point if scenario.scheme == "fixed" else None, params,
+                                     scenario.C, scenario.poles, scenario.h, scenario.window)
+        signals = d.signals.copy() if scenario.scheme == "decoupled" else np.full(6, -1, dtype=np.int64)
+    elif scenario.scheme == "decoupled":
         d, disc = _moving_cached(params, scenario.C, scenario.poles, scenario.h)
         signals = d.signals.copy()
     else:
@@ -512,8 +537,10 @@ class SimulationResult:
 
     Arrays have one row per sample ``k = 0 .. N-1`` (time ``t = k h``):
     ``x`` true state, ``y`` measured output, ``u_cmd`` commanded and ``u_applied``
-    applied torques, ``rnorm`` the evaluated residuals ``||rbar_i||``, ``flags``
-    the latched flags.  ``summary`` is the dict of :func:`fdi.evaluation.summarize`
+    applied torques, ``rnorm`` the evaluated residuals ``||rbar_i||`` (with
+    sensor isolation, every residual of the structured bank), ``flags`` the
+    latched wheel flags (with sensor isolation, the wheels declared) and
+    ``sensor_flags`` the sensors declared (with sensor isolation, else None).  ``summary`` is the dict of :func:`fdi.evaluation.summarize`
     plus peaks; ``peak_pre_fault`` is the largest ``||rbar_i||`` before the first
     fault (the whole run when fault-free).  ``ref`` is the reference pose
     ``(X, Y, phi)`` at every sample (N, 3) when the robot follows a trajectory,
@@ -533,6 +560,15 @@ class SimulationResult:
     summary: dict
     design: object = None
     ref: np.ndarray = None
+    sensor_flags: np.ndarray = None
+
+    @property
+    def residual_names(self):
+        """``r1, r2, r3`` (the wheel generators), then the structured bank's sensor residuals (``r_KX``, ...)."""
+        names = ["r1", "r2", "r3"]
+        if self.rnorm.shape[1] > 3:
+            names += [f"r_{n}" for n in self.design.names[3:]]
+        return names
 
     @property
     def latch_times(self):
@@ -541,11 +577,13 @@ class SimulationResult:
     def columns(self):
         """Column names and the matrix of the CSV record."""
         names = (["time"] + list(STATE_NAMES) + [f"y_{n}" for n in range(1, self.y.shape[1] + 1)]
-                 + ["tau1_cmd", "tau2_cmd", "tau3_cmd", "tau1", "tau2", "tau3", "r1", "r2", "r3",
-                    "fault1", "fault2", "fault3"])
-        data = np.column_stack([self.t, self.x, self.y, self.u_cmd, self.u_applied, self.rnorm,
-                                self.flags.astype(float)])
-        return names, data
+                 + ["tau1_cmd", "tau2_cmd", "tau3_cmd", "tau1", "tau2", "tau3"] + self.residual_names
+                 + ["fault1", "fault2", "fault3"])
+        cols = [self.t, self.x, self.y, self.u_cmd, self.u_applied, self.rnorm, self.flags.astype(float)]
+        if self.sensor_flags is not None:
+            names += [f"sensor_{c}" for c in self.scenario.measured()]
+            cols.append(self.sensor_flags.astype(float))
+        return names, np.column_stack(cols)
 
 
 def _scenario_inputs(scenario):
@@ -605,15 +643,17 @@ def run_kernel(scenario, record=True, grid=None):
     coef = scenario.plant_params.coefficients().as_array()
     nrec = N if record else 0
     X = np.zeros((nrec, 6))
+    ng = arr["Ad"].shape[0]
     U = np.zeros((nrec, 3))
     UA = np.zeros((nrec, 3))
-    RN = np.zeros((nrec, 3))
+    RN = np.zeros((nrec, ng))
     grid = np.zeros(0) if grid is None else np.asarray(grid, dtype=float)
     if grid.size > 1 and np.any(np.diff(grid) <= 0):
         raise ScenarioError("threshold grid must be strictly increasing")
-    cross = np.full((3, grid.size), -1, dtype=np.int64)
-    latch = np.full(3, -1, dtype=np.int64)
-    peaks = np.zeros((2, 3))
+    cross = np.full((ng, grid.size), -1, dtype=np.int64)
+    latch = np.full(ng, -1, dtype=np.int64)
+    latch_low = np.full(ng, -1, dtype=np.int64)
+    peaks = np.zeros((2, ng))
     kf_min = int(fk.min())
     ctl = _controller(scenario)
     rpos, rvel, racc = _reference_samples(scenario)
@@ -623,11 +663,12 @@ def run_kernel(scenario, record=True, grid=None):
     stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, N, noise.rng, noise.sigma, kept,
                             *arr["sensor"], arr["Ad"], arr["Bd"], arr["M"],
                             arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
-                            bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
+                            ELEVATED * scenario.threshold, latch_low, bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
                             grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
                             ctl is not None, scenario.stop_mode == "hold", rpos, rvel, racc, kp, kd,
                             float(scenario.tau_max))
-    out = {"latch": [None if k < 0 else int(k) for k in latch], "stop_step": None if stop_step < 0 else int(stop_step),
+    out = {"latch": [None if k < 0 else int(k) for k in latch],
+           "elevated": [None if k < 0 else int(k) for k in latch_low], "stop_step": None if stop_step < 0 else int(stop_step),
            "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d}
     if record:
         out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=kept, C=C, ref=rpos if ctl is not None else None)
@@ -641,7 +682,7 @@ def _reference(scenario, plant=None):
     noise = noise.block(N)
     plant = NominalPlant(scenario.plant_params) if plant is None else plant
     cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
-    diag = cls(disc, scenario.window, scenario.threshold, x0)
+    diag = cls(disc, scenario.window, scenario.threshold, x0, elevated=ELEVATED * scenario.threshold)
     ctl = _controller(scenario)
     if ctl is None:
         sup = Supervisor(scenario.torques(), scenario.h, scenario.stop, scenario.stop_delay)
@@ -652,10 +693,11 @@ def _reference(scenario, plant=None):
         u0 = required_torques(scenario.trajectory, [0.0], scenario.diagnoser_params)[0]
     inj = FaultInjector(scenario.faults, scenario.h)
     sensors = scenario.sensor_fault_model() if scenario.sensor_faults else None
-    X, U, UA, RN = (np.zeros((N, k)) for k in (6, 3, 3, 3))
+    ng = len(disc)
+    X, U, UA, RN = (np.zeros((N, k)) for k in (6, 3, 3, ng))
     s = plant.initial(x0, inj.apply(0, u0))
     kf_min = int(fk.min())
-    peaks = np.zeros((2, 3))
+    peaks = np.zeros((2, ng))
     for k in range(N):
         x = plant.output(s)
         y = C @ x + noise[k]
@@ -669,7 +711,7 @@ def _reference(scenario, plant=None):
         row = 0 if k < kf_min else 1
         peaks[row] = np.maximum(peaks[row], rn)
         s = plant.step(s, ua, scenario.h)
-    return {"latch": list(diag.latch_steps), "stop_step": sup.stopped_at, "peak_pre": peaks[0],
+    return {"latch": list(diag.latch_steps), "elevated": list(diag.elevated_steps), "stop_step": sup.stopped_at, "peak_pre": peaks[0],
             "peak_post": peaks[1], "x": X, "u_cmd": U, "u_applied": UA, "rnorm": RN, "noise": noise, "C": C,
             "design": d, "ref": None if ctl is None else sup.reference[0]}
 
@@ -683,7 +725,13 @@ def run_summary(scenario, out):
     sensor faults ``injected_sensor_faults`` (their ``as_dict()``).
     """
     h = scenario.h
-    summary = summarize([None if k is None else k * h for k in out["latch"]], scenario.faults,
+    verdict = None
+    if scenario.sensor_isolation:
+        verdict = decide(out["latch"], out["design"].names, fault_step(SENSOR_CONFIRM, h), out["elevated"])
+        wheel_latch = [verdict["wheels"].get(i) for i in (1, 2, 3)]
+    else:
+        wheel_latch = out["latch"]
+    summary = summarize([None if k is None else k * h for k in wheel_latch], scenario.faults,
                         out["stop_step"] is not None, wrong_flag_horizon=1.0)
     summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"]]
     summary["peak_post_fault"] = [float(v) for v in out["peak_post"]]
@@ -693,6 +741,15 @@ def run_summary(scenario, out):
     summary["trajectory"] = None if scenario.trajectory is None else scenario.trajectory.as_dict()
     if scenario.sensor_faults:
         summary["injected_sensor_faults"] = [f.as_dict() for f in scenario.sensor_faults]
+    if verdict is not None:
+        names = out["design"].names
+        summary["sensor_faults"] = {c: k * h for c, k in verdict["sensors"].items()}
+        summary["sensor_detected"] = None if verdict["sensor_detected"] is None else verdict["sensor_detected"] * h
+        summary["unexplained"] = None if verdict["unexplained"] is None else verdict["unexplained"] * h
+        summary["residual_latch_times"] = {n: None if k is None else k * h for n, k in zip(names, out["latch"])}
+        summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"][:3]]
+        summary["peak_post_fault"] = [float(v) for v in out["peak_post"][:3]]
+        summary["residual_peaks"] = {n: float(max(a, b)) for n, a, b in zip(names, out["peak_pre"], out["peak_post"])}
     return summary
 
 
@@ -729,8 +786,15 @@ def simulate(scenario, engine="fast", plant=None):
     out = run_kernel(scenario, record=True) if engine == "fast" else _reference(scenario, plant)
     h = scenario.h
     N = scenario.steps
-    latch = out["latch"]
     summary = run_summary(scenario, out)
+    latch = out["latch"]
+    sensor_flags = None
+    if scenario.sensor_isolation:  # the flags are the verdict's: wheels declared, sensors declared
+        verdict = decide(latch, out["design"].names, fault_step(SENSOR_CONFIRM, h), out["elevated"])
+        latch = [verdict["wheels"].get(i) for i in (1, 2, 3)]
+        sensor_flags = np.zeros((N, len(scenario.measured())), dtype=bool)
+        for c, k in verdict["sensors"].items():
+            sensor_flags[k:, scenario.measured().index(c)] = True
     t = np.arange(N) * h
     flags = np.zeros((N, 3), dtype=bool)
     for i, k in enumerate(latch):
@@ -741,4 +805,4 @@ def simulate(scenario, engine="fast", plant=None):
     if scenario.sensor_faults:
         y = scenario.sensor_fault_model().apply_rows(y, out["noise"])
     return SimulationResult(scenario, t, x, y, out["u_cmd"], out["u_applied"], out["rnorm"], flags,
-                            latch, out["stop_step"], summary, out["design"], out.get("ref"))
+                            latch, out["stop_step"], summary, out["design"], out.get("ref"), sensor_flags)
