@@ -281,7 +281,7 @@ class StructuredDesign:
     def noise_levels(self, h, window, variance=1e-6):
         """RMS of each moving-averaged residual's norm under white measurement noise of ``variance`` on every
         output (the stationary covariance of the discrete filter, exact for the linear part)."""
-        from scipy.linalg import solve_discrete_lyapunov
+        from scipy.linalg import solve_discrete_lyapunov  # lazy: scipy only where a bank is designed
         nw = window_samples(window, h)
         p = len(self.measured)
         out = []

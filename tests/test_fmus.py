@@ -38,7 +38,9 @@ TABLE = {  # the shared interface table of HELPERS.md: inputs, outputs, paramete
                    "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "decoupled")),
     "FaultInjection": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), INPUT_NAMES,
                        ("fault_time1", "fault_time2", "fault_time3", "severity1", "severity2", "severity3", "h")),
-    "SensorNoise": (tuple(n + "_true" for n in STATE_NAMES), STATE_NAMES, ("variance", "seed", "h")),
+    "SensorNoise": (tuple(n + "_true" for n in STATE_NAMES), STATE_NAMES,
+                    ("variance", "seed", "h") + tuple(n + "_fault" for n in STATE_NAMES)
+                    + tuple(n + "_fault_time" for n in STATE_NAMES) + tuple(n + "_fault_size" for n in STATE_NAMES)),
     "Supervisor": (("fault_detected",) + STATE_NAMES, INPUT_NAMES,
                    ("tau1_ref", "tau2_ref", "tau3_ref", "stop", "stop_delay", "trajectory", "stop_mode", "tau_max",
                     "wn", "zeta", "Rw", "M", "R", "Io", "IQ", "beta", "K", "h")),

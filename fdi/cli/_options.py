@@ -19,6 +19,7 @@ from ..evaluation import fault_step
 from ..exceptions import FDIError
 from ..fmi.master import ORDERS, default_timeout
 from ..model import STATE_NAMES, OperatingPoint, RobotParams
+from ..sensors import parse_sensor_faults
 from ..simulation import SCHEMES, Scenario
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory
 
@@ -445,7 +446,6 @@ def scenario_from_args(a):
 
 def _sensor_faults(a):
     """``--sensor-faults``, each onset checked against ``--duration`` as ``--fault-time`` is."""
-    from ..sensors import parse_sensor_faults
     faults = parse_sensor_faults(getattr(a, "sensor_faults", None))
     for f in faults:
         if f.time >= a.duration:
