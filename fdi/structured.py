@@ -260,6 +260,11 @@ class StructuredDesign:
             lines.append("every single fault lights a distinct set of residuals")
         if blind:
             lines.append("no residual responds to: " + ", ".join(blind))
+        kin = [r for r, n in enumerate(self.names) if n.startswith("K")]
+        unnamed = [f for f in self.measured if f not in blind and not S[kin, FAULT_NAMES.index(f)].any()]
+        if unnamed:
+            lines.append("no kinematic residual sees " + ", ".join(unnamed) + ": detected (reported as unexplained), "
+                         "never declared a sensor nor a wheel")
         return "\n".join(lines)
 
     # --------------------------------------------------------------------------------------- discretisation

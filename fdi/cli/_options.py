@@ -218,6 +218,10 @@ def add_diagnoser_options(p):
                    help="variance of the noise on each output (1e-6)")
     p.add_argument("--step", type=finite("--step"), default=1e-3, help="sample/communication step [s] (0.001)")
     p.add_argument("--no-stop", action="store_true", help="do not stop the robot after isolation")
+    p.add_argument("--sensor-isolation", action="store_true",
+                   help="run the structured bank that tells wheel faults from sensor faults (fdi.structured; needs "
+                        "phi, VX, VY, Vphi measured): summary.json gets sensor_faults, and a sensor fault is never "
+                        "reported as a wheel")
 
 
 #: What argparse should take as a (negative) value, not an option: ``-1e-3``, ``-0.5``, ``-100,-120,nan``,
@@ -441,6 +445,7 @@ def scenario_from_args(a):
                                  scheme=getattr(a, "scheme", None), stop_mode=getattr(a, "stop_mode", None),
                                  tau_max=getattr(a, "tau_max", 0.5),
                                  sensor_faults=_sensor_faults(a),
+                                 sensor_isolation=getattr(a, "sensor_isolation", False),
                                  C=None if measure is None else measure_matrix(measure), **calibrated)
 
 

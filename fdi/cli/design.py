@@ -3,6 +3,7 @@
 from ..decoupling import design_moving_bank
 from ..design import design_bank
 from ..model import linearize
+from ..structured import design_structured_bank
 from ..studies.report import write_json
 from ._options import (
     CLIError,
@@ -30,7 +31,13 @@ def run(a):
     if a.json:
         prepare_out_file(a.json, "--json")
     scheme, why = scheme_from_args(a, C)
-    if scheme == "decoupled":
+    if a.sensor_isolation:
+        if a.json:
+            raise CLIError("--sensor-isolation prints the structured bank; its design export is not written yet "
+                           "(the data path runs the wheel bank): drop --json or --sensor-isolation")
+        d = design_structured_bank(C=C, scheme=scheme, point=point_from_args(a) if scheme == "fixed" else None,
+                                   poles=poles)
+    elif scheme == "decoupled":
         d = design_moving_bank(C=C, poles=poles)
     else:
         d = design_bank(linearize(point_from_args(a), C=C), poles=poles)
@@ -49,5 +56,8 @@ def register(sub):
     add_scheme_option(d)
     d.add_argument("--json", help="write the design export to this file")
     d.add_argument("--step", type=finite("--step"), help="also export the ZOH discretisation at this step [s]")
+    d.add_argument("--sensor-isolation", action="store_true",
+                   help="the structured bank that tells wheel from sensor faults: its generators, which residual "
+                        "each fault lights, and the faults the measurement cannot tell apart")
     d.set_defaults(func=run)
     return one_line_errors(d)

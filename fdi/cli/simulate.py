@@ -31,7 +31,8 @@ def run(a):
     check_disk(out, csv_bytes(sc), "run.csv")
     res = simulate(sc, engine=a.engine)
     write_simulation(res, out, title=_title(a, sc), plot=not a.no_plot)
-    print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
+    print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS + ("sensor_faults", "unexplained") if k in res.summary},
+                     indent=1))
     print(f"written to {out}/ ({scenario_files(sc, a)})")
     return 0
 

@@ -287,6 +287,7 @@ SETTINGS = {
     "sensor_faults": (_sensor_faults, []),
     "sensor_fault_time": (lambda w, v: _number(w, v, low=0.0), 25.0),
     "sensor_fault_size": (lambda w, v: _number(w, v), 0.0),
+    "sensor_isolation": (_bool, False),
 }
 #: Settings drawn per entry in ``[random]`` (a table of distributions).
 NESTED = ("plant_scale", "design_scale", "trajectory_params")
@@ -294,7 +295,7 @@ NESTED = ("plant_scale", "design_scale", "trajectory_params")
 #: campaigns written before them do not change.
 MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max")
 #: Settings of the sensor faults (:mod:`fdi.sensors`), left out of a run's id at their defaults as MOVING.
-SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size")
+SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 
 
@@ -637,7 +638,7 @@ def parse_campaign(text, base_dir=".", max_runs=None):
     sensed = [r for r in runs if r.params["sensor_faults"]]  # nor do sensor-fault-free runs' onset and size
     varying = [k for k in list(SETTINGS) + ["seed"]
                if _varies([r.params[k] for r in (faulty if k in ("fault_time", "severity") else
-                                                 sensed if k in SENSOR[1:] else runs)])]
+                                                 sensed if k in SENSOR[1:3] else runs)])]
     return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
                     wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text, run_bytes=run_bytes)
 
@@ -772,7 +773,7 @@ def scenario_from_params(params):
         seed=p["seed"], phi=p["phi"], vx=p["vx"], vy=p["vy"], window=p["window"], threshold=p["threshold"],
         stop=p["stop"], h=p["h"], noise_variance=p["noise_variance"], stop_delay=p["stop_delay"],
         poles=None if p["poles"] is None else tuple(p["poles"]),
-        sensor_faults=sensor_faults_from_params(p),
+        sensor_faults=sensor_faults_from_params(p), sensor_isolation=bool(p.get("sensor_isolation", False)),
         plant_params=RobotParams().scaled(**p["plant_scale"]),
         design_params=RobotParams().scaled(**p["design_scale"]))
 
@@ -830,7 +831,7 @@ def run_one(run, engine="fast", thresholds=(), cosim=None, session=None):
         sc = scenario_from_params(run.params)
         if engine == "fast":
             out = run_kernel(sc, record=False, grid=thresholds)
-            summary, cross = run_summary(sc, out), out["cross"]
+            summary, cross = run_summary(sc, out), out["cross"][:3]  # the wheel generators' (structured bank too)
         else:
             summary, cross = _cosim_out(sc, thresholds, cosim or {}, session)
         row.update(status="ok", **summary, cross=np.asarray(cross).tolist())

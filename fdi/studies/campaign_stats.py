@@ -53,6 +53,9 @@ __all__ = [
     "fault_set_label",
     "poisson_rate",
     "sensor_label",
+    "confusion",
+    "true_class",
+    "verdict_class",
     "summarize_rows",
     "tradeoff",
     "write_summary",
@@ -62,7 +65,7 @@ __all__ = [
 DEFINITIONS = __doc__.split("Definitions", 1)[1].strip() if __doc__ else ""
 #: Settings that make a diagnoser configuration; statistics are grouped by those that vary.  ``scheme`` is
 #: the one the run used (its row's ``scheme``: the default depends on whether the robot moves).
-DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay", "scheme")
+DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay", "scheme", "sensor_isolation")
 #: Settings the isolation-rate map may run over, in order of preference.
 MAP_CANDIDATES = ("severity", "fault_time", "phi", "vx", "vy", "noise_variance", "plant_scale")
 NEVER = np.iinfo(np.int64).max
@@ -143,21 +146,59 @@ def _fault_free_exposure(row):
     return (min(fa), True) if fa else (end, False)
 
 
-def _sensor_stats(rows):
-    """What the wheel bank said on runs of one sensor-fault class (module docstring)."""
-    out = {"runs": len(rows), "wheel": 0, "none": 0, "false_alarm_before_onset": 0}
-    delays = []
+def verdict_class(row):
+    """What the diagnoser said of a run, after its first fault: ``"wheel"`` (a wheel declared), ``"sensor"`` (a
+    sensor declared, structured bank only), ``"unexplained"`` (a residual latched that no verdict accounts for),
+    ``"none"``; ``"false_alarm"`` when something latched before the first fault."""
+    onset = _onset(row)
+    onset = row["params"]["duration"] if onset is None else onset
+    wheels = [t for t in row["latch_times"].values() if t is not None]
+    sensors = list((row.get("sensor_faults") or {}).values())
+    if any(t < onset for t in wheels + sensors) or (row.get("unexplained") is not None and row["unexplained"] < onset):
+        return "false_alarm"
+    if wheels:
+        return "wheel"
+    if sensors:
+        return "sensor"
+    return "unexplained" if row.get("unexplained") is not None else "none"
+
+
+def true_class(row):
+    """The fault class of a run: ``"none"``, ``"wheel"`` (single), ``"wheels"`` (concurrent), ``"sensor:<kind>"``."""
+    if sensor_label(row):
+        kinds = sorted({s.split(":")[1] for s in row["params"]["sensor_faults"]})
+        return "sensor:" + "+".join(kinds) + ("+wheel" if row["faulty"] else "")
+    return "none" if not row["faulty"] else ("wheel" if len(row["faulty"]) == 1 else "wheels")
+
+
+VERDICTS = ("none", "wheel", "sensor", "unexplained", "false_alarm")
+
+
+def confusion(rows):
+    """``{fault class: {verdict: runs}}`` (:func:`true_class`, :func:`verdict_class`)."""
+    out = {}
     for r in rows:
+        out.setdefault(true_class(r), dict.fromkeys(VERDICTS, 0))[verdict_class(r)] += 1
+    return dict(sorted(out.items()))
+
+
+def _sensor_stats(rows):
+    """What the diagnoser said on runs of one sensor-fault class (module docstring)."""
+    out = {"runs": len(rows), **dict.fromkeys(VERDICTS, 0), "right_channel": 0}
+    wheel_delays, sensor_delays = [], []
+    for r in rows:
+        v = verdict_class(r)
+        out[v] += 1
         onset = _onset(r)
-        latches = [t for t in r["latch_times"].values() if t is not None]
-        if any(t < onset for t in latches):
-            out["false_alarm_before_onset"] += 1
-        elif latches:
-            out["wheel"] += 1
-            delays.append(min(latches) - onset)
-        else:
-            out["none"] += 1
-    out["wheel_flag_delay"] = distribution(delays)
+        if v == "wheel":
+            wheel_delays.append(min(t for t in r["latch_times"].values() if t is not None) - onset)
+        if v == "sensor":
+            sensor_delays.append(min(r["sensor_faults"].values()) - onset)
+            truth = {s.split(":")[0] for s in r["params"]["sensor_faults"]}
+            out["right_channel"] += set(r["sensor_faults"]) <= truth
+    out["false_alarm_before_onset"] = out.pop("false_alarm")
+    out["wheel_flag_delay"] = distribution(wheel_delays)
+    out["sensor_delay"] = distribution(sensor_delays)
     return out
 
 
@@ -241,7 +282,8 @@ def tradeoff(rows, thresholds, horizon=1.0):
 
 def _settings(row):
     """The diagnoser configuration of a row (``scheme`` as run; rows written before it existed: ``fixed``)."""
-    s = {k: row["params"].get(k) for k in DIAGNOSER_SETTINGS if k != "scheme"}
+    s = {k: row["params"].get(k) for k in DIAGNOSER_SETTINGS if k not in ("scheme", "sensor_isolation")}
+    s["sensor_isolation"] = bool(row["params"].get("sensor_isolation", False))
     s["scheme"] = row.get("scheme", "fixed")
     return s
 
@@ -343,6 +385,7 @@ def summarize_rows(campaign, rows):
             "label": _label(s, varying), "settings": s, "runs": len(every),
             "fault_sets": {k: _fault_set_stats(sets[k], campaign.wrong_flag_horizon) for k in order},
             "sensor_faults": {k: _sensor_stats(v) for k, v in sorted(by_sensor.items())},
+            "confusion": confusion(every),
             "by_severity": _severity_stats(grows, campaign.wrong_flag_horizon),
             "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
             "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
@@ -497,14 +540,22 @@ def _markdown(summary, plots):
                          f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
                          f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
         if g.get("sensor_faults"):
-            lines += ["", "Sensor faults: what was flagged after the onset (`wheel`: a sensor fault blamed on a wheel):",
-                      "", ("| sensor fault | runs | wheel | none | false alarm before onset | first wheel flag after "
-                           "onset median / p95 / max (ms) |"), "|---|---|---|---|---|---|"]
+            lines += ["", ("Sensor faults: what was declared after the onset (`wheel`: a sensor fault blamed on a "
+                           "wheel):"), "",
+                      ("| sensor fault | runs | sensor (right channel) | wheel | unexplained | none | false alarm "
+                       "before onset | sensor declared after onset median / p95 / max (ms) | first wheel flag after "
+                       "onset median / p95 / max (ms) |"), "|---|---|---|---|---|---|---|---|---|"]
             for name, st in g["sensor_faults"].items():
-                dd = st["wheel_flag_delay"]
-                lines.append(f"| {name} | {st['runs']} | {st['wheel']} | {st['none']} | "
-                             f"{st['false_alarm_before_onset']} | {_ms(dd['median'])} / {_ms(dd['p95'])} / "
-                             f"{_ms(dd['max'])} |")
+                dd, sd = st["wheel_flag_delay"], st["sensor_delay"]
+                lines.append(f"| {name} | {st['runs']} | {st['sensor']} ({st['right_channel']}) | {st['wheel']} | "
+                             f"{st['unexplained']} | {st['none']} | {st['false_alarm_before_onset']} | "
+                             f"{_ms(sd['median'])} / {_ms(sd['p95'])} / {_ms(sd['max'])} | "
+                             f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} |")
+        if g.get("confusion"):
+            lines += ["", "Verdict by fault class (runs):", "",
+                      "| fault class | " + " | ".join(VERDICTS) + " |", "|---" * (len(VERDICTS) + 1) + "|"]
+            for name, c in g["confusion"].items():
+                lines.append(f"| {name} | " + " | ".join(str(c[v]) for v in VERDICTS) + " |")
         if len(g["by_severity"]) > 1:
             lines += ["", "By severity, single and concurrent faults:", "",
                       ("| severity | faults | runs | isolation rate | missed | wrong isolation | detection delay median / "

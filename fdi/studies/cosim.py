@@ -56,6 +56,9 @@ def scenario_parameters(scenario):
         that are not four real numbers).
     """
     sc = scenario
+    if sc.sensor_isolation:
+        raise CosimError("the Diagnoser FMU runs the wheel bank; the structured bank of sensor isolation runs in "
+                         "fdi simulate (drop --sensor-isolation to co-simulate)")
     if sc.C is not None:
         raise CosimError("the Diagnoser FMU measures all six states; a scenario with its own C "
                          f"({len(sc.C)} outputs) cannot be co-simulated")
