@@ -288,6 +288,7 @@ SETTINGS = {
     "sensor_fault_time": (lambda w, v: _number(w, v, low=0.0), 25.0),
     "sensor_fault_size": (lambda w, v: _number(w, v), 0.0),
     "sensor_isolation": (_bool, False),
+    "sensor_fault_sigmas": (lambda w, v: None if v is None else _number(w, v, low=0.0, low_open=True), None),
 }
 #: Settings drawn per entry in ``[random]`` (a table of distributions).
 NESTED = ("plant_scale", "design_scale", "trajectory_params")
@@ -295,7 +296,7 @@ NESTED = ("plant_scale", "design_scale", "trajectory_params")
 #: campaigns written before them do not change.
 MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max")
 #: Settings of the sensor faults (:mod:`fdi.sensors`), left out of a run's id at their defaults as MOVING.
-SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation")
+SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation", "sensor_fault_sigmas")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 
 
@@ -615,7 +616,8 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                     params["trajectory_params"] = {}
                 if not params["sensor_faults"]:  # nor onset and size without a sensor fault
                     params.update(sensor_fault_time=SETTINGS["sensor_fault_time"][1],
-                                  sensor_fault_size=SETTINGS["sensor_fault_size"][1])
+                                  sensor_fault_size=SETTINGS["sensor_fault_size"][1],
+                                  sensor_fault_sigmas=SETTINGS["sensor_fault_sigmas"][1])
                 _check_trajectory(params, len(runs), base_dir)
                 need = footprint(round(params["duration"] / params["h"]), 6,
                                  window_samples(params["window"], params["h"]), params["trajectory"] is not None,
@@ -638,7 +640,7 @@ def parse_campaign(text, base_dir=".", max_runs=None):
     sensed = [r for r in runs if r.params["sensor_faults"]]  # nor do sensor-fault-free runs' onset and size
     varying = [k for k in list(SETTINGS) + ["seed"]
                if _varies([r.params[k] for r in (faulty if k in ("fault_time", "severity") else
-                                                 sensed if k in SENSOR[1:3] else runs)])]
+                                                 sensed if k in SENSOR[1:3] + SENSOR[4:] else runs)])]
     return Campaign(name=name, engine=engine, runs=runs, thresholds=thresholds, varying=varying,
                     wrong_flag_horizon=horizon, map_axes=axes, cosim=cosim, source=text, run_bytes=run_bytes)
 
@@ -780,12 +782,17 @@ def scenario_from_params(params):
 
 def sensor_faults_from_params(params):
     """The :class:`fdi.sensors.SensorFault` of a run's ``sensor_faults`` at ``sensor_fault_time``, each of size
-    ``sensor_fault_size`` (a stuck sensor takes none).  Refused in one line, as a run error, when a size does not fit
-    its kind (a zero bias, a noise factor below 1)."""
+    ``sensor_fault_size`` (a stuck sensor takes none), or with ``sensor_fault_sigmas`` = s that many noise standard
+    deviations ``sigma = sqrt(noise_variance)``: a bias of ``s sigma``, a drift of ``s sigma`` per second, noise
+    ``s`` times as large, one number for channels of every unit.  Refused in one line, as a run error, when a size
+    does not fit its kind (a zero bias, a noise factor below 1)."""
     out = []
+    sigma = math.sqrt(params["noise_variance"])
     for item in params.get("sensor_faults") or ():
         channel, kind = item.split(":")
-        size = 0.0 if kind == "stuck" else params["sensor_fault_size"]
+        s = params.get("sensor_fault_sigmas")
+        size = params["sensor_fault_size"] if s is None else (s if kind == "noise" else s * sigma)
+        size = 0.0 if kind == "stuck" else size
         out.append(SensorFault(channel, kind, params["sensor_fault_time"], size))
     return tuple(out)
 
