@@ -73,7 +73,7 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
 
 @njit(cache=True)
 def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, sf_kind, sf_k, sf_t, sf_size, Ad, Bd,
-                Mm, H, w0, nw, threshold, low, latch_low, stop, stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
+                Mm, H, w0, nw, threshold, low, latch_low, stops, stop, stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
                 hold, rpos, rvel, racc, kp, kd, tau_max):
     """Run one scenario; fills the output arrays, returns the stop step (-1: never).
 
@@ -86,7 +86,8 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     after the noise (:func:`fdi.sensors.apply_sensor_faults`).  ``coef`` are the plant's coefficients, ``coefd`` the diagnoser's and
     controller's (``(a1, a2, a4, b1, b2)``); ``sig`` the signal map of the
     measurement (mode 1); ``latch_low`` gets the first sample above the
-    lower threshold ``low`` (:data:`fdi.structured.ELEVATED` times ``threshold``); ``rpos, rvel, racc`` the reference ``(N, 3)`` (when
+    lower threshold ``low`` (:data:`fdi.structured.ELEVATED` times ``threshold``); ``stops[i]``
+    says whether generator ``i``'s latch stops the robot; ``rpos, rvel, racc`` the reference ``(N, 3)`` (when
     ``track``), ``kp, kd`` (3,) the controller's gains, ``tau_max`` its limit.
     """
     p = C.shape[0]
@@ -157,7 +158,7 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
                 latch[i] = k
             if latch_low[i] < 0 and rn > low:
                 latch_low[i] = k
-            if latch[i] >= 0:
+            if latch[i] >= 0 and stops[i]:
                 anyflag = True
             row = 0 if k < kf_min else 1
             if rn > peaks[row, i]:

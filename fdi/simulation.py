@@ -526,7 +526,8 @@ def bank_arrays(scenario):
         M[i, :ri, :qi] = g.M
         H[i, :ri] = g.H
         P[i, :qi] = g.P
-    return d, disc, {"Ad": Ad, "Bd": Bd, "M": M, "H": H, "P": P, "mode": scenario.scheme,
+    stops = d.stops if scenario.sensor_isolation else np.ones(ng, dtype=bool)
+    return d, disc, {"Ad": Ad, "Bd": Bd, "M": M, "H": H, "P": P, "stops": stops, "mode": scenario.scheme,
                      "mode_code": MODE_CODES[scenario.scheme], "signals": signals,
                      "coef": params.coefficients().as_array()}
 
@@ -663,7 +664,7 @@ def run_kernel(scenario, record=True, grid=None):
     stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, N, noise.rng, noise.sigma, kept,
                             *arr["sensor"], arr["Ad"], arr["Bd"], arr["M"],
                             arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
-                            ELEVATED * scenario.threshold, latch_low, bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
+                            ELEVATED * scenario.threshold, latch_low, arr["stops"], bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
                             grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
                             ctl is not None, scenario.stop_mode == "hold", rpos, rvel, racc, kp, kd,
                             float(scenario.tau_max))
@@ -704,7 +705,7 @@ def _reference(scenario, plant=None):
         if sensors is not None:
             y = sensors.apply(k, y, noise[k])
         rn, flags = diag.evaluate(y)
-        u = sup.command(k, bool(flags.any()), y)
+        u = sup.command(k, bool((flags & arr["stops"]).any()), y)
         ua = inj.apply(k, u)
         diag.advance(y, u)
         X[k], U[k], UA[k], RN[k] = x, u, ua, rn

@@ -269,18 +269,80 @@ class StructuredDesign:
 
     # --------------------------------------------------------------------------------------- discretisation
 
+    @property
+    def stops(self):
+        """Which residuals stop the robot when they latch: all but ``Yaw`` (it sees every wheel first, and a stop on
+        it alone would leave the wheel generators no torque to isolate with)."""
+        return np.array([n != "Yaw" for n in self.names])
+
+    def _velocity_columns(self, vel, width):
+        """Coefficients on the filter input (``[y; u; 1]`` or ``[z; u; n]``) that give the velocity ``vel``."""
+        p = len(self.measured)
+        c = np.zeros(width)
+        c[self.measured.index(vel)] = 1.0
+        if self.scheme == "decoupled" and vel in ("VX", "VY"):   # VX = vb_x + n_1, VY = vb_y + n_2
+            c[p + 3 + ("VX", "VY").index(vel)] = 1.0
+        return c
+
+    def _discrete_kinematic(self, g, name, h, width):
+        """``dpos/dt = vel`` by the trapezoidal rule, one sample late: ``w_k = [pos_{k-1}, pos_hat_{k-1},
+        vel_{k-1}]``, ``pos_hat_k = pos_hat_{k-1} + h/2 (vel_{k-1} + vel_k) + g (pos_{k-1} - pos_hat_{k-1})``,
+        ``r_k = s (pos_{k-1} - pos_hat_{k-1})``, ``g = 1 - exp(-l h)``.  The zero-order hold of the continuous
+        observer would hold the velocity over the step, an error of the acceleration times h/2 per step (0.01 rad
+        while a spin starts at the torque limit); the trapezoid is exact for a velocity linear over the step,
+        which it is to within the plant's damping over 1 ms.  No torque enters: it stays blind to the wheels."""
+        pos, vel = {"KX": ("X", "VX"), "KY": ("Y", "VY"), "Kphi": ("phi", "Vphi")}[name]
+        l = -float(g.F[0, 0])
+        gain = 1.0 - np.exp(-l * h)
+        Ad = np.array([[0.0, 0.0, 0.0], [gain, 1.0 - gain, h / 2], [0.0, 0.0, 0.0]])
+        Bd = np.zeros((3, width))
+        Bd[0, self.measured.index(pos)] = 1.0
+        v = self._velocity_columns(vel, width)
+        Bd[1] = (h / 2) * v
+        Bd[2] = v
+        s = -float(g.M[0, 0])            # the scale of the residual (the continuous generator's M = -s)
+        M = np.array([[s, -s, 0.0]])
+        P = np.zeros((3, 6))
+        P[0, STATE_NAMES.index(pos)] = P[1, STATE_NAMES.index(pos)] = 1.0
+        return Ad, Bd, M, np.zeros((1, len(self.measured))), P
+
+    def _discrete_yaw(self, g, h, width):
+        """The yaw observer on the exact discrete yaw dynamics (the torque is held over the step, the yaw rate
+        obeys ``Vphi_{k+1} = a Vphi_k + b U3_k`` exactly): ``w_{k+1} = a w_k + b U3_k + L (Vphi_k - w_k)`` with
+        ``a - L = exp(-(b2 + l) h)``, the continuous observer's pole; the error is ``e_{k+1} = (a - L) e_k``."""
+        k = self.params.coefficients()
+        a = np.exp(-k.b2 * h)
+        b = k.b1 * (1.0 - a) / k.b2
+        L = a - np.exp(float(g.F[0, 0]) * h)
+        p = len(self.measured)
+        Bd = np.zeros((1, width))
+        Bd[0, self.measured.index("Vphi")] = L
+        Bd[0, p:p + 3] = b * T_U[2]
+        return np.array([[a - L]]), Bd, g.M.copy(), g.H.copy(), g.P.copy()
+
     def discretize(self, h):
-        """Exact ZOH of every generator at ``h``: ``BodyFrameGenerator`` (decoupled; ``Bd`` on ``[z; u; n]``) or
-        ``DiscreteGenerator`` (fixed; ``Bd`` on ``[y; u; 1]``), in the order of :attr:`names`."""
+        """Every generator at ``h``: ``BodyFrameGenerator`` (decoupled; ``Bd`` on ``[z; u; n]``) or
+        ``DiscreteGenerator`` (fixed; ``Bd`` on ``[y; u; 1]``), in the order of :attr:`names`.  The wheel
+        generators are the exact ZOH of their continuous filters; the kinematic ones use the trapezoidal rule
+        (:meth:`_discrete_kinematic`), the yaw one the exact discrete yaw dynamics (:meth:`_discrete_yaw`)."""
         out = []
+        p = len(self.measured)
+        width = p + 3 + (6 if self.scheme == "decoupled" else 1)
         for name, g in zip(self.names, self.generators):
-            if self.scheme == "decoupled":
+            if name.startswith("K"):
+                Ad, Bd, M, H, P = self._discrete_kinematic(g, name, h, width)
+            elif name == "Yaw":
+                Ad, Bd, M, H, P = self._discrete_yaw(g, h, width)
+            elif self.scheme == "decoupled":
                 Ad, Bd = zoh(g.F, np.hstack([-g.E, g.G, g.P]), h)
-                out.append(BodyFrameGenerator(name, h, Ad, Bd, g.M.copy(), g.H.copy(), g.P.copy(),
-                                              self.signals.copy(), self.coef.copy()))
+                M, H, P = g.M.copy(), g.H.copy(), g.P.copy()
             else:
                 Ad, Bd = zoh(g.F, np.hstack([-g.E, g.G, g.Pc.reshape(-1, 1)]), h)
-                out.append(DiscreteGenerator(name, float(h), Ad, Bd, g.M.copy(), g.H.copy(), g.P.copy()))
+                M, H, P = g.M.copy(), g.H.copy(), g.P.copy()
+            if self.scheme == "decoupled":
+                out.append(BodyFrameGenerator(name, h, Ad, Bd, M, H, P, self.signals.copy(), self.coef.copy()))
+            else:
+                out.append(DiscreteGenerator(name, float(h), Ad, Bd, M, H, P))
         return out
 
     def noise_levels(self, h, window, variance=1e-6):
@@ -289,16 +351,20 @@ class StructuredDesign:
         from scipy.linalg import solve_discrete_lyapunov  # lazy: scipy only where a bank is designed
         nw = window_samples(window, h)
         p = len(self.measured)
+        sig = self._sensor_signatures()                       # what a unit change of each reading does to z and n
+        Jz = np.column_stack([sig[n][0] for n in self.measured])
+        Jn = np.column_stack([sig[n][1] for n in self.measured])
         out = []
         for dg in self.discretize(h):
-            Bv = dg.Bd[:, :p]
+            Bv = dg.Bd[:, :p] @ Jz + (dg.Bd[:, p + 3:] @ Jn if self.scheme == "decoupled" else 0.0)
+            Hv = dg.H @ Jz
             Sv = variance * np.eye(p)
             Sw = solve_discrete_lyapunov(dg.Ad, Bv @ Sv @ Bv.T)
-            R0 = dg.M @ Sw @ dg.M.T + dg.H @ Sv @ dg.H.T
+            R0 = dg.M @ Sw @ dg.M.T + Hv @ Sv @ Hv.T
             total = nw * np.trace(R0)
             Ak = np.eye(dg.order)
             for tau in range(1, nw):
-                Rt = dg.M @ (Ak @ dg.Ad @ Sw @ dg.M.T - Ak @ Bv @ Sv @ dg.H.T)
+                Rt = dg.M @ (Ak @ dg.Ad @ Sw @ dg.M.T - Ak @ Bv @ Sv @ Hv.T)
                 total += 2 * (nw - tau) * np.trace(Rt)
                 Ak = Ak @ dg.Ad
             out.append(np.sqrt(max(total, 0.0)) / nw)
