@@ -26,7 +26,8 @@ from fdi.trajectory import FigureEight
 
 def _io_time(cs, sc, order):
     """Seconds spent in get/set calls, by wrapping every FMI get/set function of the libraries."""
-    import fdi.fmi.master as C
+    import fdi.fmi.master_instances as C
+    import fdi.fmi.master_loop as L
     spent = [0.0]
     orig = C._Instance.__init__
 
@@ -53,18 +54,18 @@ def _io_time(cs, sc, order):
         def __getattr__(self, n):
             return self._w.get(n) or getattr(self._dll, n)
 
-    orig_loop = C.CoSimulation._loop
+    orig_loop = L.step_loop
 
-    def loop(self, insts, *a, **kw):
+    def loop(insts, *a, **kw):
         for inst in insts.values():
             inst.fmu.dll = _Dll(inst.fmu.dll, inst._wrapped)
-        return orig_loop(self, insts, *a, **kw)
+        return orig_loop(insts, *a, **kw)
 
-    C._Instance.__init__, C.CoSimulation._loop = init, loop
+    C._Instance.__init__, L.step_loop = init, loop
     try:
         res = cosim_scenario(sc, cosim=cs, order=order, loop="python")  # the timed functions are Python ones
     finally:
-        C._Instance.__init__, C.CoSimulation._loop = orig, orig_loop
+        C._Instance.__init__, L.step_loop = orig, orig_loop
     return res.cosim, spent[0]
 
 

@@ -80,8 +80,8 @@ def _c_master(sc, fmus, n):
 def _own_cost(sc, fmus, native):
     """The master's overhead as wall time over the time inside the FMUs' calls (every call: sets, gets and steps):
     the same compiled loop on the same plan, once with the FMUs and once with functions that do nothing in their
-    place (``fdi.fmi.master._STUB_FMI``), in the caller's process; inside = wall - wall with stubs."""
-    import fdi.fmi.master as M
+    place (``fdi.fmi.master_loop._STUB_FMI``), in the caller's process; inside = wall - wall with stubs."""
+    import fdi.fmi.master_loop as M
     print("fdi.fmi.master (in the caller's process), compiled loop, every FMU call counted as inside the FMUs:")
     for label, replace in (("pythonfmu system", None), ("native system", native)):
         real = _run(sc, fmus, replace, loop="compiled", isolate=False).cosim

@@ -247,9 +247,10 @@ def test_a_freed_pythonfmu_library_is_finalised(fmu_dir):
     of its own: pythonfmu FMUs are never instantiated in the test process."""
     code = f"""
 import fdi.fmi.master as M
+import fdi.fmi.master_instances as I
 calls = []
-orig = M._pythonfmu_finalize
-M._pythonfmu_finalize = lambda dll: (calls.append(dll), orig(dll))
+orig = I._pythonfmu_finalize
+I._pythonfmu_finalize = lambda dll: (calls.append(dll), orig(dll))
 with M.CoSimulation({str(REPO / "ssp")!r}, fmus={str(fmu_dir)!r}, isolate=False) as cs:
     cs.run(0.01, 1e-3)
     cs.run(0.01, 1e-3)

@@ -5,7 +5,7 @@ records bit for bit, in both orders, across its chunks, in the caller's process 
 import numpy as np
 import pytest
 
-import fdi.fmi.master as M
+import fdi.fmi.master_loop as ML
 from fdi.fmi import steploop
 from fdi.fmi.master import CosimError, CoSimulation
 from fdi.studies.cosim import default_system
@@ -43,7 +43,7 @@ def test_compiled_and_python_loops_record_the_same_bits(cosims, where, order):
 
 def test_across_chunks_and_an_odd_step_count(cosims, monkeypatch):
     """Steps split into calls of the compiled loop (here 7 at a time, 100 steps: 15 calls)."""
-    monkeypatch.setattr(M, "_CHUNK", 7)
+    monkeypatch.setattr(ML, "_CHUNK", 7)
     cs = cosims["caller"]
     a = cs.run(0.1, H, parameters=FAULT, loop="compiled").data
     b = cs.run(0.1, H, parameters=FAULT, loop="python").data
@@ -71,9 +71,9 @@ def test_stubs_replace_every_fmi_function(cosims, monkeypatch):
     """What the benchmark's own-cost run does: with every FMI function a stub, no FMU is stepped or read (the record
     stays at its initial values), and the real functions are back for the next run."""
     cs = cosims["caller"]
-    monkeypatch.setattr(M, "_STUB_FMI", True)
+    monkeypatch.setattr(ML, "_STUB_FMI", True)
     stub = cs.run(0.05, H, record=["RobotPlant.X", "Diagnoser.r1", "SensorNoise.X"], loop="compiled")
-    monkeypatch.setattr(M, "_STUB_FMI", False)
+    monkeypatch.setattr(ML, "_STUB_FMI", False)
     real = cs.run(0.05, H, record=["RobotPlant.X", "Diagnoser.r1", "SensorNoise.X"], loop="compiled")
     for name in ("RobotPlant.X", "Diagnoser.r1", "SensorNoise.X"):
         assert (stub.data[name] == stub.data[name][0]).all(), name

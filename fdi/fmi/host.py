@@ -5,7 +5,7 @@ thread of the caller, in a session of its own (a Ctrl-C at the terminal reaches 
 then kills this process group).  It
 
 * answers ``("run", job)`` with ``("ok", record)`` or ``("error", CosimError state)`` over the socket
-  ``CONN``, running the job with :func:`fdi.fmi.master._execute`;
+  ``CONN``, running the job with :func:`fdi.fmi.master_loop._execute`;
 * writes the FMU call it is in (component, call, macro step) into the shared word ``PROGRESS`` before
   every call, which the caller watches to stop a call that does not return within its time-out and to
   name the call a crash happened in;
@@ -14,7 +14,7 @@ then kills this process group).  It
 * ends with ``os._exit`` after flushing its output, on ``("quit",)`` or when the socket closes: every
   instance was freed at the end of its run and every result has been sent, and skipping the
   interpreter's finalisation keeps the exit clear of third-party FMU code (a pythonfmu instance whose
-  Python code raised is deliberately never freed; see :meth:`fdi.fmi.master._Instance.status_failed`).
+  Python code raised is deliberately never freed; see :meth:`fdi.fmi.master_instances._Instance.status_failed`).
 """
 
 import ctypes
@@ -54,7 +54,7 @@ def main(argv=None):
     _die_with_parent(parent)
     conn = Connection(conn_fd)
     try:
-        from .master import CosimError, _execute  # lazy: an import failure is reported to the caller
+        from .master_loop import CosimError, _execute  # lazy: an import failure is reported to the caller
         mm = mmap.mmap(prog_fd, 64)
         progress = memoryview(mm).cast("q")
     except BaseException as exc:  # noqa: BLE001 - reported to the caller, which raises it

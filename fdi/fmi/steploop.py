@@ -22,28 +22,39 @@ from pathlib import Path
 
 from .._cache import cache_dir
 
-__all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "reason", "FAILED", "NONFINITE", "TIME_EVERY"]
+__all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "FdiRec", "KINDS", "reason", "FAILED", "NONFINITE",
+           "TERMINATED", "EARLY", "TIME_EVERY"]
 
 SOURCE = Path(__file__).with_name("steploop.c")
-FAILED, NONFINITE = 1, 2
-#: The compiled loop times fmi2DoStep in one macro step of every TIME_EVERY (steploop.c's FDI_TIME_EVERY): its
+#: How the loop stopped (``fail[1]``): a call failed, a Float64 output is not finite, an FMU ended the simulation,
+#: an FMI 3 FMU returned early from fmi3DoStep.
+FAILED, NONFINITE, TERMINATED, EARLY = 1, 2, 3, 4
+#: NumPy type of a signal buffer or a call's values -> its code in steploop.c (``K_*``)
+KINDS = {"f8": 0, "f4": 1, "i1": 2, "i2": 3, "i4": 4, "i8": 5, "u1": 6, "u2": 7, "u4": 8, "u8": 9, "?": 10}
+#: The compiled loop times doStep in one macro step of every TIME_EVERY (steploop.c's FDI_TIME_EVERY): its
 #: step times are those sums scaled by the steps run over the steps timed.
 TIME_EVERY = 16
 #: Why the compiled loop is not used (None while it is, or before the first :func:`load`).
 reason = None
 
 
+_P, _I, _D = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
+
+
 class FdiCall(ctypes.Structure):
-    _fields_ = [("fn", ctypes.c_void_p), ("vr", ctypes.c_void_p), ("n", ctypes.c_int64), ("is_real", ctypes.c_int64),
-                ("src", ctypes.c_void_p), ("first", ctypes.c_int64), ("code", ctypes.c_int64),
-                ("buf", ctypes.c_void_p), ("last", ctypes.c_void_p), ("have_last", ctypes.c_int64)]
+    _fields_ = [("fn", _P), ("vr", _P), ("n", _I), ("fmi3", _I), ("kind", _I), ("src_kind", _I), ("src", _P),
+                ("store", _P), ("first", _I), ("code", _I), ("buf", _P), ("last", _P), ("have_last", _I)]
 
 
 class FdiUnit(ctypes.Structure):
-    _fields_ = [("component", ctypes.c_void_p), ("do_step", ctypes.c_void_p), ("step_code", ctypes.c_int64),
-                ("set0", ctypes.c_int64), ("nset", ctypes.c_int64), ("get0", ctypes.c_int64),
-                ("nget", ctypes.c_int64), ("fin_first", ctypes.c_int64), ("fin_n", ctypes.c_int64),
-                ("step_time", ctypes.c_double)]
+    _fields_ = [("component", _P), ("do_step", _P), ("bool_status", _P), ("real_status", _P), ("fmi3", _I),
+                ("step_code", _I), ("bool_status_code", _I), ("real_status_code", _I), ("set0", _I), ("nset", _I),
+                ("get0", _I), ("nget", _I), ("fin_first", _I), ("fin_n", _I), ("step_time", _D), ("ended", _I),
+                ("ended_at", _D)]
+
+
+class FdiRec(ctypes.Structure):
+    _fields_ = [("store", _P), ("size", _I), ("slots", _P), ("n", _I), ("rec", _P)]
 
 
 _lib = None
@@ -92,9 +103,9 @@ def load():
         return None
     fn = lib.fdi_step_loop
     P = ctypes.c_void_p
-    fn.argtypes = [ctypes.POINTER(FdiUnit), ctypes.c_int64, ctypes.POINTER(FdiCall), P, P, ctypes.c_double,
-                   ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, P, ctypes.c_int64, P, P,
-                   ctypes.c_int64, P, P, P]
+    fn.argtypes = [ctypes.POINTER(FdiUnit), ctypes.c_int64, ctypes.POINTER(FdiCall), P, ctypes.c_double,
+                   ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, ctypes.POINTER(FdiRec),
+                   ctypes.c_int64, P, P]
     fn.restype = ctypes.c_int64
     stubs = lib.fdi_use_stubs
     stubs.argtypes = [ctypes.POINTER(FdiUnit), ctypes.c_int64, ctypes.POINTER(FdiCall)]
