@@ -6,10 +6,10 @@ The FMUs come from tests/_reference_fmus.py: a cached build, or one made from th
 
 import numpy as np
 import pytest
+from _reference_fmus import reference_fmus
 from fmpy import read_model_description, simulate_fmu
 from fmpy.simulation import auto_interval
 
-from _reference_fmus import reference_fmus
 from fdi.fmi.master import CosimError, CoSimulation
 from fdi.fmi.ssp import Component, Connection, Connector, SystemStructure
 
