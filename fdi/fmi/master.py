@@ -1,4 +1,4 @@
-"""A fixed-step FMI 2.0 co-simulation master for SSP systems, built on FMPy's ``FMU2Slave``.
+"""A fixed-step FMI 2.0 and 3.0 co-simulation master for SSP systems, built on FMPy's ``FMU2Slave`` and ``FMU3Slave``.
 
 The master knows FMI and SSP, and nothing about fault diagnosis:
 
@@ -45,12 +45,35 @@ Step orders
 a list of component names
     Gauss-Seidel along that sequence.
 
+FMI versions
+------------
+FMI 2.0 and FMI 3.0 co-simulation FMUs, mixed freely in one system (:mod:`fdi.fmi.master_instances`):
+FMI 3.0 ones are instantiated without event mode and without early return (``eventModeUsed`` and
+``earlyReturnAllowed`` false; one that still returns early is an error naming it).  Connections carry
+Real/Float64 and Float32, every integer type (into a type that holds all of its values: Int32 into Int64,
+not back), and Booleans across versions (:mod:`fdi.fmi.master_units`); scalar variables only.
+
+Termination
+-----------
+An FMU that ends the simulation -- FMI 2: ``fmi2DoStep`` returns ``fmi2Discard`` and
+``fmi2GetBooleanStatus(fmi2Terminated)`` is true; FMI 3: ``fmi3DoStep`` sets ``terminateSimulation`` --
+ends the run after the macro step it ended in: the other FMUs complete that step, its row is the last,
+and :attr:`CosimResult.terminated_by` and :attr:`CosimResult.stop_time` say who and when (its last
+successful time).  A Discard without termination stays an error.
+
+Modules
+-------
+:mod:`fdi.fmi.master_result` (errors, the result), :mod:`fdi.fmi.master_units` (FMU files, variables
+and their types), :mod:`fdi.fmi.master_instances` (live FMI 2 and FMI 3 instances),
+:mod:`fdi.fmi.master_hosts` (the caller's side of the host processes), :mod:`fdi.fmi.master_loop` (the
+Python and the compiled loop); this module the system, its checks and the plan of a run.
+
 Recording: row 0 holds the outputs after initialisation (time ``t0``), row
 ``k + 1`` the outputs after macro step ``k`` (time ``t_{k+1}``), as FMI defines
 an output after ``do_step(t_k, h)``.  Under the project's convention a
 memoryless FMU's output in row ``k + 1`` is the value it computed from its
 inputs at ``t_k`` (:func:`fdi.studies.cosim.cosim_scenario` realigns the traces to
-samples for the robot).  Every Real output the master reads is checked to be
+samples for the robot).  Every Real (FMI 3: Float64) output the master reads is checked to be
 finite after each FMU's step, before it is passed on: the first non-finite one
 stops the run with the component, variable and time that produced it.
 
@@ -92,7 +115,7 @@ DEFAULT_TIMEOUT = 60.0
 
 
 class CoSimulation:
-    """A co-simulation of an SSP system of FMI 2.0 co-simulation FMUs.
+    """A co-simulation of an SSP system of FMI 2.0 and 3.0 co-simulation FMUs.
 
     Parameters
     ----------
@@ -274,7 +297,8 @@ class CoSimulation:
         start_time : float, optional
             Default: the SSD's ``startTime``.
         logging_on : bool
-            Passed to ``fmi2Instantiate`` (pythonfmu FMUs log their errors only when it is on).
+            Passed to ``fmi2Instantiate`` / ``fmi3InstantiateCoSimulation`` (pythonfmu FMUs log their errors
+            only when it is on).
         timeout : float, optional
             Seconds one FMU call may take (isolated runs; 0: no limit; default: the co-simulation's).
         check_finite : bool
