@@ -23,7 +23,7 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is need
 
 #: what the probe does in the step that crosses ``at``
 MODES = {"normal": 0, "discard": 1, "terminate": 2, "early": 3, "terminate-discard": 4, "hang": 5, "crash": 6,
-         "nan": 7, "error": 8, "terminate-no-time": 9}
+         "nan": 7, "error": 8, "terminate-no-time": 9, "terminate-after-error": 10}
 AT, H = 0.55, 0.1  # the step from 0.5 to 0.6 (macro step 5) crosses it
 
 COMMON = r"""
@@ -32,7 +32,10 @@ COMMON = r"""
 #include <stdint.h>
 #include <stdlib.h>
 #define EXPORT __attribute__((visibility("default")))
-typedef struct { double time, at, y, u; int32_t mode; bool event_mode_used, early_return_allowed; int ended; } M;
+typedef struct {
+    double time, at, y, u; int32_t mode; bool event_mode_used, early_return_allowed; int ended;
+    void *logger, *env;
+} M;
 static double *real(M *m, unsigned vr)
 {
     m->y = m->mode == 7 && m->time >= m->at ? NAN : m->time;
@@ -41,6 +44,7 @@ static double *real(M *m, unsigned vr)
 }
 /* 1: do what the mode says in this step (it crosses 'at'); the time reached is then 'at' */
 static int crossing(M *m, double t, double h) { return m->mode && m->mode != 7 && t + h > m->at + 1e-12; }
+static void log_error(M *m);  /* mode 10: an ERROR message, then the request to end the simulation */
 static void misbehave(M *m)
 {
     volatile int spin = 1;
@@ -50,8 +54,11 @@ static void misbehave(M *m)
 """
 
 FMI2 = COMMON + r"""
-EXPORT void *fmi2Instantiate(const char *n, int type, const char *guid, const char *res, const void *cb, int vis,
-                             int log) { M *m = calloc(1, sizeof(M)); m->at = 0.5; return m; }
+typedef void (*log2_t)(void *, const char *, int, const char *, const char *, ...);
+EXPORT void *fmi2Instantiate(const char *n, int type, const char *guid, const char *res, void *const *cb, int vis,
+                             int log)
+{ M *m = calloc(1, sizeof(M)); m->at = 0.5; m->logger = cb[0]; m->env = cb[4]; return m; }
+static void log_error(M *m) { ((log2_t)m->logger)(m->env, "P", 3, "logStatusError", "probe: step refused"); }
 EXPORT void fmi2FreeInstance(void *c) { free(c); }
 EXPORT int fmi2SetupExperiment(void *c, int td, double tol, double start, int sd, double stop)
 { ((M *)c)->time = start; return 0; }
@@ -72,7 +79,8 @@ EXPORT int fmi2DoStep(void *c, double t, double h, int no_prior)
     if (crossing(m, t, h)) {
         misbehave(m);
         if (m->mode == 1) return 2;
-        if (m->mode == 2 || m->mode == 9) { m->time = m->at; m->ended = 1; return 2; }
+        if (m->mode == 10) log_error(m);
+        if (m->mode == 2 || m->mode == 9 || m->mode == 10) { m->time = m->at; m->ended = 1; return 2; }
         if (m->mode == 8) return 3;
     }
     m->time = t + h;
@@ -91,8 +99,11 @@ EXPORT void *fmi3InstantiateCoSimulation(const char *n, const char *token, const
 {
     M *m = calloc(1, sizeof(M));
     m->at = 0.5; m->event_mode_used = event_mode_used; m->early_return_allowed = early_return_allowed;
+    m->logger = logger; m->env = env;
     return m;
 }
+typedef void (*log3_t)(void *, int, const char *, const char *);
+static void log_error(M *m) { ((log3_t)m->logger)(m->env, 3, "logStatusError", "probe: step refused"); }
 EXPORT void fmi3FreeInstance(void *c) { free(c); }
 EXPORT int fmi3EnterInitializationMode(void *c, bool td, double tol, double start, bool sd, double stop)
 { ((M *)c)->time = start; return 0; }
@@ -125,6 +136,7 @@ EXPORT int fmi3DoStep(void *c, double t, double h, bool no_prior, bool *event, b
         if (m->mode == 8) return 3;
         m->time = m->at; *last = m->at;
         if (m->mode == 3) { *early = true; return 0; }
+        if (m->mode == 10) log_error(m);
         *terminate = true;
         return m->mode == 4 ? 2 : 0;
     }
@@ -240,6 +252,17 @@ def test_a_discard_without_termination_stays_an_error(probes, version, loop, iso
     with pytest.raises(CosimError, match=rf"component 'P' \(Probe{version[0]}.fmu\): fmi{version[0]}DoStep failed "
                                          r"with status DISCARD in macro step 5 at t = 0.5 s"):
         run(probes[version], "discard", loop, isolate)
+
+
+@pytest.mark.parametrize("version,loop", [(v, loop) for v in ("2.0", "3.0") for loop in ("compiled", "python")])
+def test_ending_the_simulation_after_logging_an_error_is_that_error(probes, version, loop):
+    """pythonfmu answers fmi2Terminated true after every step its do_step refused, and the project's FMUs refuse a
+    step that way, with an ERROR message: a request to end whose last message is an error is a failure."""
+    what = "failed with status DISCARD" if version == "2.0" else \
+        r"ended the simulation \(terminateSimulation\) after the FMU logged an error"
+    with pytest.raises(CosimError, match=rf"component 'P' \(Probe{version[0]}.fmu\): fmi{version[0]}DoStep {what} "
+                                         r"in macro step 5 at t = 0.5 s; FMU log:\n    \[ERROR\] probe: step refused"):
+        run(probes[version], "terminate-after-error", loop)
 
 
 @pytest.mark.parametrize("loop,isolate", [(loop, iso) for loop in ("compiled", "python") for iso in (True, False)])

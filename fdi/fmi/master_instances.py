@@ -99,7 +99,8 @@ class _Instance:
         self._instantiate(logging_on)
         self.instantiated = True
 
-    def _fn(self, name):
+    def fmi_name(self, name):
+        """``fmi2<name>`` or ``fmi3<name>``: the FMI function of this instance's version."""
         return f"fmi{self.version[0]}{name}"
 
     @property
@@ -138,25 +139,36 @@ class _Instance:
         return CosimError(f"component {self.name!r} ({self.file}): {problem} at t = {t:.6g} s; "
                           f"FMU log:\n    {log}", self.name, self.log)
 
+    def end(self, st):
+        """The FMU asked to end the simulation (its doStep returned ``st``): True, unless its last log message is
+        an ERROR or FATAL one -- then its request is the failure it logged (pythonfmu answers fmi2Terminated
+        true after every step its ``do_step`` refused, the project's FMUs refuse a step that way, with an error
+        message) and this raises :class:`~fdi.fmi.master_result._Failed`."""
+        if self._messages and self._messages[-1][0] >= 3:
+            name = self.fmi_name("DoStep")
+            raise _Failed(self, name, st, None if st > 1 else
+                          f"{name} ended the simulation (terminateSimulation) after the FMU logged an error")
+        return True
+
     def set_parameters(self, typed, t0):
         """Set ``(FMI type, value reference, value)`` triples (from :meth:`fdi.fmi.master_units._Unit.typed`)."""
         for fmi, vr, value in typed:
             setter = getattr(self.fmu, "set" + fmi)
-            self.call(self._fn("Set" + fmi), lambda: setter([vr], [value]), t0)
+            self.call(self.fmi_name("Set" + fmi), lambda: setter([vr], [value]), t0)
 
     def enter_initialization(self):
-        self.call(self._fn("EnterInitializationMode"), self._enter, self.start_time)
+        self.call(self.fmi_name("EnterInitializationMode"), self._enter, self.start_time)
         self.initialized = True
 
     def exit_initialization(self):
-        self.call(self._fn("ExitInitializationMode"), self.fmu.exitInitializationMode, self.start_time)
+        self.call(self.fmi_name("ExitInitializationMode"), self.fmu.exitInitializationMode, self.start_time)
 
     def function(self, direction, fmi):
         """``(ctypes function, its name, pointer type of its values)`` of ``fmi<v><direction><fmi>``
         (``direction``: ``"Get"`` or ``"Set"``), the function FMPy prepared with its argtypes."""
-        name = self._fn(direction + fmi)
+        name = self.fmi_name(direction + fmi)
         mod = _fmi2 if self.version == "2.0" else _fmi3
-        return getattr(self.fmu.dll, name), name, ctypes.POINTER(getattr(mod, self._fn(fmi)))
+        return getattr(self.fmu.dll, name), name, ctypes.POINTER(getattr(mod, self.fmi_name(fmi)))
 
     def value_args(self, c, vr, n, ptr):
         """The arguments of a get or set call on ``n`` scalars."""
@@ -174,19 +186,19 @@ class _Instance:
         if self.instantiated:
             c = ctypes.c_void_p(self.fmu.component)
             if self.initialized and not self.failed:
-                self._prog[0] = _code(k, self.index, self._fn("Terminate"))
+                self._prog[0] = _code(k, self.index, self.fmi_name("Terminate"))
                 try:
-                    st = getattr(self.fmu.dll, self._fn("Terminate"))(c)
+                    st = getattr(self.fmu.dll, self.fmi_name("Terminate"))(c)
                 except Exception:  # noqa: BLE001 - cleanup must go on
                     st = 3
                 if st > 1:
                     self.status_failed(st)
-                    self._messages.append((3, f"{self._fn('Terminate')} failed with status "
+                    self._messages.append((3, f"{self.fmi_name('Terminate')} failed with status "
                                               f"{_STATUS[st] if 0 <= st < len(_STATUS) else st} (the results stand)"))
             if not self.dead:
-                self._prog[0] = _code(k, self.index, self._fn("FreeInstance"))
+                self._prog[0] = _code(k, self.index, self.fmi_name("FreeInstance"))
                 try:
-                    getattr(self.fmu.dll, self._fn("FreeInstance"))(c)
+                    getattr(self.fmu.dll, self.fmi_name("FreeInstance"))(c)
                 except Exception:  # noqa: BLE001
                     pass
             else:
@@ -231,7 +243,7 @@ class _Instance2(_Instance):
     def stepped(self, st, t, h, k):
         """After ``fmi2DoStep(t, h)`` returned ``st`` > OK/WARNING in macro step ``k``: True if the FMU ended the
         simulation (``fmi2Discard`` and ``fmi2GetBooleanStatus(fmi2Terminated)``; :attr:`ended_at` its last
-        successful time); else raises :class:`~fdi.fmi.master_result._Failed`."""
+        successful time; see :meth:`end`); else raises :class:`~fdi.fmi.master_result._Failed`."""
         c = ctypes.c_void_p(self.fmu.component)
         if st == _fmi2.fmi2Discard:
             done = _fmi2.fmi2Boolean(0)
@@ -242,7 +254,7 @@ class _Instance2(_Instance):
                 if self.fmu.dll.fmi2GetRealStatus(c, _fmi2.fmi2LastSuccessfulTime, ctypes.byref(when)) > 1:
                     when.value = t + h
                 self.ended_at = when.value
-                return True
+                return self.end(st)
         raise _Failed(self, "fmi2DoStep", st)
 
 
@@ -284,7 +296,7 @@ class _Instance3(_Instance):
         _, term, early, last = self._flags
         if st <= _fmi3.fmi3Discard and term.value:
             self.ended_at = last.value
-            return True
+            return self.end(st)
         if st > _fmi3.fmi3Warning:
             raise _Failed(self, "fmi3DoStep", st)
         if early.value:

@@ -140,7 +140,7 @@ def _calls(insts, plan, seq):
                          len(items), kind, first))
         rest, flags = inst.step_args()
         fin = p["fin"] if p["fin"][1] else None
-        step_name = inst._fn("DoStep")
+        step_name = inst.fmi_name("DoStep")
         steps.append((inst, getattr(inst.fmu.dll, step_name), c, rest, flags, sets, gets,
                       (ci << 8) | _CALL_ID[step_name], fin))
     return steps
@@ -283,7 +283,7 @@ def step_loop(insts, plan, seq, t0, h, N, jacobi, prog=None, check_finite=True, 
         if k < 0:
             when = f"after initialisation (t = {t0:.6g} s)"
         else:
-            when = (f"at t = {tnow + h:.6g} s, after {exc.inst._fn('DoStep')} in macro step {k} "
+            when = (f"at t = {tnow + h:.6g} s, after {exc.inst.fmi_name('DoStep')} in macro step {k} "
                     f"(t = {tnow:.6g} s)")
         raise CosimError(f"component {exc.comp!r} ({exc.inst.file}): output {names} {when}; the first "
                          "non-finite output stops the run before another FMU reads it"
@@ -358,6 +358,9 @@ def _compiled_steps(fn, steps, S, t0, h, N, jacobi, rec_cols, REC, pv, at):
             if fail[1] == steploop.TERMINATED:
                 cur = steps[int(fail[0])][0]
                 cur.ended_at = U[int(fail[0])].ended_at
+                at[0] = int(got) - 1
+                cur.end(int(U[int(fail[0])].ended_status))
+                at[0] = -1
                 k, ended = int(got), cur
                 break
             if got < end:

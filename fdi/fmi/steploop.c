@@ -60,6 +60,7 @@ typedef struct {
     int64_t fin_first, fin_n;         /* its Float64 outputs in SR, checked finite (fin_n 0: no check) */
     double step_time;                 /* seconds inside doStep in the timed macro steps, accumulated */
     int64_t ended;                    /* 1: it ended the simulation */
+    int64_t ended_status;             /* the status of the doStep that ended it */
     double ended_at;                  /* the last successful time it reported then */
 } fdi_unit;
 
@@ -205,7 +206,7 @@ static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int6
         st = ((do_step3_t)u->do_step)(u->component, t, h, true, &event, &terminate, &early, &last);
         if (timed) u->step_time += now() - a;
         if (st <= 2 && terminate) {
-            u->ended = 1; u->ended_at = last;
+            u->ended = 1; u->ended_status = st; u->ended_at = last;
             return 0;
         }
         if (st <= 1 && early) {
@@ -224,7 +225,7 @@ static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int6
                 *prog = kb | u->real_status_code;
                 if (((real_status2_t)u->real_status)(u->component, 2 /* fmi2LastSuccessfulTime */, &last) > 1)
                     last = t + h;
-                u->ended = 1; u->ended_at = last;
+                u->ended = 1; u->ended_status = st; u->ended_at = last;
                 return 0;
             }
         }

@@ -50,7 +50,7 @@ class FdiUnit(ctypes.Structure):
     _fields_ = [("component", _P), ("do_step", _P), ("bool_status", _P), ("real_status", _P), ("fmi3", _I),
                 ("step_code", _I), ("bool_status_code", _I), ("real_status_code", _I), ("set0", _I), ("nset", _I),
                 ("get0", _I), ("nget", _I), ("fin_first", _I), ("fin_n", _I), ("step_time", _D), ("ended", _I),
-                ("ended_at", _D)]
+                ("ended_status", _I), ("ended_at", _D)]
 
 
 class FdiRec(ctypes.Structure):
