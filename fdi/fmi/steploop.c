@@ -237,14 +237,19 @@ static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int6
     return 0;
 }
 
+#define FDI_COPY(T) for (int64_t i = 0; i < x->n; i++) ((T *)dst)[i] = ((const T *)x->store)[x->slots[i]]
+
 static void record(const fdi_rec *recs, int64_t nrec, int64_t row)
 {
     for (int64_t r = 0; r < nrec; r++) {
         const fdi_rec *x = &recs[r];
         char *dst = (char *)x->rec + (size_t)(row * x->n) * (size_t)x->size;
-        for (int64_t i = 0; i < x->n; i++)
-            memcpy(dst + (size_t)i * (size_t)x->size, (const char *)x->store + (size_t)x->slots[i] * (size_t)x->size,
-                   (size_t)x->size);
+        switch (x->size) {
+        case 8: FDI_COPY(uint64_t); break;
+        case 4: FDI_COPY(uint32_t); break;
+        case 2: FDI_COPY(uint16_t); break;
+        default: FDI_COPY(uint8_t);
+        }
     }
 }
 
