@@ -13,8 +13,11 @@ in the coordinates of the wheel bank's scheme (``y``; or ``z`` and the known inp
 of :mod:`fdi.decoupling`):
 
 ``W1, W2, W3`` (wheel generators)
-    the wheel bank designed on ``phi, VX, VY, Vphi`` only: blind to the other
-    two wheels and to the position sensors ``X`` and ``Y``;
+    the wheel bank itself, on every measured output: each blind to the other
+    two wheels; their latches and the stop they trigger are the wheel bank's;
+``V1, V2, V3`` (when ``X`` or ``Y`` is measured)
+    the wheel bank designed on ``phi, VX, VY, Vphi`` only: also blind to the
+    position sensors ``X`` and ``Y``, they tell a position fault from a velocity one;
 ``KX, KY, Kphi`` (kinematic generators)
     ``Xdot = VX``, ``Ydot = VY``, ``phidot = Vphi`` as first-order observers,
     ``w = p_hat``, ``wdot = v + l (p - w)``, ``r = p - w``: the kinematics carry
@@ -27,9 +30,12 @@ of :mod:`fdi.decoupling`):
 Structure (which residual a fault lights, from the generators: :meth:`StructuredDesign.structure`)::
 
               w1  w2  w3   X   Y  phi  VX  VY  Vphi
-    W1         1   .   .   .   .   1    1   1   1
-    W2         .   1   .   .   .   1    1   1   1
-    W3         .   .   1   .   .   1    1   1   1
+    W1         1   .   .   1   1   1    1   1   1
+    W2         .   1   .   1   1   1    1   1   1
+    W3         .   .   1   1   1   1    1   1   1
+    V1         1   .   .   .   .   1    1   1   1
+    V2         .   1   .   .   .   1    1   1   1
+    V3         .   .   1   .   .   1    1   1   1
     KX         .   .   .   1   .   .    1   .   .
     KY         .   .   .   .   1   .    .   1   .
     Kphi       .   .   .   .   .   1    .   .   1
@@ -45,7 +51,7 @@ log reaches the same verdict):
 
 * a sensor fault is detected at the first latch of a ``K``; ``Kphi`` names
   ``Vphi`` if ``Yaw`` has latched by then, else ``phi``; ``KX`` names ``VX`` once a
-  wheel generator has latched (at once if one has), else ``X`` after
+  ``V`` generator has latched (at once if one has), else ``X`` after
   :data:`SENSOR_CONFIRM` seconds without one (``KY`` likewise ``VY`` or ``Y``): a
   drifting velocity can reach ``KX`` before it lights the wheel generators;
 * wheel ``i`` is declared when both ``W_i`` and ``Yaw`` have latched (at the later
@@ -134,14 +140,18 @@ def _yaw(measured, params, l):
                              info={"relation": "dVphi/dt = -b2 Vphi + b1 (tau1 + tau2 + tau3)"})
 
 
+def _rename(g, name, E=None, H=None, outputs=""):
+    return ResidualGenerator(name, g.F, g.E if E is None else E, g.G, g.M, g.H if H is None else H, g.P, g.Pc, g.D,
+                             g.poles, g.S, info=dict(g.info, actuator=g.fault, outputs=outputs))
+
+
 def _embed(g, cols, p):
-    """A generator designed on a subset of the outputs, with zero columns for the others (p in all)."""
+    """A wheel generator designed on phi, VX, VY, Vphi, with zero columns for the other outputs (p in all)."""
     E = np.zeros((g.E.shape[0], p))
     H = np.zeros((g.H.shape[0], p))
     E[:, cols] = g.E
     H[:, cols] = g.H
-    return ResidualGenerator(f"W{g.fault}", g.F, E, g.G, g.M, H, g.P, g.Pc, g.D, g.poles, g.S,
-                             info=dict(g.info, actuator=g.fault, outputs="phi, VX, VY, Vphi"))
+    return _rename(g, f"V{g.fault}", E, H, "phi, VX, VY, Vphi")
 
 
 @dataclass
@@ -273,7 +283,7 @@ class StructuredDesign:
     def stops(self):
         """Which residuals stop the robot when they latch: all but ``Yaw`` (it sees every wheel first, and a stop on
         it alone would leave the wheel generators no torque to isolate with)."""
-        return np.array([n != "Yaw" for n in self.names])
+        return np.array([n[0] in "WK" for n in self.names])
 
     def _velocity_columns(self, vel, width):
         """Coefficients on the filter input (``[y; u; 1]`` or ``[z; u; n]``) that give the velocity ``vel``."""
@@ -371,9 +381,9 @@ class StructuredDesign:
         return np.array(out)
 
     def __str__(self):
-        return (f"Structured bank ({self.scheme}): wheel generators W1..W3 on phi, VX, VY, Vphi; "
-                f"{', '.join(self.names[3:])} for the sensors\nmeasured: {', '.join(self.measured)}\n"
-                + self.format_structure())
+        extra = [n for n in self.names[3:]]
+        return (f"Structured bank ({self.scheme}): the wheel bank W1..W3, and {', '.join(extra)}\n"
+                f"measured: {', '.join(self.measured)}\n" + self.format_structure())
 
 
 def design_structured_bank(params=None, C=None, scheme="decoupled", point=None, poles=None, sensor_pole=None,
@@ -415,16 +425,20 @@ def design_structured_bank(params=None, C=None, scheme="decoupled", point=None, 
         raise DesignError(f"sensor_pole must be a positive number (the observers' gain l, 1/s); got {sensor_pole}",
                           None, "poles")
     cols = [measured.index(n) for n in ("phi", "VX", "VY", "Vphi")]
-    Cw = np.eye(6)[[STATE_NAMES.index(n) for n in ("phi", "VX", "VY", "Vphi")]]
-    if scheme == "decoupled":
-        wheel = design_moving_bank(params, Cw, poles=poles, atol=atol)
-    elif scheme == "fixed":
-        if point is None:
-            raise DesignError("the fixed scheme needs a design point", None, "point")
-        wheel = design_bank(linearize(point, params, Cw), poles=poles, atol=atol)
-    else:
+    Cv = np.eye(6)[[STATE_NAMES.index(n) for n in ("phi", "VX", "VY", "Vphi")]]
+    if scheme not in ("decoupled", "fixed"):
         raise DesignError(f"scheme must be 'decoupled' or 'fixed'; got {scheme!r}", None, "scheme")
-    gens = [_embed(g, cols, len(measured)) for g in wheel.generators]
+    if scheme == "fixed" and point is None:
+        raise DesignError("the fixed scheme needs a design point", None, "point")
+
+    def bank(Cm):
+        if scheme == "decoupled":
+            return design_moving_bank(params, Cm, poles=poles, atol=atol)
+        return design_bank(linearize(point, params, Cm), poles=poles, atol=atol)
+    wheel = bank(C)      # today's wheel bank, on every measured output: its latches are the wheels' as without
+    gens = [_rename(g, f"W{g.fault}", outputs=", ".join(measured)) for g in wheel.generators]
+    if len(measured) > 4:  # X or Y measured: the wheel bank without them, blind to the position sensors
+        gens += [_embed(g, cols, len(measured)) for g in bank(Cv).generators]
     for name, pos, vel in _KINEMATIC:
         if pos in measured:
             gens.append(_kinematic(name, pos, vel, measured, l, scheme == "decoupled"))
@@ -432,10 +446,12 @@ def design_structured_bank(params=None, C=None, scheme="decoupled", point=None, 
     d = StructuredDesign(gens, tuple(g.fault for g in gens), measured, scheme, wheel, params)
     levels = d.noise_levels(h, window)
     target = SENSOR_GAIN * float(levels[:3].mean())
-    d.scale = np.where(np.arange(len(gens)) < 3, 1.0, target / levels)
-    for g, s in zip(gens[3:], d.scale[3:]):
-        g.M = g.M * s
-        g.H = g.H * s
+    sensor = np.array([n.startswith("K") or n == "Yaw" for n in d.names])
+    d.scale = np.where(sensor, target / levels, 1.0)
+    for g, s, is_sensor in zip(gens, d.scale, sensor):
+        if is_sensor:
+            g.M = g.M * s
+            g.H = g.H * s
     return d
 
 
@@ -469,7 +485,8 @@ def decide(latch, names, confirm=1000, elevated=None):
     def t(n):
         v = at.get(n)
         return never if v is None else v
-    first_wheel_gen = min(t("W1"), t("W2"), t("W3"))
+    v = "V" if "V1" in at else "W"     # the wheel generators blind to X and Y, when X or Y is measured
+    first_wheel_gen = min(t(f"{v}1"), t(f"{v}2"), t(f"{v}3"))
     sensors = {}
     detected = never
     for name, pos, vel in _KINEMATIC:
@@ -479,7 +496,7 @@ def decide(latch, names, confirm=1000, elevated=None):
         detected = min(detected, k)
         if name == "Kphi":      # Yaw is blind to phi, and quick on a Vphi fault
             ch, at_k = (vel, k) if t("Yaw") <= k else (pos, k)
-        elif first_wheel_gen <= k + confirm:   # the velocity's fault lights the wheel generators, the position's not
+        elif first_wheel_gen <= k + confirm:   # the velocity's fault lights V1..V3, the position's not
             ch, at_k = vel, max(k, first_wheel_gen)
         else:
             ch, at_k = pos, k + confirm

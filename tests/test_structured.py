@@ -16,11 +16,12 @@ from fdi.structured import FAULT_NAMES, decide, design_structured_bank
 from fdi.trajectory import Circle, FigureEight
 
 #: Which residual sees which fault, from the relations each one uses (module docstring of fdi.structured): the wheel
-#: generators use phi, VX, VY, Vphi and each sees its own wheel; K_p sees p and its rate; Yaw sees the wheels and Vphi.
+#: generators W use every output, V use phi, VX, VY, Vphi, and each sees its own wheel; K_p sees p and its rate; Yaw
+#: sees the wheels and Vphi.
 EXPECTED = {
-    "W1": {"w1", "phi", "VX", "VY", "Vphi"}, "W2": {"w2", "phi", "VX", "VY", "Vphi"},
-    "W3": {"w3", "phi", "VX", "VY", "Vphi"}, "KX": {"X", "VX"}, "KY": {"Y", "VY"}, "Kphi": {"phi", "Vphi"},
-    "Yaw": {"w1", "w2", "w3", "Vphi"},
+    **{f"W{i}": {f"w{i}", "X", "Y", "phi", "VX", "VY", "Vphi"} for i in (1, 2, 3)},
+    **{f"V{i}": {f"w{i}", "phi", "VX", "VY", "Vphi"} for i in (1, 2, 3)},
+    "KX": {"X", "VX"}, "KY": {"Y", "VY"}, "Kphi": {"phi", "Vphi"}, "Yaw": {"w1", "w2", "w3", "Vphi"},
 }
 
 
@@ -55,6 +56,7 @@ def test_structure_is_the_relations_and_every_fault_is_told_apart():
 def test_without_x_and_y_the_analysis_names_what_cannot_be_told_apart():
     d = design_structured_bank(C=np.eye(6)[2:])
     assert d.names == ("W1", "W2", "W3", "Kphi", "Yaw")
+    assert design_structured_bank().names == ("W1", "W2", "W3", "V1", "V2", "V3", "KX", "KY", "Kphi", "Yaw")
     pairs, blind = d.unseparable()
     assert pairs == [("VX", "VY")] and blind == []
     assert "cannot be told apart: VX and VY" in d.format_structure()
@@ -64,11 +66,15 @@ def test_without_x_and_y_the_analysis_names_what_cannot_be_told_apart():
         Scenario(C=np.eye(6)[:5], sensor_isolation=True, scheme="fixed")
 
 
-def test_every_residual_has_the_same_noise_level_relative_to_the_wheel_generators():
+def test_every_sensor_residual_has_the_same_noise_level_relative_to_the_wheel_generators():
     from fdi.structured import SENSOR_GAIN
     d = design_structured_bank()
     lv = d.noise_levels(1e-3, 0.1)
-    np.testing.assert_allclose(lv[3:], SENSOR_GAIN * lv[:3].mean(), rtol=1e-9)
+    np.testing.assert_allclose(lv[6:], SENSOR_GAIN * lv[:3].mean(), rtol=1e-9)
+    # the wheel bank's own generators are today's, unscaled
+    from fdi.decoupling import design_moving_bank
+    for g, w in zip(d.generators[:3], design_moving_bank().generators):
+        assert np.array_equal(g.M, w.M) and np.array_equal(g.H, w.H) and np.array_equal(g.F, w.F)
 
 
 CIRCLE = Circle(0.2, 0.03)
@@ -85,9 +91,9 @@ def _response(**kw):
 @pytest.mark.parametrize("fault", FAULT_NAMES)
 def test_the_structure_matrix_is_what_the_simulated_residuals_do(fault):
     """Each fault on the nonlinear robot (from 1 s, noise-free): the residuals the structure says respond move by
-    more than 1e-5, the others by less than 5 % of the smallest of those and 10 % of the threshold (what is left is
+    more than 1e-5, the others by less than 10 % of the smallest of those and 10 % of the threshold (what is left is
     the sampling of y along the path the fault changed, the controller reacting to it: the relations hold for the
-    continuous signals; measured at most 6.4e-5 against responses of 2.3e-3 and more)."""
+    continuous signals; measured at most 6.4e-5, against 8.6e-4 and more for the residuals that see the fault)."""
     if fault.startswith("w"):
         dr = _response(faults=(Fault(int(fault[1]), 1.0, 0.5),))
     else:
@@ -96,12 +102,12 @@ def test_the_structure_matrix_is_what_the_simulated_residuals_do(fault):
     names = design_structured_bank().names
     expect = np.array([fault in EXPECTED[n] for n in names])
     assert np.all(dr[expect] > 1e-5), dict(zip(names, dr))
-    assert np.all(dr[~expect] < min(5e-2 * dr[expect].min(), 0.1 * 8e-4)), dict(zip(names, dr))
+    assert np.all(dr[~expect] < min(0.1 * dr[expect].min(), 0.1 * 8e-4)), dict(zip(names, dr))
 
 
 def test_decide_on_latch_patterns():
-    names = ("W1", "W2", "W3", "KX", "KY", "Kphi", "Yaw")
-    n = None
+    names = ("W1", "W2", "W3", "KX", "KY", "Kphi", "Yaw")   # without V1..V3 (X, Y not both unmeasured here: a
+    n = None                                               # pattern test), KX's channel rule reads W1..W3
     # a wheel: its generator and Yaw
     assert decide([10, n, n, n, n, n, 5], names)["wheels"] == {1: 10}
     # two wheels, Yaw first
@@ -124,6 +130,10 @@ def test_decide_on_latch_patterns():
     up = [8, 9, 9, n, n, 40, 2]
     assert decide([10, 12, 11, n, n, 40, 3], names, elevated=up)["wheels"] == {}
     assert decide([10, n, n, n, n, n, 3], names, elevated=[8, n, 9, n, n, n, 2])["wheels"] == {1: 10}
+    # with V1..V3: a position fault lights W (which reads X) but not V, so KX names X
+    full = ("W1", "W2", "W3", "V1", "V2", "V3", "KX", "KY", "Kphi", "Yaw")
+    assert decide([5, 6, 5, n, n, n, 9, n, n, n], full, confirm=100)["sensors"] == {"X": 109}
+    assert decide([5, 6, 5, 7, n, n, 9, n, n, n], full, confirm=100)["sensors"] == {"VX": 9}
 
 
 def test_engines_agree_with_sensor_isolation():
@@ -135,7 +145,8 @@ def test_engines_agree_with_sensor_isolation():
                                                                       if k not in peaks}
     assert a.summary["sensor_faults"] == {"Vphi": pytest.approx(a.summary["sensor_detected"])}
     np.testing.assert_allclose(a.rnorm, b.rnorm, rtol=0, atol=1e-12)
-    assert a.rnorm.shape[1] == 7 and a.residual_names[3:] == ["r_KX", "r_KY", "r_Kphi", "r_Yaw"]
+    assert a.rnorm.shape[1] == 10 and a.residual_names[3:] == ["r_V1", "r_V2", "r_V3", "r_KX", "r_KY", "r_Kphi",
+                                                               "r_Yaw"]
     names, data = a.columns()
     assert names[-6:] == [f"sensor_{c}" for c in STATE_NAMES] and data.shape[1] == len(names)
 
