@@ -4,7 +4,7 @@ The same 30 s figure eight (decoupled scheme, tracking controller, a VX bias fro
 invocation, alternately, so that a busy machine slows both alike:
 
 * the compiled engine without traces (``run_kernel(record=False)``, as campaigns run it): the wheel bank's three
-  generators against the structured bank's seven (goal: at most 2x);
+  generators against the structured bank's ten (goal: at most 2x);
 * the online objects the FMUs wrap (``engine="reference"``, one Python step at a time): the same two banks.
 
 Compilation and the designs are excluded (one warm-up run of each first).  Each time is the best of ``--repeat``.
