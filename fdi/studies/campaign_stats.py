@@ -407,6 +407,11 @@ def _ms(v):
     return "-" if v is None else f"{1e3 * v:.1f}"
 
 
+def _mpm(d):
+    """``median / p95 / max`` of a :func:`distribution`, in ms."""
+    return f"{_ms(d['median'])} / {_ms(d['p95'])} / {_ms(d['max'])}"
+
+
 def _rate(v):
     return "-" if v is None else f"{v:.3g}"
 
@@ -537,8 +542,7 @@ def _markdown(summary, plots):
             dd, idl = st["detection_delay"], st["isolation_delay"]
             lines.append(f"| {name} | {st['runs']} | {st['isolated']} | {100 * st['isolation_rate']:.1f} % | "
                          f"{st['missed_detections']} | {st['wrong_isolations']} | {st['false_alarms_before_fault']} | "
-                         f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
-                         f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
+                         f"{_mpm(dd)} | {_mpm(idl)} |")
         if g.get("sensor_faults"):
             lines += ["", ("Sensor faults: what was declared after the onset (`wheel`: a sensor fault blamed on a "
                            "wheel):"), "",
@@ -549,8 +553,7 @@ def _markdown(summary, plots):
                 dd, sd = st["wheel_flag_delay"], st["sensor_delay"]
                 lines.append(f"| {name} | {st['runs']} | {st['sensor']} ({st['right_channel']}) | {st['wheel']} | "
                              f"{st['unexplained']} | {st['none']} | {st['false_alarm_before_onset']} | "
-                             f"{_ms(sd['median'])} / {_ms(sd['p95'])} / {_ms(sd['max'])} | "
-                             f"{_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} |")
+                             f"{_mpm(sd)} | {_mpm(dd)} |")
         if g.get("confusion"):
             lines += ["", "Verdict by fault class (runs):", "",
                       "| fault class | " + " | ".join(VERDICTS) + " |", "|---" * (len(VERDICTS) + 1) + "|"]
@@ -564,8 +567,8 @@ def _markdown(summary, plots):
                 dd, idl = st["detection_delay"], st["isolation_delay"]
                 lines.append(f"| {st['severity']:g} | {st['faults']} | {st['runs']} | "
                              f"{100 * st['isolation_rate']:.1f} % | {st['missed_detections']} | "
-                             f"{st['wrong_isolations']} | {_ms(dd['median'])} / {_ms(dd['p95'])} / {_ms(dd['max'])} | "
-                             f"{_ms(idl['median'])} / {_ms(idl['p95'])} / {_ms(idl['max'])} |")
+                             f"{st['wrong_isolations']} | {_mpm(dd)} | "
+                             f"{_mpm(idl)} |")
         fa = g["false_alarm"]
         lines += ["", (f"False alarms: {fa['events']} in {fa['hours']:.3g} h of fault-free operation: "
                        f"{_rate(fa['rate_per_hour'])} per hour, 95 % interval [{_rate(fa['ci'][0])}, "
