@@ -503,6 +503,16 @@ def test_max_runs_raises_the_bound(tmp_path, capsys):
     assert len(load_campaign(f, max_runs=200001)) == 200001
 
 
+def test_run_ids_from_the_seed_template_are_the_ids_of_the_settings():
+    """The expansion encodes a combination's settings once and puts each seed in (fdi.studies.campaign._id_template):
+    every id equals the SHA-1 of the run's whole settings, as rows written before were identified."""
+    from fdi.studies.campaign import _run_id
+    camp = parse_campaign(SMALL + "\n[random]\nsamples = 3\nseed = 4\nwindow = {uniform = [0.05, 0.2]}\n")
+    extra = {"engine": camp.engine, "thresholds": camp.thresholds, "cosim": {}}
+    assert len({r.id for r in camp.runs}) == len(camp.runs) > 10
+    assert all(r.id == _run_id(r.params, extra) for r in camp.runs)
+
+
 def test_resume_keeps_the_rows_after_a_bad_line(small_one_worker, tmp_path, capsys):
     src, full = small_one_worker
     lines = (src / "rows.jsonl").read_text().splitlines(keepends=True)

@@ -607,6 +607,7 @@ def parse_campaign(text, base_dir=".", max_runs=None):
     run_bytes = 0
     for combo in itertools.product(*(grid[k] for k in keys)):
         for draw in draws:
+            template = None   # the run id's JSON around the seed: the same for every seed of this combination
             for seed in seeds:
                 params = dict(base, **dict(zip(keys, combo)), **draw, seed=seed)
                 _check_run(params, len(runs), origin)
@@ -632,7 +633,9 @@ def parse_campaign(text, base_dir=".", max_runs=None):
                                   "traces" if params["trajectory"] is not None else
                                   "the moving averages' buffers, no traces"),
                                "shorten its duration or window, or lengthen its step", error=CampaignError)
-                run_id = _run_id(params, id_extra)
+                if template is None:
+                    template = _id_template(params, id_extra)
+                run_id = _run_id_of(template, seed)
                 if run_id not in ids:
                     ids.add(run_id)
                     runs.append(Run(run_id, len(runs), params))
@@ -690,9 +693,33 @@ def load_campaign(path, max_runs=None):
 
 
 def _run_id(params, extra):
+    """A run's id: the first 16 hex digits of the SHA-1 of its settings' JSON (keys sorted; the settings that came
+    later left out at their defaults, so that older campaigns keep their ids)."""
     params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR and v == SETTINGS[k][1])}
     blob = json.dumps({"params": params, **extra}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+#: Stands for the seed in :func:`_id_template`.
+_SEED_MARK = "\x00seed\x00"
+
+
+def _id_template(params, extra):
+    """The JSON of :func:`_run_id` split around the seed, so that the runs of one combination differing only in
+    their seed are identified without encoding everything again (200,001 seeds: 13 s of JSON before)."""
+    mark = json.dumps(_SEED_MARK)
+    params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR and v == SETTINGS[k][1])}
+    blob = json.dumps({"params": dict(params, seed=_SEED_MARK), **extra}, sort_keys=True, separators=(",", ":"))
+    parts = blob.split(mark)
+    return tuple(parts) if len(parts) == 2 else (params, extra)   # a setting that holds the mark: no template
+
+
+def _run_id_of(template, seed):
+    """:func:`_run_id` of the run with ``seed`` from :func:`_id_template` (the same bytes: a seed is an int)."""
+    head, tail = template
+    if isinstance(head, dict):
+        return _run_id(dict(head, seed=seed), tail)
+    return hashlib.sha1((head + json.dumps(seed) + tail).encode()).hexdigest()[:16]
 
 
 # ---------------------------------------------------------------------------------------------------------------
