@@ -310,7 +310,7 @@ class Scenario:
         """Names of the measured states in the order of ``y`` (``C`` must select states one by one)."""
         if self.C is None:
             return STATE_NAMES
-        names = _measured(self.C)
+        names = _measured(self.C)   # (measured_names' refusal points to the fixed scheme, no help here)
         odd = [n for n in names if n not in STATE_NAMES]
         if odd:
             raise ScenarioError(f"C row {odd[0]} is not a row of the identity: the outputs are not states one by "
@@ -717,6 +717,14 @@ def _reference(scenario, plant=None):
             "design": d, "ref": None if ctl is None else sup.reference[0]}
 
 
+def _verdict(scenario, out):
+    """The structured bank's verdict on a run (:func:`fdi.structured.decide`), worked out once per run's output."""
+    if "verdict" not in out:
+        out["verdict"] = decide(out["latch"], out["design"].names, fault_step(SENSOR_CONFIRM, scenario.h),
+                                out["elevated"])
+    return out["verdict"]
+
+
 def run_summary(scenario, out):
     """The summary of one run from the kernel's output (:func:`run_kernel` or the reference loop).
 
@@ -728,7 +736,7 @@ def run_summary(scenario, out):
     h = scenario.h
     verdict = None
     if scenario.sensor_isolation:
-        verdict = decide(out["latch"], out["design"].names, fault_step(SENSOR_CONFIRM, h), out["elevated"])
+        verdict = _verdict(scenario, out)
         wheel_latch = [verdict["wheels"].get(i) for i in (1, 2, 3)]
     else:
         wheel_latch = out["latch"]
@@ -791,7 +799,7 @@ def simulate(scenario, engine="fast", plant=None):
     latch = out["latch"]
     sensor_flags = None
     if scenario.sensor_isolation:  # the flags are the verdict's: wheels declared, sensors declared
-        verdict = decide(latch, out["design"].names, fault_step(SENSOR_CONFIRM, h), out["elevated"])
+        verdict = _verdict(scenario, out)
         latch = [verdict["wheels"].get(i) for i in (1, 2, 3)]
         sensor_flags = np.zeros((N, len(scenario.measured())), dtype=bool)
         for c, k in verdict["sensors"].items():

@@ -78,11 +78,9 @@ from .evaluation import window_samples
 from .exceptions import DesignError
 from .model import STATE_NAMES, T_U, RobotParams, linearize
 
-__all__ = ["SENSOR_RESIDUALS", "FAULT_NAMES", "StructuredDesign", "design_structured_bank", "decide",
+__all__ = ["FAULT_NAMES", "StructuredDesign", "design_structured_bank", "decide",
            "DEFAULT_SENSOR_POLE", "SENSOR_GAIN", "SENSOR_CONFIRM", "ELEVATED"]
 
-#: The residuals the structured bank adds to the three wheel generators, in order.
-SENSOR_RESIDUALS = ("KX", "KY", "Kphi", "Yaw")
 #: The faults of the structure matrix's columns.
 FAULT_NAMES = ("w1", "w2", "w3") + STATE_NAMES
 #: Observer gain ``l`` [1/s] of the kinematic and yaw generators (their pole is ``-l``, ``-(b2 + l)`` for Yaw).
@@ -104,10 +102,6 @@ _KINEMATIC = (("KX", "X", "VX"), ("KY", "Y", "VY"), ("Kphi", "phi", "Vphi"))
 _RTOL = 1e-9
 #: A generic measured state (heading, velocities, rate all non-zero) at which sensor-fault signatures are taken.
 _GENERIC = dict(zip(STATE_NAMES, (0.3, -0.2, 0.7, 0.03, -0.02, 0.1)))
-
-
-def _sel(names, n):
-    return names.index(n) if n in names else -1
 
 
 def _kinematic(name, pos, vel, measured, l, decoupled):
@@ -508,8 +502,7 @@ def decide(latch, names, confirm=1000, elevated=None):
         k = max(t(f"W{i}"), t("Yaw"))
         if k < never and k < detected and k < all_up:
             wheels[i] = int(k)
-    explained = (set(wheels.values()) | {detected}) if (wheels or sensors) else set()
-    rest = [k for k in at.values() if k is not None and k not in explained]
-    unexplained = min(rest) if rest and not sensors and not wheels else None
+    latched = [k for k in at.values() if k is not None]
+    unexplained = min(latched) if latched and not sensors and not wheels else None
     return {"wheels": wheels, "sensors": sensors, "sensor_detected": None if detected == never else int(detected),
             "unexplained": unexplained}
