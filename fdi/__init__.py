@@ -19,7 +19,8 @@ __version__ = "0.1.0"
 EXPORTS = {
     "design": ["zoh", "ResidualGenerator", "DiagnoserDesign", "IsolabilityReport", "GeneratorAnalysis",
                "DiscreteGenerator", "fault_signatures", "analyze_isolability", "design_generator", "design_bank",
-               "design", "default_poles", "discretize"],
+               "design", "default_poles", "discretize", "use_placement_cache",
+               "placement_cache"],
     "evaluation": ["MovingAverage", "OnlineDiagnoser", "Supervisor", "TrackingSupervisor", "FaultInjector",
                    "SensorNoise", "Fault", "calibrate_threshold", "summarize", "window_samples", "fault_step"],
     "exceptions": ["FDIError", "DimensionError", "DesignError", "IsolabilityError", "ScenarioError"],

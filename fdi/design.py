@@ -14,21 +14,26 @@ containing ``sum_{j != i} Im L_j``; ``P`` projects onto ``X / S*``; ``D0`` makes
 """
 
 import hashlib
+import json
+import os
+import tempfile
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-import scipy.linalg as la
 
 from . import geometry as geo
+from ._cache import cache_dir
 from ._checks import as_matrix
 from .exceptions import DesignError, DimensionError, IsolabilityError
 from .model import LinearModel, OperatingPoint, RobotParams, linearize
 
 __all__ = ["zoh", "ResidualGenerator", "DiagnoserDesign", "IsolabilityReport", "GeneratorAnalysis",
            "DiscreteGenerator", "fault_signatures", "analyze_isolability", "design_generator",
-           "design_bank", "design", "default_poles", "discretize"]
+           "design_bank", "design", "default_poles", "discretize", "use_placement_cache",
+           "placement_cache"]
 
 #: Relative tolerance used to decide that a projected signature ``P_i L_j`` is zero.
 DECOUPLING_RTOL = 1e-8
@@ -139,7 +144,7 @@ def analyze_isolability(model, signatures=None, atol=None):
     """
     Ls = _check_signatures(model, signatures)
     Lall = np.hstack(Ls)
-    sv = la.svdvals(Lall)
+    sv = np.linalg.svd(Lall, compute_uv=False)
     rank = geo.dim(geo.orth(Lall, atol))
     out = []
     for i, Li in enumerate(Ls):
@@ -149,7 +154,7 @@ def analyze_isolability(model, signatures=None, atol=None):
         S = geo.infimal_unobservability_subspace(model.A, model.C, Lo, atol)
         Q = geo.complement(S.basis, model.n)
         PL = Q.T @ Li
-        gap = float(la.svdvals(PL).min()) if PL.size else 0.0
+        gap = float(np.linalg.svd(PL, compute_uv=False).min()) if PL.size else 0.0
         scale = max(1.0, float(np.linalg.norm(Li)))
         meets = geo.dim(geo.subspace_sum(S.basis, Li, atol=atol)) < geo.dim(S.basis) + geo.dim(geo.orth(Li, atol))
         ok = (not meets) and gap > DECOUPLING_RTOL * scale and S.converged
@@ -231,6 +236,56 @@ def default_poles(model, order):
 #: them without importing scipy.signal (about 1 s).
 _PLACEMENTS = {}
 _RECORDING = []
+#: The folder of the placements kept between processes (:func:`use_placement_cache`); None: this process only.
+_PLACEMENT_DIR = None
+
+
+def use_placement_cache(folder=None):
+    """Keep pole placements between processes, one small JSON file per placement in ``folder`` (default
+    ``~/.cache/fdi/placements``, see :func:`fdi._cache.cache_dir`; ``folder=False`` turns it off again).
+
+    A placement is a pure function of the exact bytes of its inputs, so a file gives what placing again would,
+    bit for bit, and a process that finds all it needs there never imports scipy.signal (1-2 s of start-up
+    per process: every ``fdi`` command and campaign worker that designs).  The ``fdi`` command turns it on;
+    a library user chooses.  A file that cannot be read, or does not hold a finite gain of the expected
+    shape, is ignored (and written again); a folder that cannot be written to costs only the saving.  The
+    placed eigenvalues are checked against the request whatever the gain's source."""
+    global _PLACEMENT_DIR
+    if folder is False:
+        _PLACEMENT_DIR = None
+        return None
+    _PLACEMENT_DIR = Path(folder) if folder is not None else cache_dir("placements")
+    return _PLACEMENT_DIR
+
+
+def placement_cache():
+    """The folder :func:`use_placement_cache` keeps placements in, or None."""
+    return _PLACEMENT_DIR
+
+
+def _stored_placement(key, shape):
+    if _PLACEMENT_DIR is None:
+        return None
+    try:
+        with open(_PLACEMENT_DIR / f"{key}.json", encoding="utf-8") as f:
+            entry = json.load(f)
+        K = np.array(entry["K"], dtype=float)
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    return K if entry.get("key") == key and K.shape == shape and np.all(np.isfinite(K)) else None
+
+
+def _store_placement(key, K):
+    if _PLACEMENT_DIR is None:
+        return
+    try:
+        _PLACEMENT_DIR.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=_PLACEMENT_DIR, prefix=f".{key}.", suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump({"key": key, "K": K.tolist()}, f)
+        os.replace(tmp, _PLACEMENT_DIR / f"{key}.json")  # whole or not at all, whoever else writes it
+    except OSError:
+        pass
 
 
 def _placement_key(A0, Mm, poles):
@@ -272,6 +327,10 @@ def _place(A0, Mm, poles, fault):
     key = _placement_key(At, Mt, p)
     K = _PLACEMENTS.get(key)
     if K is None:
+        K = _stored_placement(key, (Mt.shape[1], At.shape[0]))
+        if K is not None:
+            _PLACEMENTS[key] = K
+    if K is None:
         from scipy.signal import place_poles  # lazy: scipy.signal costs ~1 s to import; only a new placement needs it
         try:
             with warnings.catch_warnings():
@@ -283,6 +342,7 @@ def _place(A0, Mm, poles, fault):
             raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: "
                               f"{exc}", fault, "placement") from exc
         _PLACEMENTS[key] = K = np.array(K, dtype=float)
+        _store_placement(key, K)
     for rec in _RECORDING:
         rec.append({"key": key, "K": K.tolist()})
     return -np.asarray(K).T
@@ -559,7 +619,8 @@ def zoh(F, Bw, h):
     Z = np.zeros((q + k, q + k))
     Z[:q, :q] = F
     Z[:q, q:] = Bw
-    Phi = la.expm(Z * h)
+    from scipy.linalg import expm  # lazy: a design that is not discretised needs numpy alone
+    Phi = expm(Z * h)
     return Phi[:q, :q].copy(), Phi[:q, q:].copy()
 
 

@@ -17,7 +17,6 @@ convergence.
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as la
 
 from ._checks import as_matrix
 from .exceptions import DimensionError
@@ -46,7 +45,7 @@ def orth(M, atol=None):
     n = M.shape[0]
     if M.shape[1] == 0:
         return np.zeros((n, 0))
-    U, s, _ = la.svd(M, full_matrices=False)
+    U, s, _ = np.linalg.svd(M, full_matrices=False)
     r = int(np.sum(s > _tol(s, M.shape, atol)))
     return U[:, :r]
 
@@ -57,7 +56,7 @@ def kernel(M, atol=None):
     n = M.shape[1]
     if M.shape[0] == 0:
         return np.eye(n)
-    _, s, Vh = la.svd(M, full_matrices=True)
+    _, s, Vh = np.linalg.svd(M, full_matrices=True)
     r = int(np.sum(s > _tol(s, M.shape, atol)))
     return Vh[r:].T.copy()
 

@@ -3,12 +3,12 @@
 import os
 import sys
 
-# One BLAS thread per process: the suite runs a worker per core (pytest-xdist) and starts FMU hosts, campaign workers
-# and CLI processes beside them; OpenBLAS's threads then fight for the cores, and its calls on this project's small
-# matrices (a 17x17 expm) took 8 ms instead of 0.1 ms.  Set before numpy is imported here, inherited by every
+# One BLAS thread per process (tests/_env.py says why), set before numpy is imported here and inherited by every
 # process a test starts.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from _env import ONE_BLAS_THREAD  # noqa: E402
+
+for _var, _value in ONE_BLAS_THREAD.items():
+    os.environ.setdefault(_var, _value)
 assert "numpy" not in sys.modules, "numpy was imported before tests/conftest.py could limit BLAS threads"
 
 import pytest  # noqa: E402

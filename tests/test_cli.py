@@ -172,7 +172,7 @@ def _interrupted(cmd, delay):
 
 
 def test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_130():
-    """SIGINT at 20 moments of the start-up (numpy, scipy and the command modules take 1-2 s to load): every run
+    """SIGINT at 20 moments of the start-up (numpy and the command modules take 0.3-2 s to load): every run
     ends with one line and status 130, or had finished (0); never a traceback.  Some must hit the imports.  A SIGINT
     that lands in Python's own shutdown (or in code CPython ran through PyRun_*) makes CPython end the process by
     SIGINT itself, status -2, which a shell reports as 130 too."""

@@ -178,3 +178,66 @@ def test_public_names_are_the_modules_own():
             "callable(design), 'numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["[]", "True", "False"], out  # import fdi: no numpy, scipy, numba; design: no Numba
+
+
+PLACE_IN_A_PROCESS = """
+import json, sys
+import fdi
+fdi.use_placement_cache(sys.argv[1])
+d = fdi.design(poles=[-31.0, -41.0, -51.0, -61.0])
+print(json.dumps({"signal": "scipy.signal" in sys.modules, "F": [g.F.tolist() for g in d.generators],
+                  "D": [g.D.tolist() for g in d.generators]}))
+"""
+
+
+def test_placements_kept_between_processes_give_the_same_bank_without_scipy_signal(tmp_path):
+    """The first process places and keeps each gain in a file; the next designs the same bank bit for bit without
+    importing scipy.signal; a file that is not JSON, has the wrong shape or a NaN is ignored and written again;
+    a folder that cannot be made costs only the saving."""
+    import json
+    import subprocess
+    import sys
+
+    def run(folder):
+        p = subprocess.run([sys.executable, "-c", PLACE_IN_A_PROCESS, str(folder)], capture_output=True, text=True,
+                           timeout=300)
+        assert p.returncode == 0, p.stderr
+        return json.loads(p.stdout)
+
+    folder = tmp_path / "placements"
+    first = run(folder)
+    files = sorted(folder.glob("*.json"))
+    assert first["signal"] and 1 <= len(files) <= 3 and not list(folder.glob("*.tmp"))
+    second = run(folder)
+    assert not second["signal"] and second["F"] == first["F"] and second["D"] == first["D"]
+    K = np.array(json.loads(files[0].read_text())["K"])
+    bad = ["not json", json.dumps({"key": files[0].stem, "K": K[:, :1].tolist()}),
+           json.dumps({"key": files[0].stem, "K": np.where(K == K.flat[0], np.nan, K).tolist()}),
+           json.dumps({"key": "another", "K": K.tolist()})]
+    for text in bad:
+        files[0].write_text(text)
+        again = run(folder)
+        assert again["signal"] and again["F"] == first["F"], text
+        assert np.array_equal(np.array(json.loads(files[0].read_text())["K"]), K)  # written again
+    blocked = tmp_path / "a file"
+    blocked.write_text("")
+    assert run(blocked)["F"] == first["F"]
+
+
+def test_the_fdi_command_keeps_placements_and_leaves_the_programs_choice(tmp_path, monkeypatch, capsys):
+    import importlib
+
+    from fdi.cli import main
+    design_module = importlib.import_module("fdi.design")
+    monkeypatch.setenv("FDI_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(design_module, "_PLACEMENTS", {})
+    assert fdi.placement_cache() is None
+    assert main(["design", "--poles=-32,-42,-52,-62"]) == 0
+    assert fdi.placement_cache() is None and list((tmp_path / "placements").glob("*.json"))
+    mine = tmp_path / "mine"
+    fdi.use_placement_cache(mine)
+    try:
+        assert main(["design", "--poles=-33,-43,-53,-63"]) == 0
+        assert fdi.placement_cache() == mine
+    finally:
+        fdi.use_placement_cache(False)

@@ -11,6 +11,7 @@ import sys
 import zipfile
 
 import pytest
+from _env import clean_env  # tests/_env.py
 from _venvs import cached_venv  # tests/_venvs.py
 
 from fdi.fmi.build import SYSTEM_SSP
@@ -95,8 +96,7 @@ def test_ecos_runs_the_packed_system_as_our_jacobi_master(fmu_dir, tool, tmp_pat
     site = next((venv / "lib").glob("python3*/site-packages"))
     script = tmp_path / "ecos_run.py"
     script.write_text(ECOS_RUN.format(h=H))
-    env = {"PYTHONPATH": str(site), "LD_LIBRARY_PATH": str(venv / "lib"), "PATH": "/usr/bin:/bin",
-           "HOME": str(tmp_path)}
+    env = clean_env(tmp_path, PYTHONPATH=str(site), LD_LIBRARY_PATH=str(venv / "lib"))
     proc = subprocess.run([sys.executable, str(script), str(archive)], capture_output=True, text=True, env=env,
                           timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _env import clean_env  # tests/_env.py
 from _venvs import cached_venv  # tests/_venvs.py
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
@@ -36,11 +37,10 @@ from fdi.simulation import Scenario, parse_faults, simulate
 PYTHONFMU = ("Diagnoser", "FaultInjection", "RobotPlant", "RobotPlantHiFi", "RobotPlantLinear", "SensorNoise",
              "Supervisor")
 H = 1e-3
-CLEAN_ENV = {"PATH": "/usr/bin:/bin"}
 
 
 def _run_python(code, tmp_path, python=sys.executable, timeout=900, env=None):
-    e = {**CLEAN_ENV, "HOME": str(tmp_path), "TMPDIR": str(tmp_path), **(env or {})}
+    e = clean_env(tmp_path, TMPDIR=str(tmp_path), **(env or {}))
     return subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=timeout, cwd=tmp_path, env=e)
 
 
@@ -416,7 +416,7 @@ def _cthost(python, unzipdir, command, *args):
     code = "import runpy, sys; sys.path.pop(0); sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
     return subprocess.run([str(python), "-c", code, cthost.__file__, command, str(unzipdir), *args],
                           capture_output=True, text=True, timeout=900, cwd=Path(unzipdir).parent,
-                          env={**CLEAN_ENV, "HOME": str(Path(unzipdir).parent)})
+                          env=clean_env(Path(unzipdir).parent))
 
 
 def _rows(proc):
@@ -459,7 +459,7 @@ def test_each_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmu_d
         python = venvs(want)
         listing = subprocess.run([str(python), "-c", "import importlib.metadata as m; print(sorted("
                                   "f\"{d.metadata['Name']}=={d.version}\" for d in m.distributions()))"],
-                                 capture_output=True, text=True, check=True, cwd=tmp_path, env=CLEAN_ENV).stdout
+                                 capture_output=True, text=True, check=True, cwd=tmp_path, env=clean_env(tmp_path)).stdout
         held = sorted(eval(listing), key=str.lower)
         assert [h.split("==")[0] for h in held] == sorted(NEEDS[name], key=str.lower)  # exactly what is listed
         if bound == "lowest":  # exactly the lower bounds (numpy 1.24 is numpy 1.24.0)
@@ -514,7 +514,7 @@ def test_missing_modules_under_the_fmpy_command_line(fmu_dir, venvs, tmp_path):
     python = venvs(["fmpy==0.3.32", "numpy==2.4.6", "attrs", "lark", "lxml", "msgpack", "jinja2", "markupsafe"])
     proc = subprocess.run([str(python), "-m", "fmpy.cli", "simulate", str(fmu_dir / "Diagnoser.fmu"), "--stop-time",
                            "0.01"], capture_output=True, text=True, timeout=600, cwd=tmp_path,
-                          env={**CLEAN_ENV, "HOME": str(tmp_path)})
+                          env=clean_env(tmp_path))
     assert proc.returncode != 0 and "Failed to instantiate model" in proc.stderr
     line = next(x for x in proc.stdout.splitlines() if x.startswith("[ERROR]"))
     assert "scipy>=1.10 (module scipy)" in line and "pip install 'scipy>=1.10'" in line, line

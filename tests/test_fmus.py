@@ -7,6 +7,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from _env import clean_env  # tests/_env.py
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
@@ -193,7 +194,7 @@ def test_fmu_runs_alone_under_the_fmpy_command_line(fmus, name, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus[name]), "--input-file",
                            str(tmp_path / "in.csv"), "--stop-time", "0.02", "--output-interval", repr(H),
                            "--output-file", str(out)], check=False, capture_output=True, text=True,
-                          timeout=120, cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+                          timeout=120, cwd=tmp_path, env=clean_env(tmp_path))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     res = _read_csv(out)
     assert len(res["time"]) == 21
@@ -254,7 +255,7 @@ def test_fmpy_simulate_with_only_an_input_file_and_a_stop_time_gives_the_right_a
     proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus[name]), "--input-file",
                            str(tmp_path / "in.csv"), "--stop-time", "5", "--output-file", str(out)], check=False,
                           capture_output=True, text=True, timeout=300, cwd=tmp_path,
-                          env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+                          env=clean_env(tmp_path))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "[ERROR]" not in proc.stdout
     res = _read_csv(out)
@@ -269,7 +270,7 @@ def test_fmpy_simulate_at_a_step_that_is_no_multiple_of_h_fails_with_the_reason(
     proc = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmus["Diagnoser"]), "--stop-time", "0.1",
                            "--output-interval", "0.0015", "--output-file", str(tmp_path / "out.csv")], check=False,
                           capture_output=True, text=True, timeout=300, cwd=tmp_path,
-                          env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+                          env=clean_env(tmp_path))
     assert proc.returncode != 0
     assert ("[ERROR] Diagnoser 'Diagnoser': do_step failed: communication step size 0.0015 s at t = 0 s is not a "
             "whole multiple of the sample time h = 0.001 s") in proc.stdout, proc.stdout + proc.stderr
@@ -281,7 +282,7 @@ def test_impossible_design_under_the_fmpy_command_line_names_the_reason(fmus, tm
                            "h", "0", "--stop-time", "0.01", "--debug-logging", "--output-file",
                            str(tmp_path / "out.csv")], check=False, capture_output=True, text=True, timeout=120,
                           cwd=tmp_path,
-                          env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+                          env=clean_env(tmp_path))
     assert proc.returncode != 0
     assert ("Diagnoser 'Diagnoser': exit_initialization_mode failed: h (sample time) must be greater than 0.0; "
             "got 0.0") in proc.stdout

@@ -16,6 +16,7 @@ import sys
 from importlib import import_module
 
 from .._startup import caused_by_interrupt, started
+from ..design import placement_cache, use_placement_cache
 from ..exceptions import FDIError
 from ._options import CLIError
 
@@ -58,7 +59,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("fdi: interrupted while starting; nothing was run", file=sys.stderr)
         return 130
+    before = placement_cache()
     try:
+        use_placement_cache()  # the command keeps its pole placements between runs (~/.cache/fdi/placements)
         return int(args.func(args) or 0)
     except ImportError as exc:  # a Ctrl-C inside an extension module's initialisation arrives as ImportError
         if not caused_by_interrupt(exc):
@@ -78,6 +81,8 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"fdi: {args.command} interrupted; what was written so far is kept", file=sys.stderr)
         return 130
+    finally:  # main() called from a program leaves the program's choice as it was
+        use_placement_cache(False if before is None else before)
 
 
 if __name__ == "__main__":

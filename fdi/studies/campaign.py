@@ -48,6 +48,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .._checks import check_fits, fmt_bytes
+from ..design import placement_cache, use_placement_cache
 from ..evaluation import fault_step, window_samples
 from ..exceptions import FDIError
 from ..fmi.master import CosimError, CoSimulation
@@ -1028,8 +1029,9 @@ def _watch_parent(parent):
         time.sleep(0.5)
 
 
-def worker_init(parent):
-    """Initializer of every local worker process: it dies with its parent, and leaves Ctrl-C to it.
+def worker_init(parent, placements=None):
+    """Initializer of every local worker process: it dies with its parent, and leaves Ctrl-C to it, and keeps
+    pole placements where its parent does (``placements``, :func:`fdi.design.use_placement_cache`).
 
     On Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` (through libc) has the kernel
     kill the worker when the parent dies, ``kill -9`` included; elsewhere (or
@@ -1049,6 +1051,8 @@ def worker_init(parent):
         threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="fdi-parent-watch").start()
     if os.getppid() != parent:  # the parent died before the death signal was armed
         os._exit(1)
+    if placements is not None:
+        use_placement_cache(placements)
 
 
 def stop_pool(pool):
@@ -1149,7 +1153,7 @@ def _local_results(runs, args, workers):
     if warm and args[0] == "fast":
         _run_chunk(chunks[0][:1], *args)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init,
-                               initargs=(os.getpid(),))
+                               initargs=(os.getpid(), placement_cache()))
     finished = False
     try:
         pending = {pool.submit(_run_chunk, c, *args) for c in chunks}
