@@ -5,4 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_venv.sh dev
+# Byte-compile the package once: the suite starts hundreds of processes that import it (CLI commands, FMU hosts,
+# campaign workers), and where PYTHONDONTWRITEBYTECODE is set each would compile every module again (0.3-0.5 s).
+.venv/bin/python -m compileall -q fdi >/dev/null
 .venv/bin/python -m pytest -n auto "$@"
