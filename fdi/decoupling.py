@@ -543,3 +543,10 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
     def _initial(self, x0):
         """``T(x0)``, the body-frame state."""
         return body_state(x0)
+
+    def filter_rows(self, Y, U):
+        """``(Z, V)`` of every row: the body-frame measurement and ``[z; u; n]`` (:func:`to_body`,
+        :func:`known_input`)."""
+        Y = np.asarray(Y, dtype=float)
+        Z = to_body(Y, self.signals)
+        return Z, np.hstack([Z, np.asarray(U, dtype=float), known_input(Y, self.signals, self.coef)])

@@ -141,6 +141,12 @@ class OnlineDiagnoser:
         """What ``P`` multiplies for the initial filter state ``w(0) = P (.)``: the state ``x0``."""
         return x0
 
+    def filter_rows(self, Y, U):
+        """:meth:`_output` and :meth:`_filter_input` of every row of ``Y`` (N x p) and ``U`` (N x 3) at once:
+        ``(Z, V)``, what ``H`` and ``Bd`` multiply at each sample."""
+        Y = np.asarray(Y, dtype=float)
+        return Y, np.hstack([Y, np.asarray(U, dtype=float), np.ones((Y.shape[0], 1))])
+
     def reset(self, x0=None):
         """Restart: filters at ``P_i x0``, averages at zero, flags cleared."""
         if x0 is not None:

@@ -53,6 +53,7 @@ from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
 from .sensors import SensorFaults, parse_sensor_faults, sensor_fault_arrays
+from .severity import estimate_severity
 from .structured import ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
 from .trajectory import (
     STOP_MODES,
@@ -77,7 +78,7 @@ _TRACE_BYTES = 8 * 15 + 8 + 3 + 8 * 19 + 96
 _REFERENCE_BYTES = 2 * 9 * 8
 
 __all__ = ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
-           "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint"]
+           "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of"]
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
@@ -762,6 +763,17 @@ def run_summary(scenario, out):
     return summary
 
 
+def severity_of(scenario, y, u_cmd, latch):
+    """``{"wheel": SeverityEstimate.as_dict()}`` of every flagged wheel of a run (:mod:`fdi.severity`), sized by the
+    wheel generators of the scenario's scheme from the measured ``y`` and the commanded ``u_cmd``."""
+    if all(k is None for k in latch):
+        return {}
+    _, disc, arr = bank_arrays(scenario)
+    cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
+    diag = cls(disc[:3], scenario.window, scenario.threshold, scenario.initial_state())
+    return {str(w): e.as_dict() for w, e in estimate_severity(diag, y, u_cmd, latch, scenario.h).items()}
+
+
 def simulate(scenario, engine="fast", plant=None):
     """Run one scenario and return a :class:`SimulationResult`.
 
@@ -813,5 +825,6 @@ def simulate(scenario, engine="fast", plant=None):
     y = x @ out["C"].T + out["noise"]
     if scenario.sensor_faults:
         y = scenario.sensor_fault_model().apply_rows(y, out["noise"])
+    summary["severity"] = severity_of(scenario, y, out["u_cmd"], latch)
     return SimulationResult(scenario, t, x, y, out["u_cmd"], out["u_applied"], out["rnorm"], flags,
                             latch, out["stop_step"], summary, out["design"], out.get("ref"), sensor_flags)

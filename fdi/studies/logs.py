@@ -62,6 +62,7 @@ from ..evaluation import summarize
 from ..exceptions import FDIError
 from ..fmi.codegen import design_spec
 from ..model import STATE_NAMES
+from ..severity import estimate_severity
 from .live import wheel_statuses
 from .plotting import plot_residuals, pyplot
 from .report import json_default, write_csv
@@ -605,6 +606,8 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
     s["peak_post_fault"] = RN[kf:].max(axis=0).tolist() if kf is not None else [0.0] * 3
     s["stop_time"] = None
     s["flagged"] = [i + 1 for i in range(3) if latch[i] is not None]
+    s["severity"] = {str(w): e.as_dict() for w, e in
+                     estimate_severity(diag, log.y, log.u, latch, log.h, t0=t0).items()}
     s["log"] = log.describe()
     s["design"] = {"source": source, "scheme": spec.scheme, "window": window, "threshold": threshold, "h": log.h}
     s["scheme"] = spec.scheme

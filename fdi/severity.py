@@ -1,0 +1,240 @@
+"""How much torque a flagged wheel lost: the fault size ``rho`` with a confidence interval.
+
+After generator ``i`` latches, its residual is (docs/theory.md §3.11)
+
+    r_i[k] = rho * phi_i[k; k0] + r_noise[k],
+
+where ``phi_i[k; k0]`` is the generator's own response to the commanded torque ``u_i`` from the onset ``k0`` on
+(``eps[k+1] = Ad eps[k] + b_i u_i[k]``, ``eps[k0] = 0``, ``phi = M eps``; ``b_i`` the column of ``Bd`` that
+multiplies ``u_i``): a wheel that delivers ``(1 - rho) u_i`` while the filter is fed ``u_i`` leaves exactly that
+in a residual blind to everything else.  ``rho`` and ``k0`` are estimated together as in Willsky & Jones' GLR
+(1976): for every candidate onset the least-squares size over the window, and the onset whose fit explains most
+of the residual.  The interval is the estimate's own spread under the measurement noise: ``r_noise`` is the
+generator's response to white output noise of covariance ``s^2 I``, so ``Var(phi' r_noise)`` follows exactly
+from the filter (an adjoint recursion over the window plus the stationary covariance of the filter state at the
+onset), and ``s^2`` is read off the residual before the onset (or the fit's remainder when there is too little
+of it).  The onset's own uncertainty is not in the interval.
+
+The estimate needs excitation: a wheel that carried little torque after the onset leaves a residual that cannot
+tell a small fault from a large one; the estimate then says so (``excited`` False, with the reason) and the
+interval shows it.
+"""
+
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+
+from .exceptions import ScenarioError
+
+__all__ = ["SeverityEstimate", "estimate_severity"]
+
+#: An interval wider than +- this is "too little torque to tell".
+MAX_HALF_WIDTH = 0.15
+#: How far before the latch the onset is looked for [s].
+SEARCH = 3.0
+#: How much data after the latch the estimate uses at most [s].
+HORIZON = 1.0
+#: Fewest samples of residual before the onset for the noise level; with fewer, the fit's remainder is used.
+MIN_PRE = 200
+#: Samples at the start of a record left out of the noise level (the filters' start from x0).
+SETTLE = 50
+
+
+@dataclass
+class SeverityEstimate:
+    """The size of one wheel's fault: ``estimate`` of ``rho`` (the lost fraction of its torque), the interval
+    ``[low, high]`` at ``level``, the estimated onset time, the window used, and whether the wheel carried enough
+    torque for the interval to mean something (``excited``; ``reason`` says why not)."""
+
+    wheel: int
+    estimate: float
+    low: float
+    high: float
+    level: float
+    onset: float
+    window: tuple
+    excited: bool
+    reason: str = ""
+
+    def as_dict(self):
+        out = {"estimate": self.estimate, "low": self.low, "high": self.high, "level": self.level,
+               "onset": self.onset, "window": list(self.window), "excited": self.excited}
+        if self.reason:
+            out["reason"] = self.reason
+        return out
+
+
+def _stationary(Ad, Bz):
+    """Covariance of the filter state driven by white noise of unit covariance through ``Bz``."""
+    from scipy.linalg import solve_discrete_lyapunov  # lazy: scipy only where a fault is sized
+    return solve_discrete_lyapunov(Ad, Bz @ Bz.T)
+
+
+def _residuals(g, Z, V, w0, k1):
+    """``r[k] = M w[k] - H z[k]`` for ``k < k1`` from ``w[0] = w0`` (``w[k+1] = Ad w[k] + Bd v[k]``)."""
+    Ad, Bd, M, H = g.Ad, g.Bd, g.M, g.H
+    BV = V[:k1] @ Bd.T
+    W = np.empty((k1, Ad.shape[0]))
+    w = w0.copy()
+    for k in range(k1):
+        W[k] = w
+        w = Ad @ w + BV[k]
+    return W @ M.T - Z[:k1] @ H.T
+
+
+def _size(g, r, u, ka, kl, kb):
+    """GLR over onsets ``ka..kl`` of the fit ``r[k] ~ rho phi[k; k0]`` on ``k0..kb-1``; returns the pieces."""
+    Ad, M, H = g.Ad, g.M, g.H
+    p = H.shape[1]
+    q = Ad.shape[0]
+    L = kb - ka
+    # the signature from ka with zero state, its states, and each onset's correction by the free response
+    eps = np.zeros((L + 1, q))
+    b = g.Bd[:, p + g.fault - 1]
+    for j in range(L):
+        eps[j + 1] = Ad @ eps[j] + b * u[ka + j]
+    phi_a = eps[:L] @ M.T                                  # (L, m)
+    R = r[ka:kb]
+    # backward sums over k >= k0 (index j = k0 - ka): S_pr, S_pp, T_r = sum Q' r, T_p = sum Q' phi_a, G = sum Q'Q
+    S_pr = np.cumsum(np.einsum("km,km->k", phi_a, R)[::-1])[::-1]
+    S_pp = np.cumsum(np.einsum("km,km->k", phi_a, phi_a)[::-1])[::-1]
+    T_r = np.zeros((L + 1, q))
+    T_p = np.zeros((L + 1, q))
+    G = np.zeros((L + 1, q, q))
+    MtM = M.T @ M
+    for j in range(L - 1, -1, -1):
+        T_r[j] = M.T @ R[j] + Ad.T @ T_r[j + 1]
+        T_p[j] = M.T @ phi_a[j] + Ad.T @ T_p[j + 1]
+        G[j] = MtM + Ad.T @ G[j + 1] @ Ad
+    n = kl - ka + 1                                        # candidate onsets ka..kl
+    e0 = eps[:n]
+    num = S_pr[:n] - np.einsum("jq,jq->j", e0, T_r[:n])
+    den = S_pp[:n] - 2.0 * np.einsum("jq,jq->j", e0, T_p[:n]) + np.einsum("jq,jqs,js->j", e0, G[:n], e0)
+    good = den > 1e-300
+    stat = np.where(good, num ** 2 / np.where(good, den, 1.0), -np.inf)
+    j0 = int(np.argmax(stat))
+    k0 = ka + j0
+    onsets = (num, den, stat, j0)
+    # the chosen onset's signature, recomputed from zero (no cancellation) for the estimate and its variance
+    phi = np.zeros((kb - k0, M.shape[0]))
+    e = np.zeros(q)
+    for k in range(k0, kb):
+        phi[k - k0] = M @ e
+        e = Ad @ e + b * u[k]
+    den = float(np.einsum("km,km->", phi, phi))
+    if den <= 0.0:
+        return k0, None, None, phi, onsets
+    rho = float(np.einsum("km,km->", phi, r[k0:kb])) / den
+    # Var(phi' r_noise) for unit noise: adjoint lambda_k = M' phi_k + Ad' lambda_{k+1}, c_k = Bz' lambda_{k+1} - H' phi_k
+    Bz = g.Bd[:, :p]
+    lam = np.zeros(q)
+    var = 0.0
+    for k in range(kb - 1, k0 - 1, -1):
+        c = Bz.T @ lam - H.T @ phi[k - k0]
+        var += float(c @ c)
+        lam = M.T @ phi[k - k0] + Ad.T @ lam
+    var += float(lam @ _stationary(Ad, Bz) @ lam)
+    return k0, rho, var / den ** 2, phi, onsets
+
+
+def estimate_severity(diagnoser, y, u, latch_steps, h, x0=None, level=0.95, noise_variance=None,
+                      search=SEARCH, horizon=HORIZON, t0=0.0):
+    """Estimate the fault size of every flagged wheel from a record.
+
+    Parameters
+    ----------
+    diagnoser : fdi.evaluation.OnlineDiagnoser or fdi.decoupling.MovingOnlineDiagnoser
+        The diagnoser that flagged (its generators and how it feeds them; it is not advanced).
+    y : array_like, shape (N, p)
+        The measured outputs, one row per sample.
+    u : array_like, shape (N, 3)
+        The commanded torques (what the diagnoser was fed).
+    latch_steps : sequence of int or None
+        The sample at which each wheel's flag latched (None: not flagged).
+    h : float
+        Sample time [s].
+    x0 : array_like, optional
+        Initial state for the filters (as the diagnoser's ``x0``); default the diagnoser's.
+    level : float
+        Confidence level of the interval.
+    noise_variance : float, optional
+        Variance of the measurement noise on every channel; default: read off the residual before the onset.
+    search, horizon : float
+        How far before the latch the onset is looked for, and how much data after it is used [s].
+    t0 : float
+        Time of sample 0 (for the reported onset and window).
+
+    Returns
+    -------
+    dict
+        ``{wheel: SeverityEstimate}`` for every flagged wheel.
+    """
+    Y = np.asarray(y, dtype=float)
+    U = np.asarray(u, dtype=float)
+    if Y.ndim != 2 or U.ndim != 2 or U.shape != (Y.shape[0], 3):
+        raise ScenarioError(f"severity: y must be (N, p) and u (N, 3) with the same N; got {Y.shape} and {U.shape}")
+    if not (0.0 < level < 1.0):
+        raise ScenarioError(f"severity: level must be in (0, 1); got {level}")
+    N = Y.shape[0]
+    z = NormalDist().inv_cdf(0.5 + level / 2.0)
+    Z, V = diagnoser.filter_rows(Y, U)
+    start = diagnoser.x0 if x0 is None else np.asarray(x0, dtype=float)
+    out = {}
+    for i, kl in enumerate(latch_steps):
+        if kl is None:
+            continue
+        g = diagnoser.generators[i]
+        kb = min(N, kl + max(1, round(horizon / h)))
+        ka = max(0, kl - round(search / h))
+        w0 = g.P @ diagnoser._initial(start) if start is not None else np.zeros(g.order)
+        r = _residuals(g, Z, V, w0, kb)
+        k0, rho, var1, phi, onsets = _size(g, r, U[:, i], ka, kl, kb)
+        window = (t0 + k0 * h, t0 + (kb - 1) * h)
+        if rho is None:
+            out[i + 1] = SeverityEstimate(i + 1, float("nan"), 0.0, 1.0, level, t0 + k0 * h, window, False,
+                                          f"wheel {i + 1} carried no torque after the onset: its fault cannot be "
+                                          "sized")
+            continue
+        if noise_variance is not None:
+            s2 = float(noise_variance)
+        else:
+            pre = r[max(SETTLE, k0 - round(search / h)):k0]
+            if pre.shape[0] >= MIN_PRE:
+                s2 = float(np.mean(np.einsum("km,km->k", pre, pre))) / _unit_residual_power(g)
+            else:
+                rem = r[k0:kb] - rho * phi
+                s2 = float(np.mean(np.einsum("km,km->k", rem, rem))) / _unit_residual_power(g)
+        sd = np.sqrt(var1 * s2)
+        low, high = _onset_union(onsets, rho, sd, z)
+        half = (high - low) / 2.0
+        excited = bool(half <= MAX_HALF_WIDTH)
+        reason = "" if excited else (
+            f"wheel {i + 1} carried too little torque in the {window[1] - window[0]:.2f} s after the onset to size "
+            f"its fault (interval +-{half:.2f}, wider than +-{MAX_HALF_WIDTH})")
+        out[i + 1] = SeverityEstimate(i + 1, rho, low, high, level, t0 + k0 * h, window, excited, reason)
+    return out
+
+
+def _onset_union(onsets, rho, sd, z):
+    """The interval with the onset's uncertainty: the union of ``rho(k0) +- z sd(k0)`` over the onsets the data do
+    not reject against the best one (``t_best^2 - t(k0)^2 <= z^2``, ``t = num / sd(num)``), with ``sd(num)`` scaled
+    from the best onset's by ``sqrt(den)``."""
+    num, den, stat, j0 = onsets
+    if not np.isfinite(sd) or sd <= 0.0:
+        return rho - np.inf, rho + np.inf
+    sd_num = sd * den[j0]                      # sd of num at the best onset (rho = num / den)
+    scale = sd_num ** 2 / den[j0]              # Var(num) ~ scale * den
+    ok = den > 1e-300
+    t2 = np.where(ok, num ** 2 / np.where(ok, scale * den, 1.0), -np.inf)
+    keep = ok & (t2 >= t2[j0] - z * z)
+    r_k = num[keep] / den[keep]
+    s_k = np.sqrt(scale / den[keep])
+    return float(min(rho - z * sd, np.min(r_k - z * s_k))), float(max(rho + z * sd, np.max(r_k + z * s_k)))
+
+
+def _unit_residual_power(g):
+    """``E ||r_noise||^2`` for white output noise of unit variance: ``tr(M P M') + tr(H H')``."""
+    p = g.H.shape[1]
+    P = _stationary(g.Ad, g.Bd[:, :p])
+    return float(np.trace(g.M @ P @ g.M.T) + np.trace(g.H @ g.H.T))

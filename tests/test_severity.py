@@ -1,0 +1,103 @@
+"""Fault size after the flag (fdi.severity): estimate, interval, onset, excitation, and the paths that carry it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fdi.decoupling import MovingOnlineDiagnoser
+from fdi.evaluation import OnlineDiagnoser
+from fdi.exceptions import ScenarioError
+from fdi.severity import estimate_severity
+from fdi.simulation import Scenario, bank_arrays, parse_faults, simulate
+from fdi.trajectory import FigureEight
+
+
+def _diagnoser(sc):
+    _, disc, arr = bank_arrays(sc)
+    cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
+    return cls(disc, sc.window, sc.threshold, sc.initial_state())
+
+
+def test_the_interval_covers_the_true_size_at_its_level_over_seeds():
+    """40 seeds of a 50 % fault of wheel 2 on a figure eight (the body-frame bank), onsets spread over a sample
+    period: the 95 % interval covers rho in at least 36 (38 measured), and the errors scaled by the stated
+    standard deviation have a spread near 1 (0.97 measured)."""
+    covered, z = 0, []
+    for seed in range(40):
+        sc = Scenario(faults=parse_faults("2", 5.0 + 0.0137 * seed, severity=0.5), duration=7.0, seed=100 + seed,
+                      scheme="decoupled", trajectory=FigureEight(0.3, 0.04))
+        e = simulate(sc).summary["severity"]["2"]
+        covered += e["low"] <= 0.5 <= e["high"]
+        z.append((e["estimate"] - 0.5) / ((e["high"] - e["low"]) / 2 / 1.96))
+        assert e["excited"] and abs(e["onset"] - sc.faults[0].time) < 0.01
+    assert covered >= 36, covered
+    assert 0.7 < np.std(z) < 1.3, np.std(z)
+
+
+@pytest.mark.parametrize("scheme,trajectory", [("fixed", None), ("decoupled", FigureEight(0.3, 0.04))])
+@pytest.mark.parametrize("wheels,rho", [("1", 1.0), ("2", 0.3), ("3", 0.6), ("1,3", 0.5), ("2,3", 1.0), ("1,2", 0.4)])
+def test_every_flagged_wheel_is_sized(scheme, trajectory, wheels, rho):
+    """Single and concurrent faults, complete and partial, on every wheel, both schemes: each flagged wheel gets
+    its size within 0.03 and an interval no wider than +-0.05 (the paper's point, and a figure eight for the body-frame
+    bank); wheels not flagged get none."""
+    sc = Scenario(faults=parse_faults(wheels, 3.0, severity=rho), duration=4.5, seed=7, scheme=scheme,
+                  trajectory=trajectory)
+    res = simulate(sc)
+    sev = res.summary["severity"]
+    flagged = {str(i + 1) for i, k in enumerate(res.latch_steps) if k is not None}
+    assert set(sev) == flagged and flagged >= set(wheels.split(","))
+    for w in wheels.split(","):
+        e = sev[w]
+        assert abs(e["estimate"] - rho) < 0.03, (w, e)
+        assert e["high"] - e["low"] < 0.1 and e["low"] <= e["estimate"] <= e["high"], e
+        assert e["excited"] and e["level"] == 0.95 and e["window"][0] == e["onset"]
+
+
+def test_without_noise_the_estimate_is_the_true_size():
+    """No noise: the body-frame bank on a figure eight sizes a 70 % fault within 0.3 % (what is left is the
+    sampled known input), the interval then as narrow as the residual's own scatter."""
+    sc = Scenario(faults=parse_faults("3", 2.0, severity=0.7), duration=3.0, noise_variance=0.0, scheme="decoupled",
+                  trajectory=FigureEight(0.3, 0.04))
+    e = simulate(sc).summary["severity"]["3"]
+    assert abs(e["estimate"] - 0.7) < 0.003 and e["high"] - e["low"] < 1e-3
+
+
+def test_a_wheel_that_carried_too_little_torque_is_said_so():
+    sc = Scenario(faults=parse_faults("2", 3.0, severity=0.5), duration=3.5, seed=2)
+    res = simulate(sc)
+    diag = _diagnoser(sc)
+    short = estimate_severity(diag, res.y, res.u_cmd, res.latch_steps, sc.h, search=0.002, horizon=0.002)
+    e = short[2]
+    assert not e.excited and "wheel 2 carried too little torque" in e.reason and e.high - e.low > 0.3
+    assert "reason" in e.as_dict() and "reason" not in res.summary["severity"]["2"]
+    quiet = res.u_cmd.copy()
+    quiet[:, 1] = 0.0
+    none = estimate_severity(diag, res.y, quiet, res.latch_steps, sc.h)[2]
+    assert not none.excited and "carried no torque" in none.reason and np.isnan(none.estimate)
+
+
+def test_bad_records_are_refused_with_the_reason():
+    sc = Scenario(faults=parse_faults("2", 0.3), duration=0.6)
+    res = simulate(sc)
+    diag = _diagnoser(sc)
+    with pytest.raises(ScenarioError, match=r"severity: y must be \(N, p\) and u \(N, 3\) with the same N; got "
+                                            r"\(600, 6\) and \(599, 3\)"):
+        estimate_severity(diag, res.y, res.u_cmd[1:], res.latch_steps, sc.h)
+    with pytest.raises(ScenarioError, match=r"severity: level must be in \(0, 1\); got 1.5"):
+        estimate_severity(diag, res.y, res.u_cmd, res.latch_steps, sc.h, level=1.5)
+
+
+def test_fdi_diagnose_sizes_the_fault_as_fdi_simulate_does(tmp_path):
+    """The chain a user runs: `fdi simulate` writes run.csv, `fdi diagnose` reads it back: the same severity."""
+    from fdi.cli import main
+    sim, diag = tmp_path / "sim", tmp_path / "diag"
+    assert main(["simulate", "--faults", "2", "--severity", "0.6", "--fault-time", "3", "--duration", "4",
+                 "--trajectory", "figure8", "--no-plot", "--out", str(sim)]) == 0
+    assert main(["diagnose", str(sim / "run.csv"), "--no-plot", "--out", str(diag)]) == 0
+    a = json.loads((sim / "summary.json").read_text())["severity"]
+    b = json.loads((diag / "summary.json").read_text())["severity"]
+    assert set(a) == set(b) == {"2"}
+    for key in ("estimate", "low", "high", "onset"):
+        assert b["2"][key] == pytest.approx(a["2"][key], abs=1e-6), key  # run.csv keeps 12 digits
+    assert abs(a["2"]["estimate"] - 0.6) < 0.02
