@@ -32,7 +32,8 @@ EXPORTS = {
     "plants": ["WHEEL_ANGLES", "wheel_jacobian", "wheel_speeds", "NominalPlant", "LinearPlant", "HiFi", "HiFiPlant",
                "make_plant"],
     "simulation": ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
-                   "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of"],
+                   "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
+                   "tracking_of"],
     "severity": ["SeverityEstimate", "estimate_severity"],
 }
 _HOME = {name: module for module, names in EXPORTS.items() for name in names}

@@ -27,13 +27,18 @@ functions it calls in other modules (``body_signals``, ``track_command``,
 import numpy as np
 from numba import njit
 
-from . import decoupling, sensors, trajectory
+from . import accommodation, decoupling, sensors, trajectory
 from ._jit import compiled
 
 body_signals = compiled(decoupling.body_signals)
 apply_sensor_faults = compiled(sensors.apply_sensor_faults)
 _track = compiled(trajectory._track)
 hold_command = compiled(trajectory.hold_command)
+size_fault = compiled(accommodation.size_fault)
+decide_action = compiled(accommodation.decide_action)
+compensate_command = compiled(accommodation.compensate_command)
+limp_command = compiled(accommodation.limp_command)
+COMPENSABLE = accommodation.COMPENSABLE
 
 SQRT3 = np.sqrt(3.0)
 
@@ -74,7 +79,7 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
 @njit(cache=True)
 def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, sf_kind, sf_k, sf_t, sf_size, Ad, Bd,
                 Mm, H, w0, nw, threshold, low, latch_low, stops, stop, stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
-                hold, rpos, rvel, racc, kp, kd, tau_max):
+                hold, rpos, rvel, racc, kp, kd, tau_max, on_fault, search_steps, hist_r, hist_u, accom, trk):
     """Run one scenario; fills the output arrays, returns the stop step (-1: never).
 
     ``N`` samples; the noise is drawn here, sample by sample, from the
@@ -88,7 +93,13 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     measurement (mode 1); ``latch_low`` gets the first sample above the
     lower threshold ``low`` (:data:`fdi.structured.ELEVATED` times ``threshold``); ``stops[i]``
     says whether generator ``i``'s latch stops the robot; ``rpos, rvel, racc`` the reference ``(N, 3)`` (when
-    ``track``), ``kp, kd`` (3,) the controller's gains, ``tau_max`` its limit.
+    ``track``), ``kp, kd`` (3,) the controller's gains, ``tau_max`` its limit.  ``on_fault`` (the index in
+    :data:`fdi.accommodation.ON_FAULT`) says what the supervisor does at the stop moment; with it not 0 the last
+    ``hist_r.shape[1]`` residuals of the wheel generators and commands are kept (``hist_r`` (3, Lh, r), ``hist_u``
+    (Lh, 3)), the flagged wheels sized from ``search_steps`` before their latch, and ``accom`` (7,) gets
+    ``(action, reason, wheel, rho1, rho2, rho3, switch step)`` (action -1: no switch).  ``trk`` (2,) gets the
+    largest position error to the reference from the first fault on, and the error at the last sample (when
+    ``track``).
     """
     p = C.shape[0]
     ng, q, nin = Bd.shape
@@ -121,6 +132,12 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     first_flag = -1
     stop_step = -1
     idx = 0
+    Lh = hist_u.shape[0]
+    action = -1
+    dead = -1
+    flagged = np.zeros(3, dtype=np.bool_)
+    rho = np.full(3, np.nan)
+    accom[0] = -1.0
     for k in range(N):
         # measurement
         for a in range(p):
@@ -151,6 +168,8 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
                     acc -= H[i, a, b] * yo[b]
                 ssum[i, a] += acc - buf[i, idx, a]
                 buf[i, idx, a] = acc
+                if on_fault != 0 and i < 3:
+                    hist_r[i, k % Lh, a] = acc
                 m = ssum[i, a] / nw
                 nrm2 += m * m
             rn = np.sqrt(nrm2)
@@ -174,16 +193,53 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
         # supervisor (and controller)
         if anyflag and first_flag < 0:
             first_flag = k
-        stopped = stop and first_flag >= 0 and k >= first_flag + stop_delay_steps
+        if on_fault != 0 and action < 0 and stop and first_flag >= 0 and k == first_flag + stop_delay_steps:
+            # the switch: size every flagged wheel from its residual history, then decide
+            for i in range(3):
+                flagged[i] = latch[i] >= 0 and stops[i]
+                if flagged[i]:
+                    ka = max(0, latch[i] - search_steps, k - Lh + 1)
+                    R = np.empty((k - ka, r))
+                    Uw = np.empty(k - ka)
+                    for j in range(k - ka):
+                        for a in range(r):
+                            R[j, a] = hist_r[i, (ka + j) % Lh, a]
+                        Uw[j] = hist_u[(ka + j) % Lh, i]
+                    rho[i] = size_fault(Ad[i], Bd[i, :, p + i], Mm[i], R, Uw, latch[i] - ka + 1)
+                    dead = i
+            action, reason, rw = decide_action(on_fault, flagged, rho, COMPENSABLE)
+            accom[0] = action
+            accom[1] = reason
+            accom[2] = rw
+            for i in range(3):
+                accom[3 + i] = rho[i]
+            accom[6] = k
+        if action > 0:
+            for i in range(3):
+                if latch[i] >= 0 and stops[i] and not flagged[i]:
+                    action = 0
+                    accom[0] = 0
+                    accom[1] = 3
+                    accom[2] = i
+        stopped = stop and first_flag >= 0 and k >= first_flag + stop_delay_steps and (on_fault == 0 or action == 0)
         if stopped and stop_step < 0:
             stop_step = k
             for j in range(3):
                 hold_pos[j] = y[j]
         if track:
+            e = np.sqrt((x[0] - rpos[k, 0]) ** 2 + (x[1] - rpos[k, 1]) ** 2)
+            trk[1] = e
+            if k >= kf_min and e > trk[0]:
+                trk[0] = e
             if not stopped:
                 # track_command on row k of the reference, without making views of the rows
                 _track(coefd, y, rpos[k, 0], rpos[k, 1], rpos[k, 2], rvel[k, 0], rvel[k, 1], rvel[k, 2],
                        racc[k, 0], racc[k, 1], racc[k, 2], kp, kd, tau_max, u)
+                if action == 1:
+                    compensate_command(flagged, rho, tau_max, u)
+                elif action == 2:
+                    limp_command(coefd, y, rpos[k, 0], rpos[k, 1], rvel[k, 0], rvel[k, 1], racc[k, 0], racc[k, 1],
+                                 kp, kd, tau_max, dead, u)
             elif hold:
                 hold_command(coefd, y, hold_pos, kp, kd, tau_max, u)
             else:
@@ -194,6 +250,8 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
                 u[j] = 0.0 if stopped else tau[j]
         for j in range(3):
             ua[j] = u[j] * fault_gain[j] if k >= fault_k[j] else u[j]
+            if on_fault != 0:
+                hist_u[k % Lh, j] = u[j]
         if record:
             for j in range(6):
                 X[k, j] = x[j]

@@ -160,6 +160,7 @@ class OnlineDiagnoser:
         self.elevated_steps = [None] * self.nfaults
         self.k = 0
         self.rnorm = np.zeros(self.nfaults)
+        self.residuals = [np.zeros(g.M.shape[0]) for g in self.generators]  # r_i of the last evaluate
 
     def evaluate(self, y):
         """Residual norms ``||rbar_i||`` at the current sample; latches flags.
@@ -175,6 +176,7 @@ class OnlineDiagnoser:
         yo = self._output(y)
         for i, (g, ma) in enumerate(zip(self.generators, self.mas)):
             r = g.M @ self.w[i] - g.H @ yo
+            self.residuals[i] = r
             rbar = ma.update(r)
             self.rnorm[i] = np.sqrt(rbar @ rbar)
             if not self.flags[i] and self.rnorm[i] > self.threshold:

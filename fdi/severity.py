@@ -71,6 +71,12 @@ def _stationary(Ad, Bz):
     return solve_discrete_lyapunov(Ad, Bz @ Bz.T)
 
 
+def _settle(g):
+    """Samples for the filter's slowest mode to fall to 1e-12 (its start from a measured state forgotten)."""
+    rad = float(np.max(np.abs(np.linalg.eigvals(g.Ad)))) if g.order else 0.0
+    return 10 ** 9 if rad >= 1.0 else (0 if rad == 0.0 else int(np.ceil(np.log(1e-12) / np.log(rad))))
+
+
 def _residuals(g, Z, V, w0, k1):
     """``r[k] = M w[k] - H z[k]`` for ``k < k1`` from ``w[0] = w0`` (``w[k+1] = Ad w[k] + Bd v[k]``)."""
     Ad, Bd, M, H = g.Ad, g.Bd, g.M, g.H
@@ -83,15 +89,16 @@ def _residuals(g, Z, V, w0, k1):
     return W @ M.T - Z[:k1] @ H.T
 
 
-def _size(g, r, u, ka, kl, kb):
-    """GLR over onsets ``ka..kl`` of the fit ``r[k] ~ rho phi[k; k0]`` on ``k0..kb-1``; returns the pieces."""
+def _size(g, wheel, r, u, ka, kl, kb):
+    """GLR over onsets ``ka..kl`` of the fit ``r[k] ~ rho phi[k; k0]`` on ``k0..kb-1`` for ``wheel`` (0-based: the
+    column of ``Bd`` its torque enters by); returns the pieces."""
     Ad, M, H = g.Ad, g.M, g.H
     p = H.shape[1]
     q = Ad.shape[0]
     L = kb - ka
     # the signature from ka with zero state, its states, and each onset's correction by the free response
     eps = np.zeros((L + 1, q))
-    b = g.Bd[:, p + g.fault - 1]
+    b = g.Bd[:, p + wheel]
     for j in range(L):
         eps[j + 1] = Ad @ eps[j] + b * u[ka + j]
     phi_a = eps[:L] @ M.T                                  # (L, m)
@@ -187,9 +194,15 @@ def estimate_severity(diagnoser, y, u, latch_steps, h, x0=None, level=0.95, nois
         g = diagnoser.generators[i]
         kb = min(N, kl + max(1, round(horizon / h)))
         ka = max(0, kl - round(search / h))
-        w0 = g.P @ diagnoser._initial(start) if start is not None else np.zeros(g.order)
-        r = _residuals(g, Z, V, w0, kb)
-        k0, rho, var1, phi, onsets = _size(g, r, U[:, i], ka, kl, kb)
+        if Y.shape[1] == 6 and ka > 0:   # every state measured: start the filter late, from the measured state
+            k_from = max(0, ka - _settle(g))
+            w0 = g.P @ diagnoser._initial(Y[k_from])
+        else:
+            k_from = 0
+            w0 = g.P @ diagnoser._initial(start) if start is not None else np.zeros(g.order)
+        r = np.zeros((kb, g.M.shape[0]))
+        r[k_from:] = _residuals(g, Z[k_from:], V[k_from:], w0, kb - k_from)
+        k0, rho, var1, phi, onsets = _size(g, i, r, U[:, i], ka, kl, kb)
         window = (t0 + k0 * h, t0 + (kb - 1) * h)
         if rho is None:
             out[i + 1] = SeverityEstimate(i + 1, float("nan"), 0.0, 1.0, level, t0 + k0 * h, window, False,
@@ -199,7 +212,7 @@ def estimate_severity(diagnoser, y, u, latch_steps, h, x0=None, level=0.95, nois
         if noise_variance is not None:
             s2 = float(noise_variance)
         else:
-            pre = r[max(SETTLE, k0 - round(search / h)):k0]
+            pre = r[max(k_from + SETTLE, k0 - round(search / h)):k0]
             if pre.shape[0] >= MIN_PRE:
                 s2 = float(np.mean(np.einsum("km,km->k", pre, pre))) / _unit_residual_power(g)
             else:

@@ -36,6 +36,7 @@ from functools import lru_cache
 import numpy as np
 
 from ._checks import as_matrix, check_fits, finite_scalar, fmt_bytes
+from .accommodation import ON_FAULT, SEARCH, FaultTolerantSupervisor, reason_text
 from .decoupling import MovingOnlineDiagnoser, body_state, design_moving_bank, measured_names, signal_map
 from .design import design_bank
 from .evaluation import (
@@ -78,7 +79,8 @@ _TRACE_BYTES = 8 * 15 + 8 + 3 + 8 * 19 + 96
 _REFERENCE_BYTES = 2 * 9 * 8
 
 __all__ = ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
-           "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of"]
+           "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
+           "tracking_of"]
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
@@ -184,6 +186,11 @@ class Scenario:
         Natural frequency [rad/s] and damping requested of the tracking error dynamics (4, 1); the per-axis
         gains that give them (or the nearest the plant's friction allows) come from
         :func:`fdi.trajectory.tracking_gains`.
+    on_fault : {"stop", "compensate", "limp"}
+        What the supervisor does at the stop moment (``stop_delay`` after the first flag;
+        :mod:`fdi.accommodation`): stop as before; ``"compensate"``: size each flagged wheel's fault and divide its
+        command by ``1 - rho``; ``"limp"``: release the flagged wheel, the two others track X and Y.  Needs a
+        trajectory and the stop; where it cannot carry on, a controlled stop with the reason.
     """
 
     point: OperatingPoint = None
@@ -209,6 +216,7 @@ class Scenario:
     tau_max: float = 0.5
     control_wn: float = 4.0
     control_zeta: float = 1.0
+    on_fault: str = "stop"
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -297,6 +305,14 @@ class Scenario:
                 f"the tracking controller needs every state measured in order ({', '.join(STATE_NAMES)}: C = I); "
                 f"C measures {', '.join(_measured(self.C))}: drop the trajectory (constant torques) or measure all six")
         set_("sensor_isolation", bool(self.sensor_isolation))
+        if self.on_fault not in ON_FAULT:
+            raise ScenarioError(f"on_fault must be one of {', '.join(ON_FAULT)}; got {self.on_fault!r}")
+        if self.on_fault != "stop" and (traj is None or not self.stop):
+            raise ScenarioError(f"on_fault {self.on_fault!r} carries a robot on along its path from the moment it "
+                                "would stop: it needs a trajectory" + ("" if self.stop else " and the stop (not --no-stop)"))
+        if self.on_fault != "stop" and self.sensor_isolation:
+            raise ScenarioError(f"on_fault {self.on_fault!r} with sensor isolation is not supported yet; run one or "
+                                "the other")
         if self.sensor_isolation:
             missing = [n for n in ("phi", "VX", "VY", "Vphi") if n not in self.measured()]
             if missing:
@@ -417,7 +433,7 @@ class Scenario:
                 "x0": self.initial_state().tolist(),
                 "trajectory": None if self.trajectory is None else self.trajectory.as_dict(),
                 "scheme": self.scheme, "stop_mode": self.stop_mode, "tau_max": self.tau_max,
-                "control_wn": self.control_wn, "control_zeta": self.control_zeta}
+                "control_wn": self.control_wn, "control_zeta": self.control_zeta, "on_fault": self.on_fault}
 
 
 def footprint(steps, outputs=6, window=100, trajectory=False, record=True, engine="fast"):
@@ -662,18 +678,43 @@ def run_kernel(scenario, record=True, grid=None):
     kp = ctl.kp if ctl is not None else np.zeros(3)
     kd = ctl.kd if ctl is not None else np.zeros(3)
     kept = np.zeros((N if record else 0, C.shape[0]))  # the noise drawn, kept with the traces only
+    on_fault = ON_FAULT.index(scenario.on_fault)
+    search = fault_step(SEARCH, scenario.h)
+    Lh = search + fault_step(scenario.stop_delay, scenario.h) + 2 if on_fault else 1
+    hist_r = np.zeros((3, Lh, arr["M"].shape[1]))
+    hist_u = np.zeros((Lh, 3))
+    accom = np.zeros(7)
+    trk = np.zeros(2)
     stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, N, noise.rng, noise.sigma, kept,
                             *arr["sensor"], arr["Ad"], arr["Bd"], arr["M"],
                             arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
                             ELEVATED * scenario.threshold, latch_low, arr["stops"], bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
                             grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
                             ctl is not None, scenario.stop_mode == "hold", rpos, rvel, racc, kp, kd,
-                            float(scenario.tau_max))
+                            float(scenario.tau_max), on_fault, search, hist_r, hist_u, accom, trk)
     out = {"latch": [None if k < 0 else int(k) for k in latch],
            "elevated": [None if k < 0 else int(k) for k in latch_low], "stop_step": None if stop_step < 0 else int(stop_step),
-           "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d}
+           "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d,
+           "accommodation": accommodation_summary(scenario, accom),
+           "tracking": None if ctl is None else tracking_of(scenario, trk[0], trk[1], stop_step >= 0)}
     if record:
         out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=kept, C=C, ref=rpos if ctl is not None else None)
+    return out
+
+
+def accommodation_summary(scenario, accom):
+    """``summary["accommodation"]`` from the kernel's ``accom`` (7,): the mode, when it switched, what it did, the
+    sizes it used, and why it stopped instead (None with ``on_fault="stop"``)."""
+    if scenario.on_fault == "stop":
+        return None
+    out = {"mode": scenario.on_fault, "switch_time": None, "action": None, "rho": {}, "reason": ""}
+    if accom[0] < 0:
+        return out
+    rho = accom[3:6]
+    out["switch_time"] = float(accom[6]) * scenario.h
+    out["rho"] = {str(i + 1): float(rho[i]) for i in range(3) if rho[i] == rho[i]}
+    out["action"] = ON_FAULT[int(accom[0])]
+    out["reason"] = reason_text(int(accom[1]), int(accom[2]), rho, len(out["rho"]))
     return out
 
 
@@ -691,7 +732,11 @@ def _reference(scenario, plant=None):
         u0 = scenario.torques()
     else:
         ref = _reference_samples(scenario)
-        sup = TrackingSupervisor(ctl, ref, scenario.h, scenario.stop, scenario.stop_delay, scenario.stop_mode)
+        if scenario.on_fault == "stop":
+            sup = TrackingSupervisor(ctl, ref, scenario.h, scenario.stop, scenario.stop_delay, scenario.stop_mode)
+        else:
+            sup = FaultTolerantSupervisor(ctl, ref, scenario.h, scenario.stop_delay, scenario.stop_mode,
+                                          scenario.on_fault, arr, C.shape[0])
         u0 = required_torques(scenario.trajectory, [0.0], scenario.diagnoser_params)[0]
     inj = FaultInjector(scenario.faults, scenario.h)
     sensors = scenario.sensor_fault_model() if scenario.sensor_faults else None
@@ -706,6 +751,8 @@ def _reference(scenario, plant=None):
         if sensors is not None:
             y = sensors.apply(k, y, noise[k])
         rn, flags = diag.evaluate(y)
+        if isinstance(sup, FaultTolerantSupervisor):
+            sup.observe(k, diag.residuals, diag.latch_steps)
         u = sup.command(k, bool((flags & arr["stops"]).any()), y)
         ua = inj.apply(k, u)
         diag.advance(y, u)
@@ -715,7 +762,9 @@ def _reference(scenario, plant=None):
         s = plant.step(s, ua, scenario.h)
     return {"latch": list(diag.latch_steps), "elevated": list(diag.elevated_steps), "stop_step": sup.stopped_at, "peak_pre": peaks[0],
             "peak_post": peaks[1], "x": X, "u_cmd": U, "u_applied": UA, "rnorm": RN, "noise": noise, "C": C,
-            "design": d, "ref": None if ctl is None else sup.reference[0]}
+            "design": d, "ref": None if ctl is None else sup.reference[0],
+            "accommodation": accommodation_summary(scenario, getattr(sup, "accom", None)),
+            "tracking": None if ctl is None else _tracking_from_traces(scenario, X, sup.reference[0], sup.stopped_at)}
 
 
 def _verdict(scenario, out):
@@ -751,6 +800,10 @@ def run_summary(scenario, out):
     summary["trajectory"] = None if scenario.trajectory is None else scenario.trajectory.as_dict()
     if scenario.sensor_faults:
         summary["injected_sensor_faults"] = [f.as_dict() for f in scenario.sensor_faults]
+    if scenario.on_fault != "stop":
+        summary["accommodation"] = out["accommodation"]
+    if out.get("tracking") is not None:
+        summary["tracking"] = out["tracking"]
     if verdict is not None:
         names = out["design"].names
         summary["sensor_faults"] = {c: k * h for c, k in verdict["sensors"].items()}
@@ -761,6 +814,24 @@ def run_summary(scenario, out):
         summary["peak_post_fault"] = [float(v) for v in out["peak_post"][:3]]
         summary["residual_peaks"] = {n: float(max(a, b)) for n, a, b in zip(names, out["peak_pre"], out["peak_post"])}
     return summary
+
+
+#: A path is completed when the robot ends within this distance of its end [m] without having been stopped.
+TRACK_TOL = 0.05
+
+
+def tracking_of(scenario, max_after, final, stopped):
+    """``summary["tracking"]``: the position error to the reference at the path's end (the last sample) [m], the
+    largest from the first fault on (None fault-free) [m], and ``completed`` (not stopped, and within
+    :data:`TRACK_TOL` at the end)."""
+    return {"final_error": float(final), "max_error_after_fault": float(max_after) if scenario.faults else None,
+            "completed": bool(not stopped and final <= TRACK_TOL)}
+
+
+def _tracking_from_traces(scenario, x, ref, stop_step):
+    err = np.sqrt((x[:, 0] - ref[:, 0]) ** 2 + (x[:, 1] - ref[:, 1]) ** 2)
+    kf = min((fault_step(f.time, scenario.h) for f in scenario.faults), default=err.size)
+    return tracking_of(scenario, err[kf:].max() if kf < err.size else 0.0, err[-1], stop_step is not None)
 
 
 def severity_of(scenario, y, u_cmd, latch):

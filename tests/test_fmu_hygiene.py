@@ -40,7 +40,7 @@ H = 1e-3
 
 
 def _run_python(code, tmp_path, python=sys.executable, timeout=900, env=None):
-    e = clean_env(tmp_path, TMPDIR=str(tmp_path), **(env or {}))
+    e = clean_env(tmp_path, **{"TMPDIR": str(tmp_path), **(env or {})})
     return subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=timeout, cwd=tmp_path, env=e)
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._checks import fmt_bytes
+from ..accommodation import ON_FAULT
 from ..evaluation import fault_step
 from ..exceptions import FDIError
 from ..fmi.master import ORDERS, default_timeout
@@ -140,6 +141,10 @@ def add_trajectory_options(p):
     g.add_argument("--stop-mode", choices=STOP_MODES, help="after isolation: hold (rest under control; default "
                                                            "with a trajectory) or zero-torque")
     g.add_argument("--tau-max", type=finite("--tau-max"), default=0.5, help="torque limit per wheel [N m] (0.5)")
+    g.add_argument("--on-fault", choices=ON_FAULT, default="stop",
+                   help="at the stop moment: stop (default), compensate (size each flagged wheel's fault and divide "
+                        "its command by 1 - rho; the path goes on) or limp (release the flagged wheel; the two others "
+                        "track X, Y); where it cannot carry on, a controlled stop with the reason (fdi simulate)")
 
 
 def trajectory_from_args(a):
@@ -443,7 +448,7 @@ def scenario_from_args(a):
                                  window=a.window, threshold=a.threshold, stop=not a.no_stop, poles=poles,
                                  noise_variance=a.noise_variance, h=a.step, trajectory=traj,
                                  scheme=getattr(a, "scheme", None), stop_mode=getattr(a, "stop_mode", None),
-                                 tau_max=getattr(a, "tau_max", 0.5),
+                                 tau_max=getattr(a, "tau_max", 0.5), on_fault=getattr(a, "on_fault", "stop"),
                                  sensor_faults=_sensor_faults(a),
                                  sensor_isolation=getattr(a, "sensor_isolation", False),
                                  C=None if measure is None else measure_matrix(measure), **calibrated)

@@ -48,6 +48,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .._checks import check_fits, fmt_bytes
+from ..accommodation import ON_FAULT
 from ..design import placement_cache, use_placement_cache
 from ..evaluation import fault_step, window_samples
 from ..exceptions import FDIError
@@ -285,6 +286,7 @@ SETTINGS = {
     "scheme": (lambda w, v: _choice_of(w, v, SCHEMES), None),
     "stop_mode": (lambda w, v: _choice_of(w, v, STOP_MODES), None),
     "tau_max": (lambda w, v: _number(w, v, low=0.0, low_open=True), 0.5),
+    "on_fault": (lambda w, v: _choice_of(w, v, ON_FAULT), "stop"),
     "sensor_faults": (_sensor_faults, []),
     "sensor_fault_time": (lambda w, v: _number(w, v, low=0.0), 25.0),
     "sensor_fault_size": (lambda w, v: _number(w, v), 0.0),
@@ -295,7 +297,7 @@ SETTINGS = {
 NESTED = ("plant_scale", "design_scale", "trajectory_params")
 #: Settings of the moving robot; left out of a run's id while at their defaults, so that the ids of
 #: campaigns written before them do not change.
-MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max")
+MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max", "on_fault")
 #: Settings of the sensor faults (:mod:`fdi.sensors`), left out of a run's id at their defaults as MOVING.
 SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation", "sensor_fault_sigmas")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
@@ -798,6 +800,7 @@ def scenario_from_params(params):
     p = params
     return Scenario.from_options(
         trajectory=trajectory_from_params(p), scheme=p["scheme"], stop_mode=p["stop_mode"], tau_max=p["tau_max"],
+        on_fault=p.get("on_fault", "stop"),
         faults=list(p["faults"]), fault_time=p["fault_time"] or 0.0, severity=p["severity"] or 1.0,
         duration=p["duration"],
         seed=p["seed"], phi=p["phi"], vx=p["vx"], vy=p["vy"], window=p["window"], threshold=p["threshold"],

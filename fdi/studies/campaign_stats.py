@@ -306,6 +306,35 @@ def _severity_stats(rows, horizon):
     return out
 
 
+def _carrying_on(rows):
+    """Faulty runs on a path, by ``on_fault`` and fault class (single / concurrent, complete / partial): paths
+    completed, the final and the largest position error after the fault, what the supervisor did, and the error of
+    the size it used (``|rho - severity|``, accommodating modes)."""
+    out = {}
+    for r in rows:
+        if not r["faulty"] or r.get("tracking") is None:
+            continue
+        sev = r["params"]["severity"]
+        cls = ("single " if len(r["faulty"]) == 1 else "concurrent ") + ("complete" if sev >= 1.0 else "partial")
+        out.setdefault((r["params"].get("on_fault", "stop"), cls), []).append(r)
+    table = {}
+    for (mode, cls), sub in sorted(out.items()):
+        actions = {}
+        rho_err = []
+        for r in sub:
+            a = r.get("accommodation") or {}
+            act = a.get("action") or "stop"
+            actions[act] = actions.get(act, 0) + 1
+            rho_err += [abs(v - r["params"]["severity"]) for v in (a.get("rho") or {}).values()]
+        table[f"{mode} / {cls}"] = {
+            "on_fault": mode, "fault_class": cls, "runs": len(sub),
+            "completed": sum(bool(r["tracking"]["completed"]) for r in sub), "actions": actions,
+            "final_error": distribution(r["tracking"]["final_error"] for r in sub),
+            "max_error_after_fault": distribution(r["tracking"]["max_error_after_fault"] for r in sub),
+            "size_error": distribution(rho_err)}
+    return table
+
+
 def _map_axes(campaign, rows):
     if campaign.map_axes:
         return list(campaign.map_axes)
@@ -387,6 +416,7 @@ def summarize_rows(campaign, rows):
             "sensor_faults": {k: _sensor_stats(v) for k, v in sorted(by_sensor.items())},
             "confusion": confusion(every),
             "by_severity": _severity_stats(grows, campaign.wrong_flag_horizon),
+            "carrying_on": _carrying_on(grows),
             "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
             "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
             "isolation_map": _isolation_map(grows, axes, campaign.wrong_flag_horizon),
@@ -569,6 +599,17 @@ def _markdown(summary, plots):
                              f"{100 * st['isolation_rate']:.1f} % | {st['missed_detections']} | "
                              f"{st['wrong_isolations']} | {_mpm(dd)} | "
                              f"{_mpm(idl)} |")
+        if any(st["on_fault"] != "stop" for st in g.get("carrying_on", {}).values()):
+            lines += ["", "After the flag, on a path (`--on-fault`; errors to the reference position):", "",
+                      ("| on_fault / fault class | runs | completed | actions | final error median / p95 / max (mm) | "
+                       "largest error after the fault median / p95 / max (mm) | size error median / p95 / max |"),
+                      "|---|---|---|---|---|---|---|"]
+            for name, st in g["carrying_on"].items():
+                acts = ", ".join(f"{k} {v}" for k, v in sorted(st["actions"].items()))
+                se = st["size_error"]
+                size = "-" if not se["n"] else f"{se['median']:.3f} / {se['p95']:.3f} / {se['max']:.3f}"
+                lines.append(f"| {name} | {st['runs']} | {st['completed']} | {acts} | {_mpm(st['final_error'])} | "
+                             f"{_mpm(st['max_error_after_fault'])} | {size} |")
         fa = g["false_alarm"]
         lines += ["", (f"False alarms: {fa['events']} in {fa['hours']:.3g} h of fault-free operation: "
                        f"{_rate(fa['rate_per_hour'])} per hour, 95 % interval [{_rate(fa['ci'][0])}, "

@@ -59,6 +59,9 @@ def scenario_parameters(scenario):
     if sc.sensor_isolation:
         raise CosimError("the Diagnoser FMU runs the wheel bank; the structured bank of sensor isolation runs in "
                          "fdi simulate (drop --sensor-isolation to co-simulate)")
+    if sc.on_fault != "stop":
+        raise CosimError(f"the Supervisor FMU stops after isolation; --on-fault {sc.on_fault} runs in fdi simulate "
+                         "(drop it to co-simulate)")
     if sc.C is not None:
         raise CosimError("the Diagnoser FMU measures all six states; a scenario with its own C "
                          f"({len(sc.C)} outputs) cannot be co-simulated")
