@@ -59,7 +59,7 @@ from .._cache import cache_dir
 from ..exceptions import FDIError
 from . import cthost
 from .archive import generation_time, zip_date, zip_reproducibly
-from .bundle import KNOWN_LOGGER_LAYOUT, MANIFEST
+from .bundle import KNOWN_LOGGER_LAYOUT, KNOWN_LOGGER_LAYOUT3, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
 from .slave import UNITS, unit_of
@@ -101,7 +101,12 @@ ERRORS = (
 PYTHON_MIN = (3, 10)
 
 #: pythonfmu binaries whose C++ logger layout fdi.fmi.bundle.FmiLogger was checked against (SHA-256 -> layout).
-_KNOWN_BINARIES = {"4be156a552c16f30eb4395805c59855d8d4086056d0f165442565f6c5fbac0c9": KNOWN_LOGGER_LAYOUT}
+_KNOWN_BINARIES = {"4be156a552c16f30eb4395805c59855d8d4086056d0f165442565f6c5fbac0c9": KNOWN_LOGGER_LAYOUT,
+                   # pythonfmu3 0.3.4, x86_64-linux (fdi.fmi.bundle.FmiLogger3, fdi.fmi.slave3)
+                   "53fd71ba834c18dea2df15d7e67b3a42441e7a607757cb5ac825ff98b505b580": KNOWN_LOGGER_LAYOUT3}
+
+#: The FMI versions ``fdi build --fmi`` builds, and the default output folder of each.
+FMI_VERSIONS = {2: "fmus", 3: "fmus3"}
 
 #: The robot's SSP archives the build packs next to the FMUs, per diagnoser (fdi.fmi.ssp.DIAGNOSER_FMUS).
 SYSTEM_SSP = {"python": "RobotSystem.ssp", "native": "RobotSystemNative.ssp"}
@@ -527,19 +532,24 @@ FMU_OPTIONS = {"canHandleVariableCommunicationStepSize": False, "canGetAndSetFMU
                "canSerializeFMUstate": True}
 
 
-def _pythonfmu_build(name, script, out_dir, stage, fdi_files):
-    """pythonfmu's build of one FMU, and what the rest of the build needs: ``(files, slave, module, manifest)``."""
+def _pythonfmu_build(name, script, out_dir, stage, fdi_files, fmi=2):
+    """pythonfmu's (``fmi=3``: pythonfmu3's) build of one FMU, and what the rest of the build needs: ``(files,
+    slave, module, manifest)``, ``slave`` and ``module`` those of the FMI 2.0 script."""
     saved_path = list(sys.path)
     for mod in (name, f"_fdi_build_{name}"):
         sys.modules.pop(mod, None)
     try:
         module, slave = _load_slave(name, script)
-        options = {**FMU_OPTIONS, **dict(getattr(type(slave), "fmu_options", {}))}
-        tmp = stage / f"{name}.fmu"
-        built = Path(FmuBuilder.build_FMU(script, dest=tmp, project_files=[stage / "fdi"], **options))
-        with zipfile.ZipFile(built) as z:
-            files = {i.filename: z.read(i.filename) for i in z.infolist() if not i.is_dir()}
-        built.unlink()
+        if fmi == 3:
+            from .build3 import pythonfmu3_build
+            files = pythonfmu3_build(name, script, stage)
+        else:
+            options = {**FMU_OPTIONS, **dict(getattr(type(slave), "fmu_options", {}))}
+            tmp = stage / f"{name}.fmu"
+            built = Path(FmuBuilder.build_FMU(script, dest=tmp, project_files=[stage / "fdi"], **options))
+            with zipfile.ZipFile(built) as z:
+                files = {i.filename: z.read(i.filename) for i in z.infolist() if not i.is_dir()}
+            built.unlink()
     except BuildError:
         raise
     except Exception as exc:
@@ -558,11 +568,26 @@ def _pythonfmu_build(name, script, out_dir, stage, fdi_files):
             raise BuildError(f"building {name}: its build_resources() failed: {type(exc).__name__}: {exc}") from exc
         for rel, data in sorted(made.items()):
             files[f"resources/{rel}"] = data
-    binary = files.get(f"binaries/linux64/{name}.so", b"")
+    binary = files.get(f"binaries/{'x86_64-linux' if fmi == 3 else 'linux64'}/{name}.so", b"")
     manifest = {"model": name, "fdi": _digest(fdi_files), "python_min": list(PYTHON_MIN),
                 "logger": _KNOWN_BINARIES.get(hashlib.sha256(binary).hexdigest())}
-    files["modelDescription.xml"] = _fix_model_description(files["modelDescription.xml"], slave)
+    if fmi == 3:
+        from .build3 import fix_model_description3
+        _check_dependencies(slave)
+        manifest["fmi"] = 3
+        files["modelDescription.xml"] = fix_model_description3(
+            files["modelDescription.xml"], _variables(slave), getattr(slave, "initial_dependencies", {}), _unit_element)
+    else:
+        files["modelDescription.xml"] = _fix_model_description(files["modelDescription.xml"], slave)
     return files, slave, module, manifest
+
+
+def _check_dependencies(slave):
+    names = {r["name"] for r in _variables(slave)}
+    for out, deps in getattr(slave, "initial_dependencies", {}).items():
+        missing = [d for d in deps if d not in names]
+        if missing:
+            raise BuildError(f"{slave.modelName}: initial dependency {missing[0]!r} of {out} is not a variable")
 
 
 def _write_tree(root, files):
@@ -584,13 +609,13 @@ def _finish(name, out_dir, files, slave, module, manifest, needs):
     digest = _digest({**files, "modelDescription.xml": md_blank, MANIFEST: json.dumps(manifest, sort_keys=True).encode()})
     guid = _guid(digest)
     root = ET.fromstring(md_blank)
-    root.set("guid", guid)
+    root.set("instantiationToken" if manifest.get("fmi") == 3 else "guid", guid)
     files["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
     files[f"resources/{MANIFEST}"] = (json.dumps({**manifest, "fmu": digest}, indent=1, sort_keys=True) + "\n").encode()
     return zip_reproducibly(out_dir / f"{name}.fmu", files)
 
 
-def build_fmus(out_dir="fmus", names=None, src=None, ssp=True):
+def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
     """Build the FMUs of ``fmu_src/`` into ``out_dir``, and the robot's ``.ssp`` archives.
 
     Parameters
@@ -605,6 +630,10 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True):
         Also pack ``RobotSystem.ssp`` and ``RobotSystemNative.ssp`` (:data:`SYSTEM_SSP`:
         the robot's system with the pythonfmu or the native Diagnoser, every FMU inside)
         when ``out_dir`` then holds every FMU of that system.
+    fmi : {2, 3}
+        The FMI version: 2 (pythonfmu 0.7, the default) or 3 (pythonfmu3, :mod:`fdi.fmi.build3`,
+        from the same scripts).  FMI 3.0 builds the pythonfmu FMUs only: no native diagnoser,
+        no ``.ssp`` archive.
 
     Returns
     -------
@@ -616,8 +645,12 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True):
     BuildError
         An unknown name, no FMU source, or a failing build (the message names the FMU).
     """
+    fmi = _fmi_version(fmi)
     scripts = discover(src)
-    native = names is None or NATIVE_NAME in names
+    native = fmi == 2 and (names is None or NATIVE_NAME in names)
+    if fmi == 3 and names is not None and NATIVE_NAME in names:
+        raise BuildError(f"{NATIVE_NAME} is built as FMI 2.0 only; build it without --fmi 3")
+    ssp = ssp and fmi == 2
     if names is not None:
         names = [n for n in names if n != NATIVE_NAME]
         unknown = [n for n in names if n not in scripts]
@@ -633,7 +666,7 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True):
     with tempfile.TemporaryDirectory(prefix="fdi-build-") as tmp:
         stage = Path(tmp)
         fdi_files = _stage_fdi(stage)
-        parts = {n: _pythonfmu_build(n, script, out_dir, stage, fdi_files) for n, script in scripts.items()}
+        parts = {n: _pythonfmu_build(n, script, out_dir, stage, fdi_files, fmi) for n, script in scripts.items()}
         env_key = _environment_key() if parts else ""
 
         def probe(name):
@@ -684,21 +717,29 @@ def _build_native(out_dir, required):
     return build_native_fmu(spec_from_options(), out_dir)
 
 
-def ensure_fmus(out_dir="fmus", names=None, src=None):
-    """Build the FMUs whose ``.fmu`` is missing or older than their sources or the fdi package.
+def _fmi_version(fmi):
+    if isinstance(fmi, bool) or fmi not in FMI_VERSIONS:
+        raise BuildError(f"fmi = {fmi!r}; expected 2 or 3 (the FMI version of the FMUs)")
+    return int(fmi)
+
+
+def ensure_fmus(out_dir="fmus", names=None, src=None, fmi=2):
+    """Build the FMUs whose ``.fmu`` is missing or older than their sources or the fdi package (``fmi``: the FMI
+    version, see :func:`build_fmus`).
 
     Returns
     -------
     dict
         ``{Name: Path}`` of every requested FMU (built now or already up to date).
     """
+    fmi = _fmi_version(fmi)
     scripts = discover(src)
     wanted = list(scripts) if names is None else list(names)
     out_dir = Path(out_dir)
     newest_fdi = _newest_mtime([_fdi_package()])
     stale = []
     for n in wanted:
-        if n == NATIVE_NAME:
+        if n == NATIVE_NAME and fmi == 2:
             folder = template_dir()
         elif n not in scripts:
             raise BuildError(f"no FMU source named {n!r}; fmu_src has {', '.join(scripts) or 'none'}")
@@ -709,7 +750,7 @@ def ensure_fmus(out_dir="fmus", names=None, src=None):
         if not fmu.is_file() or fmu.stat().st_mtime < newest:
             stale.append(n)
     if stale:
-        build_fmus(out_dir, stale, src)
+        build_fmus(out_dir, stale, src, fmi=fmi)
     return {n: out_dir / f"{n}.fmu" for n in wanted}
 
 

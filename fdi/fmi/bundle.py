@@ -63,13 +63,20 @@ import types
 from pythonfmu import Fmi2Slave  # standard library only, and bundled in every FMU
 
 __all__ = ["bundled_fdi", "finish", "fmu_resources", "read_manifest", "missing_requirements", "FmiLogger",
-           "report_error", "MANIFEST", "KNOWN_LOGGER_LAYOUT", "private_name"]
+           "report_error", "MANIFEST", "KNOWN_LOGGER_LAYOUT", "private_name", "FmiLogger3", "KNOWN_LOGGER_LAYOUT3",
+           "fmi3_entry"]
 
 #: The manifest pythonfmu FMUs of fdi carry in resources/ (fdi.fmi.build writes it).
 MANIFEST = "fdi_fmu.json"
 
 #: The layout of pythonfmu's C++ logger object this module knows (the manifest's ``"logger"``).
 KNOWN_LOGGER_LAYOUT = "pythonfmu-0.7.0-linux64"
+
+#: The same for pythonfmu3 0.3.4's binary (FMI 3.0 FMUs, :mod:`fdi.fmi.slave3`).
+KNOWN_LOGGER_LAYOUT3 = "pythonfmu3-0.3.4-x86_64-linux"
+
+#: Where each known binary lies in its FMU (relative to the FMU's root; ``{model}``: the model identifier).
+_BINARY = {KNOWN_LOGGER_LAYOUT: "binaries/linux64/{model}.so", KNOWN_LOGGER_LAYOUT3: "binaries/x86_64-linux/{model}.so"}
 
 _SHARED = "_fdi_fmu_shared"  # a module in sys.modules: what every copy of this file shares in a process
 
@@ -410,7 +417,7 @@ def _release_leaked(shared):
 def _guard_exit(resources, manifest):
     """Release the binary's static interpreter state when Python exits, before the C exit handlers run.
 
-    pythonfmu 0.7.0's library holds a static ``std::shared_ptr<PyState>`` whose destructor the C++ runtime
+    pythonfmu 0.7.0's library (and pythonfmu3 0.3.4's, built from the same code) holds a static ``std::shared_ptr<PyState>`` whose destructor the C++ runtime
     registers with ``__cxa_atexit``, and clears it again from an ``__attribute__((destructor))`` that runs later
     (``_dl_fini``): a write into freed heap memory that makes some exits abort ("corrupted double-linked list";
     docs/cosim.md, Robustness).  Calling its ``finalizePythonInterpreter()`` from a Python ``atexit`` handler
@@ -418,9 +425,9 @@ def _guard_exit(resources, manifest):
     binary the builder checked, only when this Python is the host's (not one pythonfmu started and finalises
     from its own thread), and only while the library is still loaded.
     """
-    if manifest.get("logger") != KNOWN_LOGGER_LAYOUT or sys.platform != "linux":
+    if manifest.get("logger") not in _BINARY or sys.platform != "linux":
         return
-    path = os.path.normpath(os.path.join(resources, "..", "binaries", "linux64", f"{manifest['model']}.so"))
+    path = os.path.normpath(os.path.join(resources, "..", _BINARY[manifest["logger"]].format(model=manifest["model"])))
     shared = _shared()
     if path in shared.exit_guards or not os.path.isfile(path):
         return
@@ -463,12 +470,7 @@ def _unavailable(name, key, problems, manifest):
     if cls is not None:
         return cls
     layout = (manifest or {}).get("logger")
-    pins = [shlex.quote(p.split(" ")[0]) for p in problems if not p.startswith("Python ")]
-    text = (f"{name} cannot run in this Python ({sys.executable}, {'.'.join(map(str, sys.version_info[:3]))}); it "
-            f"is missing: " + "; ".join(problems) + "." +
-            (f" Install them with: pip install {' '.join(pins)} (everything it needs: pip install -r "
-             f"resources/requirements.txt, or pythonfmu deploy -f {name}.fmu; documentation/index.html lists it)"
-             if pins else ""))
+    text = _unavailable_text(name, problems, f", or pythonfmu deploy -f {name}.fmu")
 
     def __init__(self, **kwargs):
         Fmi2Slave.__init__(self, **kwargs)
@@ -533,3 +535,162 @@ def report_error(address, instance_name, layout, message):
         FmiLogger(address, instance_name, layout)(3, "logStatusError", message.replace("%", "%%"))
     except (ValueError, OSError):
         sys.stderr.write(f"[ERROR] {instance_name}: {message}\n")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# FMI 3.0: the class pythonfmu3's binary calls, and the host's logger behind it
+
+_LOGGER3_PROTO = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+
+
+class FmiLogger3:
+    """The host's ``fmi3LogMessageCallback`` behind pythonfmu3 0.3.4's logger object at ``address``.
+
+    pythonfmu3 passes the address of its ``cppfmu::Logger`` to the slave (``logger=``): the
+    instance environment at offset 0, the callback at 8, a ``std::shared_ptr`` to the settings at
+    16 (``bool debugLoggingEnabled`` at 0, the ``std::vector<std::string>`` of logged categories at
+    8).  Only for the binary the builder checked (``layout``); raises ValueError otherwise, or
+    when a pointer is null (a host that gave no callback), and then nothing is called.  Messages
+    reach the host without pythonfmu3's log queue, which leaks four references per message.
+    """
+
+    def __init__(self, address, layout):
+        if layout != KNOWN_LOGGER_LAYOUT3 or not address or sys.platform != "linux" or \
+                ctypes.sizeof(ctypes.c_void_p) != 8:
+            raise ValueError("unknown logger layout")
+        self.address = int(address)
+        self.env = ctypes.c_void_p.from_address(self.address).value
+        fn = ctypes.c_void_p.from_address(self.address + 8).value
+        self.settings = ctypes.c_void_p.from_address(self.address + 16).value
+        if not fn or not self.settings:
+            raise ValueError("no logger callback")
+        self.fn = _LOGGER3_PROTO(fn)
+
+    @property
+    def debug_logging(self):
+        """fmi3Instantiate's loggingOn, or fmi3SetDebugLogging's."""
+        return bool(ctypes.c_bool.from_address(self.settings).value)
+
+    def categories(self):
+        """The categories fmi3SetDebugLogging chose (empty: all)."""
+        begin = ctypes.c_void_p.from_address(self.settings + 8).value or 0
+        end = ctypes.c_void_p.from_address(self.settings + 16).value or 0
+        out = []
+        for p in range(begin, end, 32):  # std::string: data pointer, size, then the buffer
+            data, size = ctypes.c_void_p.from_address(p).value, ctypes.c_size_t.from_address(p + 8).value
+            out.append(ctypes.string_at(data, size).decode("utf-8", "replace") if data else "")
+        return out
+
+    def __call__(self, status, category, message):
+        """Call the host's logger (FMI 3.0 passes the message as text: a ``%%`` of FMI 2.0 is one ``%``)."""
+        cats = self.categories()
+        if cats and category not in cats and "logAll" not in cats:
+            return
+        self.fn(self.env, int(status), category.encode("utf-8"),
+                message.replace("%%", "%").encode("utf-8", "replace"))
+
+
+def _unpath(resources, manifest):
+    """Take out the folder pythonfmu3 0.3.4 put first on ``sys.path`` for this instantiation, and release the
+    reference it leaked to that string (only when the reference count shows nothing else holds it)."""
+    if manifest.get("logger") != KNOWN_LOGGER_LAYOUT3 or not sys.path or sys.path[0] != resources:
+        return
+    obj = sys.path.pop(0)
+    sys.path_importer_cache.pop(obj, None)
+    if type(obj) is str and sys.getrefcount(obj) == 3:  # this name, the lost reference, the argument
+        ctypes.pythonapi.Py_DecRef(ctypes.py_object(obj))
+    del obj
+
+
+def _fmi3_class(name, resources, key, manifest):
+    """The FMI 3.0 slave class of the FMU in ``resources``: its FMI 2.0 script (``slave2/<Name>.py``) run in a module
+    of its own, wrapped by the bundled fdi's :mod:`fdi.fmi.slave3` (the building fdi's outside an FMU)."""
+    path = os.path.join(resources, "slave2", f"{name}.py")
+    module = types.ModuleType(f"_fmu3_{name}_{(key or 'build')[:16]}")
+    module.__file__ = path
+    with open(path, encoding="utf-8") as f:
+        code = compile(f.read(), path, "exec")
+    if key is None:  # the builder: the fdi that builds it
+        exec(code, module.__dict__)
+        from .slave3 import fmi3_class
+        return fmi3_class(getattr(module, name))
+    sys.modules[module.__name__] = module
+    exec(code, module.__dict__)  # its bundled_fdi() loads the bundled package, its finish() registers the class
+    failure = _shared().failures.get(key)
+    if failure is not None:
+        return failure
+    slave3 = importlib.import_module(private_name(manifest) + ".fmi.slave3")
+    return slave3.fmi3_class(getattr(module, name))
+
+
+def fmi3_entry(name):
+    """What the FMI 3.0 script ``<Name>.py`` of an fdi FMU defines as ``<Name>``: the class pythonfmu3's binary calls.
+
+    pythonfmu3 0.3.4 imports the script once per process (the module stays in ``sys.modules``), so every
+    instantiation of any copy of the FMU, whichever build or extraction, calls the class of the first copy
+    imported.  This one looks at the ``resources`` it is given, and returns an instance of that FMU's own class
+    (one per FMU content digest); it also takes the folder out of ``sys.path`` again.  Its static methods
+    serialise the FMU state (pythonfmu3 calls them on this class).
+    """
+
+    def __new__(cls, **kwargs):
+        resources = kwargs.get("resources") or ""
+        folder = fmu_resources() if fmu_resources() == resources else None
+        manifest = read_manifest(folder) if folder else {}
+        try:
+            shared = _shared()
+            classes = shared.__dict__.setdefault("classes3", {})
+            key = manifest.get("fmu")
+            impl = classes.get(key) if key else None
+            if impl is None:
+                impl = _fmi3_class(name, resources, key, manifest or None)
+                if key:
+                    classes[key] = impl
+            if isinstance(impl, list):  # what this Python lacks: reported at once, and fmi3Instantiate fails
+                text = _unavailable_text(name, impl)
+                try:
+                    FmiLogger3(kwargs.get("logger"), manifest.get("logger"))(3, "logStatusError", text)
+                except (ValueError, OSError):
+                    sys.stderr.write(f"[ERROR] {kwargs.get('instance_name', '')}: {text}\n")
+                raise ImportError(text)
+            return impl(entry=cls, **kwargs)
+        finally:
+            _unpath(resources, manifest)
+
+    def to_bytes(state):
+        return _state_io()[0](state)
+
+    def from_bytes(data):
+        try:
+            return _state_io()[1](data)
+        except Exception as exc:  # never raise into pythonfmu3 here (it would release the instance once too often)
+            return _BadState(f"fmi3DeserializeFMUState: {type(exc).__name__}: {exc}")
+
+    return type(name, (), {"__new__": __new__, "_fmu_state_to_bytes": staticmethod(to_bytes),
+                           "_fmu_state_from_bytes": staticmethod(from_bytes), "__module__": name,
+                           "__doc__": f"{name}: the class pythonfmu3 calls (fdi.fmi.bundle.fmi3_entry)"})
+
+
+class _BadState:
+    """A serialised state that could not be read: restoring it fails with this reason."""
+
+    def __init__(self, reason):
+        self.reason = reason
+
+
+def _state_io():
+    """``(state_to_bytes, state_from_bytes)`` of the first FMI 3.0 adapter loaded in this process."""
+    io = getattr(_shared(), "state_io3", None)
+    if io is None:
+        from .slave import state_from_bytes, state_to_bytes  # outside an FMU (the builder)
+        io = (state_to_bytes, state_from_bytes)
+    return io
+
+
+def _unavailable_text(name, problems, deploy=""):
+    """The one message of an FMU that cannot run here: everything this Python lacks, and how to install it."""
+    pins = [shlex.quote(p.split(" ")[0]) for p in problems if not p.startswith("Python ")]
+    return (f"{name} cannot run in this Python ({sys.executable}, {'.'.join(map(str, sys.version_info[:3]))}); it "
+            f"is missing: " + "; ".join(problems) + "." +
+            (f" Install them with: pip install {' '.join(pins)} (everything it needs: pip install -r "
+             f"resources/requirements.txt{deploy}; documentation/index.html lists it)" if pins else ""))

@@ -1,4 +1,4 @@
-"""A minimal FMI 2.0 co-simulation host in the standard library alone (ctypes), for Python without packages.
+"""A minimal FMI 2.0 and 3.0 co-simulation host in the standard library alone (ctypes), for Python without packages.
 
 Two uses, both as a script (it imports nothing of ``fdi``, so it runs in a bare venv):
 
@@ -15,7 +15,8 @@ Two uses, both as a script (it imports nothing of ``fdi``, so it runs in a bare 
     output (``{"time": t, "name": value, ...}``), then ``{"status": "ok"}``; a failing call
     prints ``{"status": "error", "call": ..., "log": [...]}`` and exits 1.
 
-Log messages (``[status] text``) go to stderr as they come.
+Log messages (``[status] text``) go to stderr as they come.  The FMU's ``fmiVersion`` chooses the
+FMI 2.0 calls (:class:`Fmu`) or the FMI 3.0 ones (:class:`Fmu3`, :func:`open_fmu`).
 """
 
 import argparse
@@ -140,6 +141,86 @@ class Fmu:
             self.c = None
 
 
+_LOGGER3 = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+_TYPES3 = {"Float64": ctypes.c_double, "Int32": ctypes.c_int32, "Boolean": ctypes.c_bool, "String": ctypes.c_char_p}
+
+
+class Fmu3(Fmu):
+    """One instance of an extracted FMI 3.0 co-simulation FMU (the calls of :class:`Fmu` in FMI 3.0)."""
+
+    def __init__(self, unzipdir, instance="cthost", logging_on=False):
+        self.dir = os.path.abspath(unzipdir)
+        root = ET.parse(os.path.join(self.dir, "modelDescription.xml")).getroot()
+        self.model = root.find("CoSimulation").get("modelIdentifier")
+        self.guid = root.get("instantiationToken")
+        ex = root.find("DefaultExperiment")
+        self.default_step = float(ex.get("stepSize")) if ex is not None and ex.get("stepSize") else 1e-3
+        self.vars = {v.get("name"): (int(v.get("valueReference")), v.tag, v.get("causality"))
+                     for v in root.find("ModelVariables") if v.tag in _TYPES3}
+        self.log = []
+        self._logger_cb = _LOGGER3(self._logger3)
+        ext = {"linux": "so", "darwin": "dylib"}.get(sys.platform, "dll")
+        plat = {"linux": "x86_64-linux", "darwin": "x86_64-darwin"}.get(sys.platform, "x86_64-windows")
+        self.lib = ctypes.CDLL(os.path.join(self.dir, "binaries", plat, f"{self.model}.{ext}"))
+        self.lib.fmi3InstantiateCoSimulation.restype = ctypes.c_void_p
+        self.lib.fmi3InstantiateCoSimulation.argtypes = [
+            ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_bool, ctypes.c_bool, ctypes.c_bool,
+            ctypes.c_bool, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, _LOGGER3, ctypes.c_void_p]
+        path = os.path.join(self.dir, "resources") + os.sep
+        self.c = self.lib.fmi3InstantiateCoSimulation(instance.encode(), self.guid.encode(), path.encode(), False,
+                                                      logging_on, False, False, None, 0, None, self._logger_cb, None)
+        self.start = None
+        if not self.c:
+            raise FmiCallError("fmi3InstantiateCoSimulation returned NULL")
+
+    def _logger3(self, env, status, category, message):
+        self._logger(env, None, status, category, (message or b"").replace(b"%", b"%%"))
+
+    def setup(self, start=0.0, stop=None):
+        self.start = (start, stop)  # FMI 3.0 passes them to fmi3EnterInitializationMode
+
+    def enter(self):
+        start, stop = self.start or (0.0, None)
+        self._call("fmi3EnterInitializationMode", ctypes.c_bool(False), ctypes.c_double(0.0), ctypes.c_double(start),
+                   ctypes.c_bool(stop is not None), ctypes.c_double(stop or 0.0))
+
+    def exit(self):
+        self._call("fmi3ExitInitializationMode")
+
+    def set(self, name, value):
+        vr, typ, _ = self.vars[name]
+        value = str(value).encode() if typ == "String" else value
+        self._call(f"fmi3Set{typ}", (ctypes.c_uint * 1)(vr), ctypes.c_size_t(1), (_TYPES3[typ] * 1)(value),
+                   ctypes.c_size_t(1))
+
+    def get(self, name):
+        vr, typ, _ = self.vars[name]
+        out = (_TYPES3[typ] * 1)()
+        self._call(f"fmi3Get{typ}", (ctypes.c_uint * 1)(vr), ctypes.c_size_t(1), out, ctypes.c_size_t(1))
+        return out[0].decode() if typ == "String" else out[0]
+
+    def step(self, t, dt):
+        flags = [ctypes.c_bool() for _ in range(3)]
+        last = ctypes.c_double()
+        self._call("fmi3DoStep", ctypes.c_double(t), ctypes.c_double(dt), ctypes.c_bool(True),
+                   *[ctypes.byref(f) for f in flags], ctypes.byref(last))
+
+    def free(self, terminate=True):
+        if self.c:
+            if terminate:
+                self.lib.fmi3Terminate(ctypes.c_void_p(self.c))
+            self.lib.fmi3FreeInstance.argtypes = [ctypes.c_void_p]
+            self.lib.fmi3FreeInstance(ctypes.c_void_p(self.c))
+            self.c = None
+
+
+def open_fmu(unzipdir, instance="cthost", logging_on=False):
+    """An :class:`Fmu` or :class:`Fmu3` instance of the extracted FMU, by its model description's ``fmiVersion``."""
+    root = ET.parse(os.path.join(os.path.abspath(unzipdir), "modelDescription.xml")).getroot()
+    cls = Fmu3 if root.get("fmiVersion", "").startswith("3") else Fmu
+    return cls(unzipdir, instance=instance, logging_on=logging_on)
+
+
 def _value(text):
     try:
         return json.loads(text)
@@ -148,7 +229,7 @@ def _value(text):
 
 
 def run(unzipdir, stop, step=None, values=(), logging_on=False, out=sys.stdout):
-    fmu = Fmu(unzipdir, logging_on=logging_on)
+    fmu = open_fmu(unzipdir, logging_on=logging_on)
     call = "fmi2SetupExperiment"
     try:
         fmu.setup(0.0, stop)
@@ -180,7 +261,7 @@ def probe(unzipdir, start_sets):
     before = set(sys.modules)
     here = os.path.abspath(unzipdir)
     for values in start_sets or [{}]:
-        fmu = Fmu(unzipdir)
+        fmu = open_fmu(unzipdir)
         try:
             fmu.setup(0.0, 1.0)
             fmu.enter()

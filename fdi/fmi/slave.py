@@ -191,7 +191,7 @@ def _guard(name, method):
                 log(self, f"{self.modelName} '{self.instance_name}': {exc}", Fmi2Status.error)
                 return False
             log(self, f"{self.modelName} '{self.instance_name}': {name} failed: {exc}", Fmi2Status.error)
-            _survive_fatal(self)
+            self.__dict__.get("_fmi_on_fatal", _survive_fatal)(self)  # fdi.fmi.slave3 compensates for its binary
             raise
     return guarded
 
@@ -242,7 +242,7 @@ def fmi_boundary(cls):
 #: Attributes of a slave that are FMI plumbing, never state (pythonfmu's and ours).
 _PLUMBING = frozenset({"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
                        "version", "copyright", "modelName", "description", "default_experiment", "_fmi_logger",
-                       "_fmi_arrays", "initial_dependencies"})
+                       "_fmi_arrays", "initial_dependencies", "_fmi_on_fatal"})
 
 #: First bytes of a serialised state.
 FMU_STATE_MAGIC = b"fdi-fmu-state 1\n"

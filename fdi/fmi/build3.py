@@ -1,0 +1,154 @@
+"""The FMI 3.0 side of ``fdi build --fmi 3``: each FMU of ``fmu_src/`` built with pythonfmu3 from its one script.
+
+:func:`pythonfmu3_build` gives :func:`fdi.fmi.build.build_fmus` what pythonfmu3's
+``FmuBuilder`` makes of an FMU, in the form the FMI 2.0 build has (the files, the FMI 2.0
+slave, its module, the manifest), so the rest (requirements probe, manifest, documentation,
+GUID, reproducible archive) is the same code.  The archive holds:
+
+* ``resources/<Name>.py``: the script pythonfmu3's binary imports, the same few lines for
+  every FMU (:data:`ENTRY`): ``<Name> = bundle.fmi3_entry("<Name>")``;
+* ``resources/slave2/<Name>.py``: the FMU's script from ``fmu_src/``, unchanged, and
+  ``resources/pythonfmu/``: pythonfmu 0.7's pure Python classes it is written with; the
+  adapter :mod:`fdi.fmi.slave3` (in the bundled ``resources/fdi``) runs it;
+* ``resources/pythonfmu3/``: pythonfmu3's Python files, bundled by its builder; the builder
+  here mends ``np.reshape(newshape=)`` there (numpy 2.4 removed the keyword);
+* a model description post-processed as for FMI 2.0: units, start values in full
+  precision, ``InitialUnknown`` dependencies, the capability flags (pythonfmu3 0.3.4 writes
+  ``canHandleVariableCommunicationStepSize`` as the value of its last common option), an
+  ``instantiationToken`` derived from the content and no build time.
+"""
+
+import re
+import shutil
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import pythonfmu
+import pythonfmu3
+from pythonfmu3 import FmuBuilder as FmuBuilder3
+
+from .archive import generation_time
+
+__all__ = ["pythonfmu3_build", "fix_model_description3", "ENTRY", "BINARY", "FMU_OPTIONS3"]
+
+#: Where pythonfmu3 puts the Linux binary in the FMU.
+BINARY = "binaries/x86_64-linux/{name}.so"
+
+#: Model options of every fdi FMI 3.0 FMU.
+FMU_OPTIONS3 = {"canHandleVariableCommunicationStepSize": False, "canGetAndSetFMUState": True,
+                "canSerializeFMUState": True}
+
+#: resources/<Name>.py of every FMI 3.0 FMU.
+ENTRY = '''"""{name}: FMI 3.0 co-simulation FMU of fdi, built by pythonfmu3 from fmu_src/{name}/{name}.py.
+
+pythonfmu3's binary imports this module and calls {name} (below) at every instantiation: it runs the FMU's
+FMI 2.0 script, slave2/{name}.py, through the bundled fdi's adapter fdi/fmi/slave3.py (docs/fmus.md, FMI 3.0).
+"""
+
+try:  # in an FMU: fdi/fmi/bundle.py of its resources/
+    from _fdi_fmu_loader import load as _load_bundle
+except ModuleNotFoundError:
+    _load_bundle = None
+bundle = _load_bundle() if _load_bundle else None
+if bundle is None:  # the builder: the fdi that builds it
+    from fdi.fmi import bundle
+
+{name} = bundle.fmi3_entry("{name}")
+
+# pythonfmu3 (its builder and its binary) finds the class to call by the pattern of this line:
+_PATTERN = """
+class {name}(Fmi3Slave):
+"""
+'''
+
+_NEWSHAPE = re.compile(rb"np\.reshape\(v, newshape=")
+
+
+def _python_files(package, dest):
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in sorted(Path(package.__file__).parent.glob("*.py")):
+        shutil.copyfile(f, dest / f.name)
+
+
+def pythonfmu3_build(name, script, stage):
+    """pythonfmu3's build of one FMU from its FMI 2.0 ``script``: ``{path in the archive: bytes}``."""
+    work = stage / f"fmi3-{name}"
+    work.mkdir()
+    entry = work / f"{name}.py"
+    entry.write_text(ENTRY.format(name=name), encoding="utf-8")
+    (work / "slave2").mkdir()
+    shutil.copyfile(script, work / "slave2" / f"{name}.py")
+    _python_files(pythonfmu, work / "pythonfmu")
+    saved_path = list(sys.path)
+    try:
+        built = Path(FmuBuilder3.build_FMU(entry, dest=work / "out", project_files=[
+            stage / "fdi", work / "slave2", work / "pythonfmu"], **FMU_OPTIONS3))
+    finally:
+        sys.path[:] = saved_path
+    with zipfile.ZipFile(built) as z:
+        files = {i.filename: z.read(i.filename) for i in z.infolist() if not i.is_dir()}
+    for n in [n for n in files if n.startswith("resources/pythonfmu3/")]:
+        files[n] = _NEWSHAPE.sub(b"np.reshape(v, ", files[n])
+    return files
+
+
+def _index(root):
+    return {v.get("name"): v for v in root.find("ModelVariables")}
+
+
+def fix_model_description3(xml_bytes, rows, deps, unit_element, token=""):
+    """pythonfmu3's model description made complete (see the module docstring); ``rows``: fdi.fmi.build's
+    ``_variables`` of the FMI 2.0 slave, ``deps``: its ``initial_dependencies``."""
+    root = ET.fromstring(xml_bytes)
+    root.set("instantiationToken", token)
+    root.set("variableNamingConvention", "flat")
+    root.attrib.pop("generationDateAndTime", None)
+    if generation_time():
+        root.set("generationDateAndTime", generation_time())
+    cs = root.find("CoSimulation")
+    for k, v in FMU_OPTIONS3.items():
+        cs.set(k, str(v).lower())
+    variables = _index(root)
+    units = []
+    for r in rows:
+        el = variables[r["name"]]
+        if r["type"] != "Real":
+            continue
+        if r["unit"]:
+            el.set("unit", r["unit"])
+            if r["unit"] not in units:
+                units.append(r["unit"])
+        if el.get("start") is not None:
+            el.set("start", repr(float(r["start"])))
+    for el in variables.values():
+        if el.get("causality") == "independent":
+            el.set("unit", "s")
+            if "s" not in units:
+                units.append("s")
+    for old in root.findall("UnitDefinitions"):
+        root.remove(old)
+    if units:
+        ud = ET.Element("UnitDefinitions")
+        for u in units:
+            ud.append(unit_element(u))
+        root.insert(list(root).index(cs) + 1, ud)
+    structure = root.find("ModelStructure")
+    for old in structure.findall("InitialUnknown"):
+        structure.remove(old)
+    vr = {n: el.get("valueReference") for n, el in variables.items()}
+    for r in rows:
+        if r["causality"] != "output":
+            continue
+        attrib = {"valueReference": str(r["vr"])}
+        if r["name"] in deps:
+            attrib["dependencies"] = " ".join(sorted((vr[d] for d in deps[r["name"]]), key=int))
+        ET.SubElement(structure, "InitialUnknown", attrib)
+    ET.indent(root, "  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def versions():
+    """``(pythonfmu3 version, pythonfmu version)`` the FMI 3.0 FMUs are built with."""
+    return pythonfmu3.__version__, pythonfmu.__version__
