@@ -531,6 +531,34 @@ def positive_int(s):
     return v
 
 
+def fmi_arg(s):
+    """``--fmi``: the FMI version of the pythonfmu FMUs, 2 (the default) or 3."""
+    if s.strip() not in ("2", "3"):
+        raise argparse.ArgumentTypeError(f"{s!r}; expected 2 (FMI 2.0, the default) or 3 (FMI 3.0)")
+    return int(s)
+
+
+def add_fmi_option(p, what):
+    """``--fmi 2|3`` on ``p``; ``what``: what it chooses, for the help."""
+    p.add_argument("--fmi", type=fmi_arg, default=2,
+                   help=f"FMI version of the pythonfmu FMUs {what}: 2 (default; folder fmus/) or 3 (FMI 3.0 with "
+                        "pythonfmu3, from the same sources; folder fmus3/); docs/fmus.md")
+
+
+def fmu_folder(a, fmus=None):
+    """The FMU folder of a command with ``--fmus`` and ``--fmi``: the one given, else ``fmus/`` or ``fmus3/``."""
+    from ..fmi.build import FMI_VERSIONS
+    return fmus if fmus is not None else FMI_VERSIONS[a.fmi]
+
+
+def check_fmi3(a, *used):
+    """Refuse ``--fmi 3`` beside the options in ``used`` (``"--native"``, ...) that have no FMI 3.0 FMU yet."""
+    for option in used:
+        if a.fmi == 3 and option:
+            raise CLIError(f"--fmi 3 with {option}: the native C FMUs are FMI 2.0 only for now; run {option} "
+                           "without --fmi 3")
+
+
 def order_arg(s):
     """``--order``: ``gauss-seidel``, ``jacobi`` or a comma-separated component sequence."""
     if s in ORDERS:

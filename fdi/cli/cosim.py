@@ -7,10 +7,13 @@ from ..studies.campaign import interrupt_guard
 from ..studies.cosim import cosim_scenario, ensure_system_fmus, write_cosim_run
 from ..studies.report import SUMMARY_KEYS
 from ._options import (
+    add_fmi_option,
     add_scenario_options,
     add_timeout_option,
     check_disk,
+    check_fmi3,
     csv_bytes,
+    fmu_folder,
     one_line_errors,
     order_arg,
     prepare_out,
@@ -26,22 +29,25 @@ def run(a):
     sc.check_size(True, "cosim")
     out = prepare_out(a.out or "out/cosim")
     check_disk(out, csv_bytes(sc), "run.csv")
-    fmu_dir = a.fmus or "fmus"
+    check_fmi3(a, a.system == "native" and "--system native", a.diagnoser == "native" and "--diagnoser native")
+    fmu_dir = fmu_folder(a, a.fmus)
     if a.system == "native":
         pass  # cosim_scenario builds the native FMUs into --fmus where missing (no pythonfmu FMU runs)
-    elif a.ssp is None or Path(a.ssp).suffix.lower() != ".ssp" or a.fmus is not None:
-        prepare_out(fmu_dir, "--fmus")
-        ensure_system_fmus(fmu_dir)
+    elif a.fmi == 3 or a.ssp is None or Path(a.ssp).suffix.lower() != ".ssp" or a.fmus is not None:
+        prepare_out(fmu_dir, "--fmus")  # with --fmi 3 the FMI 3.0 FMUs of --fmus, whatever an .ssp holds
+        ensure_system_fmus(fmu_dir, fmi=a.fmi)
     else:
         fmu_dir = None  # the FMUs packed in the .ssp
     with interrupt_guard():   # one Ctrl-C stops the run, even where an FMU catches it
         res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser,
                              system=a.system, timeout=a.timeout)
     moving = "" if sc.trajectory is None else f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, "
-    write_cosim_run(res, out, title=f"co-simulation, {moving}faults {a.faults or 'none'}"
+    write_cosim_run(res, out, title=f"co-simulation{', FMI 3.0' if a.fmi == 3 else ''}, {moving}faults "
+                    f"{a.faults or 'none'}"
                     + (", native system" if a.system == "native" else
                        ", native diagnoser" if a.diagnoser == "native" else ""),
-                    extra={"diagnoser": "native" if a.system == "native" else a.diagnoser, "system": a.system},
+                    extra={"diagnoser": "native" if a.system == "native" else a.diagnoser, "system": a.system,
+                           "fmi": a.fmi},
                     plot=not a.no_plot)
     print(json.dumps({k: res.summary[k] for k in SUMMARY_KEYS}, indent=1))
     c = res.cosim
@@ -55,7 +61,8 @@ def register(sub):
     """Add ``fdi cosim``."""
     p = sub.add_parser("cosim", help="co-simulate one scenario with the FMUs (FMPy master, SSP system)")
     add_scenario_options(p)
-    p.add_argument("--fmus", default=None, help="folder with the five FMUs (default fmus/, built if needed)")
+    p.add_argument("--fmus", default=None, help="folder with the five FMUs (default fmus/, with --fmi 3 fmus3/; "
+                                                "built if needed)")
     p.add_argument("--ssp", default=None, help="system: .ssd, its folder or .ssp archive (default: the repository's "
                                                "ssp/)")
     p.add_argument("--plant", default=None, help="run this plant FMU as RobotPlant")
@@ -67,6 +74,7 @@ def register(sub):
     p.add_argument("--system", choices=("python", "native"), default="python",
                    help="python: the pythonfmu FMUs (default); native: the Python-free system, all five components "
                         "native C FMUs built into --fmus if not there yet (docs/native_system.md)")
+    add_fmi_option(p, "to run")
     add_timeout_option(p)
     p.set_defaults(func=run)
     return one_line_errors(p)

@@ -6,11 +6,14 @@ from .._checks import check_fits, fmt_bytes
 from ..simulation import paper_scenarios
 from ..studies.demo import run_demo
 from ._options import (
+    add_fmi_option,
     check_disk,
     check_fault_time,
+    check_fmi3,
     check_run_options,
     csv_bytes,
     finite,
+    fmu_folder,
     one_line_errors,
     order_arg,
     positive_int,
@@ -32,18 +35,20 @@ def run(a):
     each = sc.footprint(True, "cosim")["total"] + sc.footprint(True)["total"]
     check_fits(at_once * each, f"{at_once} scenarios at a time", f"{fmt_bytes(each)} each for the co-simulation "
                "and the fdi simulate run it is compared with", fix="shorten --duration or use fewer --jobs")
+    check_fmi3(a, a.system == "native" and "--system native", a.diagnoser == "native" and "--diagnoser native")
+    a.fmus = fmu_folder(a, a.fmus)
     out = prepare_out(a.out)
     prepare_out(a.fmus, "--fmus")
     check_disk(out, len(scenarios) * csv_bytes(sc), "the seven run.csv files")
     return run_demo(out, fmu_dir=a.fmus, duration=a.duration, fault_time=a.fault_time, seed=a.seed, order=a.order,
-                    jobs=a.jobs, diagnoser=a.diagnoser, system=a.system)
+                    jobs=a.jobs, diagnoser=a.diagnoser, system=a.system, fmi=a.fmi)
 
 
 def register(sub):
     d = sub.add_parser("demo", help="the main job: build the FMUs, pack the .ssp, co-simulate the paper's "
                                            "seven scenarios and write a report")
     d.add_argument("--out", default="out/paper", help="report folder (out/paper)")
-    d.add_argument("--fmus", default="fmus", help="FMU folder (fmus/, built if needed)")
+    d.add_argument("--fmus", default=None, help="FMU folder (fmus/, with --fmi 3 fmus3/; built if needed)")
     d.add_argument("--duration", type=finite("--duration"), default=35.0, help="run length [s] (35)")
     d.add_argument("--fault-time", type=finite("--fault-time"), default=25.0, help="fault time [s] (25)")
     d.add_argument("--seed", type=seed_arg, default=0, help="noise seed (0)")
@@ -55,5 +60,6 @@ def register(sub):
                         "native C FMUs (docs/native_system.md)")
     d.add_argument("--jobs", type=positive_int, default=None,
                    help="worker processes (default: one per core for runs of 10 s or more)")
+    add_fmi_option(d, "to co-simulate (3: from the SSD of ssp/ with the FMUs of --fmus; no .ssp is packed)")
     d.set_defaults(func=run)
     return one_line_errors(d)

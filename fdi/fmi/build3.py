@@ -5,8 +5,10 @@
 slave, its module, the manifest), so the rest (requirements probe, manifest, documentation,
 GUID, reproducible archive) is the same code.  The archive holds:
 
-* ``resources/<Name>.py``: the script pythonfmu3's binary imports, the same few lines for
-  every FMU (:data:`ENTRY`): ``<Name> = bundle.fmi3_entry("<Name>")``;
+* ``resources/<Name>_fmi3.py``: the script pythonfmu3's binary imports, the same few lines for
+  every FMU (:data:`ENTRY`): ``<Name> = bundle.fmi3_entry("<Name>")``; not ``<Name>.py``, the
+  module name of the FMI 2.0 FMU's script, so that both versions run in one process (each binary
+  imports its script once per process and keeps it in ``sys.modules`` under that name);
 * ``resources/slave2/<Name>.py``: the FMU's script from ``fmu_src/``, unchanged, and
   ``resources/pythonfmu/``: pythonfmu 0.7's pure Python classes it is written with; the
   adapter :mod:`fdi.fmi.slave3` (in the bundled ``resources/fdi``) runs it;
@@ -31,7 +33,7 @@ from pythonfmu3 import FmuBuilder as FmuBuilder3
 
 from .archive import generation_time
 
-__all__ = ["pythonfmu3_build", "fix_model_description3", "ENTRY", "BINARY", "FMU_OPTIONS3"]
+__all__ = ["pythonfmu3_build", "fix_model_description3", "ENTRY", "ENTRY_SCRIPT", "BINARY", "FMU_OPTIONS3"]
 
 #: Where pythonfmu3 puts the Linux binary in the FMU.
 BINARY = "binaries/x86_64-linux/{name}.so"
@@ -40,7 +42,10 @@ BINARY = "binaries/x86_64-linux/{name}.so"
 FMU_OPTIONS3 = {"canHandleVariableCommunicationStepSize": False, "canGetAndSetFMUState": True,
                 "canSerializeFMUState": True}
 
-#: resources/<Name>.py of every FMI 3.0 FMU.
+#: The script of an FMI 3.0 FMU, in resources/.
+ENTRY_SCRIPT = "{name}_fmi3.py"
+
+#: resources/<Name>_fmi3.py of every FMI 3.0 FMU.
 ENTRY = '''"""{name}: FMI 3.0 co-simulation FMU of fdi, built by pythonfmu3 from fmu_src/{name}/{name}.py.
 
 pythonfmu3's binary imports this module and calls {name} (below) at every instantiation: it runs the FMU's
@@ -76,7 +81,7 @@ def pythonfmu3_build(name, script, stage):
     """pythonfmu3's build of one FMU from its FMI 2.0 ``script``: ``{path in the archive: bytes}``."""
     work = stage / f"fmi3-{name}"
     work.mkdir()
-    entry = work / f"{name}.py"
+    entry = work / ENTRY_SCRIPT.format(name=name)
     entry.write_text(ENTRY.format(name=name), encoding="utf-8")
     (work / "slave2").mkdir()
     shutil.copyfile(script, work / "slave2" / f"{name}.py")

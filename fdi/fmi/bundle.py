@@ -667,7 +667,7 @@ def fmi3_entry(name):
             return _BadState(f"fmi3DeserializeFMUState: {type(exc).__name__}: {exc}")
 
     return type(name, (), {"__new__": __new__, "_fmu_state_to_bytes": staticmethod(to_bytes),
-                           "_fmu_state_from_bytes": staticmethod(from_bytes), "__module__": name,
+                           "_fmu_state_from_bytes": staticmethod(from_bytes), "__module__": f"{name}_fmi3",
                            "__doc__": f"{name}: the class pythonfmu3 calls (fdi.fmi.bundle.fmi3_entry)"})
 
 

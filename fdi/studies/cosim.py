@@ -306,9 +306,10 @@ def _scenario_result(scenario, res):
     return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, ref, cosim=res)
 
 
-def ensure_system_fmus(fmu_dir):
-    """Build the robot system's FMUs into ``fmu_dir`` where missing or stale (:func:`fdi.fmi.build.ensure_fmus`)."""
-    ensure_fmus(fmu_dir, names=list(COMPONENTS))
+def ensure_system_fmus(fmu_dir, fmi=2):
+    """Build the robot system's FMUs (FMI ``fmi``: 2 or 3) into ``fmu_dir`` where missing or stale
+    (:func:`fdi.fmi.build.ensure_fmus`)."""
+    ensure_fmus(fmu_dir, names=list(COMPONENTS), fmi=fmi)
 
 
 def write_cosim_run(res, outdir, title=None, extra=None, plot=True):
