@@ -5,7 +5,7 @@ import time
 
 from ..fmi.build import NATIVE_NAME, build_fmus
 from ..fmi.native_system import build_native_system
-from ._options import CLIError, add_fmi_option, check_fmi3, fmu_folder
+from ._options import CLIError, add_fmi_option, check_fmi3, fmu_folder, one_line_errors
 
 __all__ = ["register"]
 
@@ -44,4 +44,4 @@ def register(subparsers):
     p.add_argument("--native", action="store_true", help="build the native system (five C FMUs and their .ssp)")
     add_fmi_option(p, "to build (3: the pythonfmu FMUs only; no native diagnoser, no .ssp)")
     p.set_defaults(func=run)
-    return p
+    return one_line_errors(p)

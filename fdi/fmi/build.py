@@ -501,6 +501,7 @@ def _fix_model_description(xml_bytes, slave, guid=""):
     for old in structure.findall("InitialUnknowns"):
         structure.remove(old)
     deps = getattr(slave, "initial_dependencies", {})
+    _check_dependencies(slave)
     unknown = [index[r["name"]] for r in rows.values() if r["causality"] == "output"]
     if unknown:
         iu = ET.Element("InitialUnknowns")
@@ -508,9 +509,6 @@ def _fix_model_description(xml_bytes, slave, guid=""):
             name = svs[i - 1].get("name")
             attrib = {"index": str(i)}
             if name in deps:
-                missing = [d for d in deps[name] if d not in index]
-                if missing:
-                    raise BuildError(f"{slave.modelName}: initial dependency {missing[0]!r} of {name} is not a variable")
                 attrib["dependencies"] = " ".join(str(k) for k in sorted(index[d] for d in deps[name]))
             ET.SubElement(iu, "Unknown", attrib)
         outputs = structure.find("Outputs")

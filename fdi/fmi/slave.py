@@ -321,6 +321,10 @@ def state_to_bytes(state):
     return FMU_STATE_MAGIC + pickle.dumps(state, protocol=4)
 
 
+#: The name of an FMU's bundled fdi (fdi.fmi.bundle.private_name), whose classes a state of that FMU holds.
+_BUNDLED = re.compile(r"_fdi_[0-9a-f]{16}")
+
+
 class _StateUnpickler(pickle.Unpickler):
     """Reads what :func:`state_to_bytes` writes and nothing that could run code: numpy arrays and generators,
     scipy's interpolants, the FMU's own fdi classes and plain containers."""
@@ -330,7 +334,7 @@ class _StateUnpickler(pickle.Unpickler):
     def find_class(self, module, name):
         top = module.split(".")[0]
         fdi_pkg = __name__.split(".")[0]
-        ok = (top == "numpy" or module.startswith("scipy.interpolate") or top == fdi_pkg
+        ok = (top == "numpy" or module.startswith("scipy.interpolate") or top == fdi_pkg or _BUNDLED.fullmatch(top)
               or (module == "builtins" and name in self._BUILTINS) or (module, name) == ("copyreg", "_reconstructor")
               or (module == "collections" and name in ("OrderedDict", "deque")))
         if not ok:
