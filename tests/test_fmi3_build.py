@@ -260,8 +260,9 @@ print(json.dumps({{"same": rows[d_i] == rows[len(units) - 1], "path": sys.path =
 
 
 def test_memory_and_references_are_flat_over_many_instantiations(fmus3, tmp_path):
-    """FaultInjection instantiated, initialised, stepped, made to log (an error: a fixed parameter set after
-    initialisation; and a warning with logging on) and freed 600 times after 200 to warm up: sys.path, the
+    """FaultInjection instantiated (logging on and off in turn), initialised, stepped, made to log an error (a fixed
+    parameter set after initialisation), its state saved and restored, and freed 600 times after 200 to warm up:
+    sys.path, the
     references to None, to the logged message's category and RSS stay flat (pythonfmu3 0.3.4 alone: one sys.path
     entry and four references per message, and one reference per fmi3SetFMUState)."""
     code = f"""
