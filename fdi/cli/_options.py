@@ -547,7 +547,7 @@ def add_fmi_option(p, what):
 
 def fmu_folder(a, fmus=None):
     """The FMU folder of a command with ``--fmus`` and ``--fmi``: the one given, else ``fmus/`` or ``fmus3/``."""
-    from ..fmi.build import FMI_VERSIONS
+    from ..fmi.build import FMI_VERSIONS  # lazy: the builder imports pythonfmu and pythonfmu3
     return fmus if fmus is not None else FMI_VERSIONS[a.fmi]
 
 

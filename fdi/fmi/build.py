@@ -59,6 +59,7 @@ from .._cache import cache_dir
 from ..exceptions import FDIError
 from . import cthost
 from .archive import generation_time, zip_date, zip_reproducibly
+from .build3 import fix_model_description3, pythonfmu3_build
 from .bundle import KNOWN_LOGGER_LAYOUT, KNOWN_LOGGER_LAYOUT3, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
@@ -539,7 +540,6 @@ def _pythonfmu_build(name, script, out_dir, stage, fdi_files, fmi=2):
     try:
         module, slave = _load_slave(name, script)
         if fmi == 3:
-            from .build3 import pythonfmu3_build
             files = pythonfmu3_build(name, script, stage)
         else:
             options = {**FMU_OPTIONS, **dict(getattr(type(slave), "fmu_options", {}))}
@@ -570,7 +570,6 @@ def _pythonfmu_build(name, script, out_dir, stage, fdi_files, fmi=2):
     manifest = {"model": name, "fdi": _digest(fdi_files), "python_min": list(PYTHON_MIN),
                 "logger": _KNOWN_BINARIES.get(hashlib.sha256(binary).hexdigest())}
     if fmi == 3:
-        from .build3 import fix_model_description3
         _check_dependencies(slave)
         manifest["fmi"] = 3
         files["modelDescription.xml"] = fix_model_description3(

@@ -612,7 +612,7 @@ def _fmi3_class(name, resources, key, manifest):
         code = compile(f.read(), path, "exec")
     if key is None:  # the builder: the fdi that builds it
         exec(code, module.__dict__)
-        from .slave3 import fmi3_class
+        from .slave3 import fmi3_class  # lazy: only the builder's fdi; this file stays standard library only
         return fmi3_class(getattr(module, name))
     sys.modules[module.__name__] = module
     exec(code, module.__dict__)  # its bundled_fdi() loads the bundled package, its finish() registers the class
@@ -682,7 +682,7 @@ def _state_io():
     """``(state_to_bytes, state_from_bytes)`` of the first FMI 3.0 adapter loaded in this process."""
     io = getattr(_shared(), "state_io3", None)
     if io is None:
-        from .slave import state_from_bytes, state_to_bytes  # outside an FMU (the builder)
+        from .slave import state_from_bytes, state_to_bytes  # lazy: outside an FMU only (the builder)
         io = (state_to_bytes, state_from_bytes)
     return io
 

@@ -41,13 +41,14 @@ import sys
 import weakref
 
 from pythonfmu import Boolean, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
 from pythonfmu3 import Boolean as Boolean3
 from pythonfmu3 import Float64, Fmi3Slave, Int32
 from pythonfmu3 import String as String3
 from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Status, Fmi3Variability
 
 from .bundle import KNOWN_LOGGER_LAYOUT3, FmiLogger3, _BadState, _shared, read_manifest
-from .slave import _WeakCall, get_state, set_state, state_from_bytes, state_to_bytes
+from .slave import _WeakCall, get_state, log, set_state, state_from_bytes, state_to_bytes
 
 __all__ = ["fmi3_class", "TYPES", "TIME_DESCRIPTION"]
 
@@ -161,9 +162,6 @@ def _guarded(name, fn, logs):
 
 
 def _log_error(inner, text):
-    from pythonfmu.enums import Fmi2Status
-
-    from .slave import log
     log(inner, f"{inner.modelName} '{inner.instance_name}': {text}", Fmi2Status.error)
 
 
