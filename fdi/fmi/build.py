@@ -59,7 +59,7 @@ from .._cache import cache_dir
 from ..exceptions import FDIError
 from . import cthost
 from .archive import generation_time, zip_date, zip_reproducibly
-from .build3 import fix_model_description3, pythonfmu3_build
+from .build3 import documentation3, fix_model_description3, pythonfmu3_build
 from .bundle import KNOWN_LOGGER_LAYOUT, KNOWN_LOGGER_LAYOUT3, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
@@ -601,7 +601,8 @@ def _finish(name, out_dir, files, slave, module, manifest, needs):
     manifest = {**manifest, "requires": requires}
     lines, _, _ = runtime_needs(requires)
     files["resources/requirements.txt"] = ("".join(f"{p}\n" for p in lines)).encode()
-    files["documentation/index.html"] = _documentation(name, module, slave, requires, optional).encode()
+    page = _documentation(name, module, slave, requires, optional)
+    files["documentation/index.html"] = (documentation3(page, name) if manifest.get("fmi") == 3 else page).encode()
     md_blank = files.pop("modelDescription.xml")
     digest = _digest({**files, "modelDescription.xml": md_blank, MANIFEST: json.dumps(manifest, sort_keys=True).encode()})
     guid = _guid(digest)

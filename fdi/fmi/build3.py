@@ -154,6 +154,22 @@ def fix_model_description3(xml_bytes, rows, deps, unit_element, token=""):
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
+def documentation3(text, name):
+    """The FMI 2.0 documentation page of ``name`` (fdi.fmi.build) said of its FMI 3.0 build."""
+    text = re.sub(r"fmi2([A-Z])", r"fmi3\1", text)
+    for old, new in (("fmi3Instantiate", "fmi3InstantiateCoSimulation"), ("FMUstate", "FMUState"),
+                     ("binaries/linux64</code>, <code>binaries/win64", "binaries/x86_64-linux</code>, <code>"
+                      "binaries/x86_64-windows"),
+                     (f"from pythonfmu {pythonfmu.__version__})", f"from pythonfmu3 {pythonfmu3.__version__})"),
+                     ("pythonfmu 0.7's binary has no way", "the binary has no way"),
+                     ("FMI 2.0 co-simulation.</p>", f"FMI 3.0 co-simulation, built by pythonfmu3 "
+                      f"{pythonfmu3.__version__} from the FMI 2.0 script <code>resources/slave2/{name}.py</code> "
+                      "(fdi/fmi/slave3.py runs it; docs/fmus.md, FMI 3.0). pythonfmu3 passes no start or stop time "
+                      "to Python: the start time is taken from the first fmi3DoStep, the stop time is unknown.</p>")):
+        text = text.replace(old, new)
+    return text
+
+
 def versions():
     """``(pythonfmu3 version, pythonfmu version)`` the FMI 3.0 FMUs are built with."""
     return pythonfmu3.__version__, pythonfmu.__version__
