@@ -59,7 +59,8 @@ from .._cache import cache_dir
 from ..exceptions import FDIError
 from . import cthost
 from .archive import generation_time, zip_date, zip_reproducibly
-from .build3 import documentation3, fix_model_description3, pythonfmu3_build
+from .build3 import BINARY as BINARY3
+from .build3 import REAL_BINARY, documentation3, fix_model_description3, pythonfmu3_build
 from .bundle import KNOWN_LOGGER_LAYOUT, KNOWN_LOGGER_LAYOUT3, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
@@ -566,12 +567,14 @@ def _pythonfmu_build(name, script, out_dir, stage, fdi_files, fmi=2):
             raise BuildError(f"building {name}: its build_resources() failed: {type(exc).__name__}: {exc}") from exc
         for rel, data in sorted(made.items()):
             files[f"resources/{rel}"] = data
-    binary = files.get(f"binaries/{'x86_64-linux' if fmi == 3 else 'linux64'}/{name}.so", b"")
+    binary = files.get(f"binaries/linux64/{name}.so", b"") if fmi == 2 else \
+        files.get(REAL_BINARY.format(name=name)) or files.get(BINARY3.format(name=name), b"")
     manifest = {"model": name, "fdi": _digest(fdi_files), "python_min": list(PYTHON_MIN),
                 "logger": _KNOWN_BINARIES.get(hashlib.sha256(binary).hexdigest())}
     if fmi == 3:
         _check_dependencies(slave)
         manifest["fmi"] = 3
+        manifest["shim"] = REAL_BINARY.format(name=name) in files  # fdi/fmi/fmi3shim.c in front of pythonfmu3's
         files["modelDescription.xml"] = fix_model_description3(
             files["modelDescription.xml"], _variables(slave), getattr(slave, "initial_dependencies", {}), _unit_element)
     else:

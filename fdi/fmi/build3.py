@@ -14,6 +14,11 @@ GUID, reproducible archive) is the same code.  The archive holds:
   adapter :mod:`fdi.fmi.slave3` (in the bundled ``resources/fdi``) runs it;
 * ``resources/pythonfmu3/``: pythonfmu3's Python files, bundled by its builder; the builder
   here mends ``np.reshape(newshape=)`` there (numpy 2.4 removed the keyword);
+* ``binaries/x86_64-linux/<Name>.so``: :data:`SHIM` (``fdi/fmi/fmi3shim.c``, compiled with the
+  machine's C compiler), which loads pythonfmu3's library from ``binaries/x86_64-linux/pythonfmu3/``
+  and mends what that one does wrong in C (libpython, start and stop time, a reused state), with
+  ``resources/fdi_libpython.txt`` naming the building Python's libpython; without a C compiler
+  pythonfmu3's library is the binary itself (and those three stay as in pythonfmu3, with a warning);
 * a model description post-processed as for FMI 2.0: units, start values in full
   precision, ``InitialUnknown`` dependencies, the capability flags (pythonfmu3 0.3.4 writes
   ``canHandleVariableCommunicationStepSize`` as the value of its last common option), an
@@ -22,7 +27,10 @@ GUID, reproducible archive) is the same code.  The archive holds:
 
 import re
 import shutil
+import subprocess
 import sys
+import sysconfig
+import warnings
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -33,10 +41,17 @@ from pythonfmu3 import FmuBuilder as FmuBuilder3
 
 from .archive import generation_time
 
-__all__ = ["pythonfmu3_build", "fix_model_description3", "ENTRY", "ENTRY_SCRIPT", "BINARY", "FMU_OPTIONS3"]
+__all__ = ["pythonfmu3_build", "fix_model_description3", "ENTRY", "ENTRY_SCRIPT", "BINARY", "REAL_BINARY", "SHIM",
+           "FMU_OPTIONS3", "compile_shim", "libpython"]
 
 #: Where pythonfmu3 puts the Linux binary in the FMU.
 BINARY = "binaries/x86_64-linux/{name}.so"
+
+#: Where the build puts pythonfmu3's own library when the shim is in front of it.
+REAL_BINARY = "binaries/x86_64-linux/pythonfmu3/{name}.so"
+
+#: The C layer in front of pythonfmu3's Linux library (fdi/fmi/fmi3shim.c).
+SHIM = Path(__file__).with_name("fmi3shim.c")
 
 #: Model options of every fdi FMI 3.0 FMU.
 FMU_OPTIONS3 = {"canHandleVariableCommunicationStepSize": False, "canGetAndSetFMUState": True,
@@ -96,7 +111,40 @@ def pythonfmu3_build(name, script, stage):
         files = {i.filename: z.read(i.filename) for i in z.infolist() if not i.is_dir()}
     for n in [n for n in files if n.startswith("resources/pythonfmu3/")]:
         files[n] = _NEWSHAPE.sub(b"np.reshape(v, ", files[n])
+    shim = compile_shim(stage)
+    if shim is not None:
+        files[REAL_BINARY.format(name=name)] = files.pop(BINARY.format(name=name))
+        files[BINARY.format(name=name)] = shim
+        files["sources/fdi/fmi3shim.c"] = SHIM.read_bytes()
+        files["resources/fdi_libpython.txt"] = ("\n".join(libpython()) + "\n").encode()
     return files
+
+
+def libpython():
+    """``(soname, path)`` of the building Python's shared libpython (empty strings for a static build)."""
+    soname = sysconfig.get_config_var("INSTSONAME") or ""
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not soname:
+        return "", ""
+    return soname, str(Path(sysconfig.get_config_var("LIBDIR") or "") / soname)
+
+
+def compile_shim(stage):
+    """:data:`SHIM` compiled (once per build, in ``stage``) for x86_64 Linux: its bytes, or None without a C
+    compiler (with a warning)."""
+    out = stage / "fmi3shim.so"
+    if out.is_file():
+        return out.read_bytes()
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None or sys.platform != "linux":
+        warnings.warn("no C compiler: the FMI 3.0 FMUs run pythonfmu3's library alone (a C host must load libpython, "
+                      "the stop time is unknown, a reused FMU state is leaked; docs/fmus.md)", RuntimeWarning,
+                      stacklevel=3)
+        return None
+    proc = subprocess.run([cc, "-O2", "-fPIC", "-shared", "-o", str(out), str(SHIM), "-ldl"], capture_output=True,
+                          text=True, check=False)
+    if proc.returncode:
+        raise RuntimeError(f"compiling {SHIM.name} failed: {proc.stderr.strip()}")
+    return out.read_bytes()
 
 
 def _index(root):

@@ -37,6 +37,7 @@ What pythonfmu3 0.3.4's binary does, read in its C++ wrapper and measured here
 """
 
 import ctypes
+import math
 import sys
 import weakref
 
@@ -50,10 +51,14 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Status, Fmi3Variabi
 from .bundle import KNOWN_LOGGER_LAYOUT3, FmiLogger3, _BadState, _shared, read_manifest
 from .slave import _WeakCall, get_state, log, set_state, state_from_bytes, state_to_bytes
 
-__all__ = ["fmi3_class", "TYPES", "TIME_DESCRIPTION"]
+__all__ = ["fmi3_class", "TYPES", "TIME_DESCRIPTION", "EXPERIMENT_VR"]
 
 #: The FMI 3.0 independent variable ``time`` every FMU has (the last value reference).
 TIME_DESCRIPTION = "simulation time: the communication point the FMU has reached [s]"
+
+#: The value references on which fdi/fmi/fmi3shim.c sets the start and the stop time (NaN: none) before
+#: fmi3EnterInitializationMode; no variable has them (pythonfmu3 numbers its variables from 0).
+EXPERIMENT_VR = 2147483000
 
 #: pythonfmu 0.7 variable class -> pythonfmu3's
 TYPES = {Real: Float64, Integer: Int32, Boolean: Boolean3, String: String3}
@@ -96,6 +101,7 @@ def _init(self, entry=None, **kwargs):
     self._fmi3_entry = entry        # the class pythonfmu3 holds (it releases it once per failed callback)
     self._fmi3_logger = _logger(kwargs)
     self._fmi3_started = False
+    self._fmi3_experiment = None    # (start, stop) from fdi/fmi/fmi3shim.c
     self._fmi3_time = 0.0
     inner = type(self)._fmi2_class(**{k: kwargs[k] for k in ("instance_name", "resources", "visible") if k in kwargs})
     inner.__dict__["_fmi_logger"] = self._fmi3_logger
@@ -165,15 +171,26 @@ def _log_error(inner, text):
     log(inner, f"{inner.modelName} '{inner.instance_name}': {text}", Fmi2Status.error)
 
 
+def _set_float64(self, vrs, values):
+    if len(vrs) == 2 and vrs[0] == EXPERIMENT_VR and vrs[1] == EXPERIMENT_VR + 1:
+        self._fmi3_experiment = (values[0], None if math.isnan(values[1]) else values[1])
+        return None
+    return Fmi3Slave.set_float64(self, vrs, values)
+
+
 def _enter_initialization_mode(self):
-    self._fmi2.setup_experiment(0.0, None, None)  # pythonfmu3 gives no start or stop time: 0 until the first step
+    # pythonfmu3 passes no start or stop time; fdi/fmi/fmi3shim.c sets them first.  Without it: 0 and none, and the
+    # start time from the first step
+    start, stop = self._fmi3_experiment or (0.0, None)
+    self._fmi3_time = start
+    self._fmi2.setup_experiment(start, stop, None)
     return self._fmi2.enter_initialization_mode()
 
 
 def _do_step(self, current_time, step_size):
     if not self._fmi3_started:
         self._fmi3_started = True
-        if current_time != 0.0:  # FMI 3.0: the first communication point is the start time
+        if self._fmi3_experiment is None and current_time != 0.0:  # FMI 3.0: the first point is the start time
             self._fmi2.setup_experiment(current_time, None, None)
     ok = self._fmi2.do_step(current_time, step_size)
     if ok:
@@ -218,7 +235,7 @@ def fmi3_class(cls2):
     for name in _FORWARDED:
         ns[name] = _guarded(name, own[name], logs=False)
     for name in _ACCESS:
-        ns[name] = _guarded(name, getattr(Fmi3Slave, name), logs=True)
+        ns[name] = _guarded(name, _set_float64 if name == "set_float64" else getattr(Fmi3Slave, name), logs=True)
     ns["_get_fmu_state"] = _guarded("fmi3GetFMUState", _get_fmu_state, logs=True)
     ns["_set_fmu_state"] = _guarded("fmi3SetFMUState", _set_fmu_state, logs=True)
     cls = type(cls2.__name__, (Fmi3Slave,), ns)
