@@ -364,3 +364,129 @@ def test_fmu_manipulation_toolbox_finds_every_fmi3_fmu_compliant(fmus3):
         out = proc.stdout + proc.stderr
         assert proc.returncode == 0, out
         assert "This FMU seems to be compliant with FMI-3.0" in out and "No semantic error" in out, out
+
+
+C_HOST = r"""
+#include <dlfcn.h>
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdio.h>
+typedef void (*log_t)(void *, int, const char *, const char *);
+static void logger(void *env, int status, const char *cat, const char *msg) { fprintf(stderr, "[%d] %s\n", status, msg); }
+int main(int argc, char **argv) {
+    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    if (!lib) { printf("dlopen failed: %s\n", dlerror()); return 2; }
+    void *(*inst)(const char *, const char *, const char *, bool, bool, bool, bool, const unsigned *, size_t, void *,
+                  log_t, void *) = dlsym(lib, "fmi3InstantiateCoSimulation");
+    int (*enter)(void *, bool, double, double, bool, double) = dlsym(lib, "fmi3EnterInitializationMode");
+    int (*exit_)(void *) = dlsym(lib, "fmi3ExitInitializationMode");
+    int (*step)(void *, double, double, bool, bool *, bool *, bool *, double *) = dlsym(lib, "fmi3DoStep");
+    int (*getf)(void *, const unsigned *, size_t, double *, size_t) = dlsym(lib, "fmi3GetFloat64");
+    int (*term)(void *) = dlsym(lib, "fmi3Terminate");
+    void (*freei)(void *) = dlsym(lib, "fmi3FreeInstance");
+    void *c = inst("c", argv[2], argv[3], false, false, false, false, NULL, 0, NULL, logger, NULL);
+    if (!c) { printf("instantiate failed\n"); return 3; }
+    if (enter(c, false, 0.0, 0.0, true, 0.01) || exit_(c)) { printf("initialisation failed\n"); return 4; }
+    bool a, b, e;
+    double last, x;
+    for (int k = 0; k < 10; k++)
+        if (step(c, k * 1e-3, 1e-3, true, &a, &b, &e, &last)) { printf("step failed\n"); return 5; }
+    unsigned vr = 3;  /* RobotPlant's X */
+    getf(c, &vr, 1, &x, 1);
+    printf("X %.17g\n", x);
+    term(c);
+    freei(c);
+    return 0;
+}
+"""
+
+
+def test_a_c_host_runs_an_fmu_without_preloading_libpython(fmus3, tmp_path):
+    """A C program (not linked to libpython, no LD_PRELOAD, only PYTHONPATH for numpy) runs RobotPlant and exits
+    cleanly: the FMU's binary (fdi/fmi/fmi3shim.c) loads the libpython it names; pythonfmu3's library alone cannot
+    even be loaded there."""
+    import shutil
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    (tmp_path / "host.c").write_text(C_HOST)
+    subprocess.run([cc, "-o", str(tmp_path / "host"), str(tmp_path / "host.c"), "-ldl"], check=True, timeout=120)
+    d = extract(str(fmus3 / "RobotPlant.fmu"), unzipdir=str(tmp_path / "u"))
+    token = read_model_description(os.path.join(d, "modelDescription.xml")).guid
+    site = os.path.dirname(os.path.dirname(np.__file__))
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": site}
+    runs = {}
+    for which in ("RobotPlant.so", "pythonfmu3/RobotPlant.so"):
+        runs[which] = subprocess.run([str(tmp_path / "host"), os.path.join(d, "binaries", "x86_64-linux", which), token,
+                                      os.path.join(d, "resources") + os.sep], capture_output=True, text=True,
+                                     timeout=300, env=env)
+    ok, alone = runs["RobotPlant.so"], runs["pythonfmu3/RobotPlant.so"]
+    assert ok.returncode == 0, ok.stdout + ok.stderr  # no abort at exit either
+    u = Instance(d, "RobotPlant", "p")
+    try:
+        u.init()
+        expected = u.steps(0, 10)[-1][u.outputs.index("X")]
+    finally:
+        u.free()
+    assert ok.stdout.split() == ["X", repr(float(expected))]
+    assert alone.returncode == 2 and "undefined symbol: _Py" in alone.stdout, alone.stdout + alone.stderr
+
+
+def test_the_stop_time_reaches_the_fmu(fmus3, tmp_path):
+    """fmi3EnterInitializationMode's stop time gets to the Supervisor (fdi/fmi/fmi3shim.c): a figure-eight whose
+    torques exceed 80 % of tau_max within the run is refused at initialisation; without a stop time it is checked
+    over one lap and only warned about (as for an FMI 2.0 master without one)."""
+    d = extract(str(fmus3 / "Supervisor.fmu"), unzipdir=str(tmp_path / "u"))
+    traj = '{"name": "figure8", "size": 0.25, "speed": 0.05}'
+    for stop in (30.0, None):
+        log = []
+        u = Instance(d, "Supervisor", "s", logging_on=True, log=log)
+        try:
+            u.fmu.enterInitializationMode(startTime=0.0, stopTime=stop)
+            u.fmu.setString([u.vr["trajectory"]], [traj])
+            if stop is None:
+                u.fmu.exitInitializationMode()
+            else:
+                with pytest.raises(Exception, match="fatal"):
+                    u.fmu.exitInitializationMode()
+        finally:
+            u.fmu.fmi3FreeInstance(u.fmu.component)
+        text = " ".join(m for _, m in log)
+        assert ("the master gave no stop time" in text) == (stop is None), log
+        assert any(s == 3 for s, _ in log) == (stop is not None), log
+
+
+def test_a_state_passed_to_be_reused_is_released(fmus3, tmp_path):
+    """fmi3GetFMUState into one state 300 times (a host that reuses it; FMPy never does): memory stays flat (the
+    Diagnoser's state is ~15 kB serialised; pythonfmu3's library alone kept every one)."""
+    code = f"""
+import ctypes, gc, os, sys
+sys.path.insert(0, {str(os.path.dirname(__file__))!r})
+from fmpy import extract
+from fmpy.fmi3 import fmi3FMUState
+from test_fmi3_build import Instance
+def rss():
+    return int(next(l for l in open('/proc/self/status') if l.startswith('VmRSS')).split()[1])
+d = extract({str(fmus3 / 'Diagnoser.fmu')!r}, unzipdir=os.path.join({str(tmp_path)!r}, 'u'))
+u = Instance(d, 'Diagnoser', 'x')
+u.init()
+u.steps(0, 20)
+state = fmi3FMUState()
+for _ in range(50):
+    u.fmu.fmi3GetFMUState(u.fmu.component, ctypes.byref(state))
+gc.collect()
+r0 = rss()
+for _ in range(300):
+    u.fmu.fmi3GetFMUState(u.fmu.component, ctypes.byref(state))
+gc.collect()
+u.fmu.setFMUState(state)
+u.steps(20, 25)
+u.fmu.freeFMUState(state)
+u.free()
+print(rss() - r0)
+"""
+    proc = _python(code, tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    grown_kb = int(proc.stdout.split()[-1])
+    print(f"RSS grew {grown_kb} kB over 300 reuses of one state")
+    assert grown_kb < 1000, grown_kb

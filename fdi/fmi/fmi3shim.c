@@ -12,6 +12,9 @@
  *     two value references that no variable has (FDI_EXPERIMENT_VR, read by fdi/fmi/slave3.py);
  *   - fmi3GetFMUState ignores a state passed to be reused (it writes a new one over the pointer and the old
  *     one is never released): the old one is released and the new one takes its place;
+ *   - at exit (or when this library is unloaded) its static interpreter state is released once, before
+ *     the C++ runtime destroys it and its own destructor releases it again (an abort, "free(): corrupted
+ *     unsorted chunks", at the exit of a C host; fdi.fmi.bundle does the same from Python in a Python host);
  *   - when pythonfmu3's library cannot be loaded, fmi3InstantiateCoSimulation says why through the host's
  *     logger and returns NULL.
  *
@@ -93,6 +96,8 @@ static void fdi_load_python(const char *root) {
              "FDI_LIBPYTHON to one): ", soname, full);
 }
 
+static void fdi_release(void) { ((void (*)(void))p_finalizePythonInterpreter)(); }
+
 __attribute__((constructor)) static void fdi_load(void) {
     Dl_info info;
     if (!dladdr((void *)fdi_load, &info) || info.dli_fname == NULL) {
@@ -119,6 +124,8 @@ __attribute__((constructor)) static void fdi_load(void) {
     FDI_FORWARDED(FDI_RESOLVE)
     FDI_OWN(FDI_RESOLVE)
     fdi_loaded = 1;
+    /* registered after pythonfmu3's library registered the destructor of its static state: runs before it */
+    if (p_finalizePythonInterpreter != (void *)fdi_unavailable) atexit(fdi_release);
 }
 
 const char *fmi3GetVersion(void) { return "3.0"; }
