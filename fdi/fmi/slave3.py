@@ -21,19 +21,20 @@ What pythonfmu3 0.3.4's binary does, read in its C++ wrapper and measured here
   (:class:`fdi.fmi.bundle.FmiLogger3`), errors whether or not logging is on, the others only
   with it, as for FMI 2.0;
 * ``fmi3EnterInitializationMode`` passes neither start nor stop time to Python (no
-  ``setup_experiment``): the slave's ``setup_experiment(0, None, None)`` is called at
-  initialisation and again with the first ``fmi3DoStep``'s time (FMI 3.0's start time) if that
-  is not 0; the stop time stays unknown (the Supervisor checks a trajectory's torques over one
-  lap then, and warns, as under libcosim);
+  ``setup_experiment``): fdi's binary (``fdi/fmi/fmi3shim.c``) sets them first on
+  :data:`EXPERIMENT_VR` and the slave's ``setup_experiment(start, stop, None)`` runs at
+  initialisation; without that binary, 0 and no stop time, and the start time from the first
+  ``fmi3DoStep`` (FMI 3.0's start time) if that is not 0;
 * an exception in a callback releases the instance, its class and its log queue once, and
   ``fmi3FreeInstance`` releases them again: each is given one reference before the exception
   leaves (the host gets ``fmi3Fatal`` and survives);
 * ``fmi3SetFMUState`` never releases what ``_set_fmu_state`` returns: it returns None with that
   reference given back; ``fmi3GetFMUState`` replaces a state the host passes to be reused by a
-  new one (the old one is never released): see docs/fmus.md;
+  new one and never releases the old one: fdi's binary releases it;
 * array setters call ``np.reshape(newshape=)``, which numpy 2.4 removed: every variable here
   has its own setter (none is an array), and the builder mends the bundled copy;
-* the binary is not linked to libpython: a C host must load it first (docs/fmus.md).
+* the binary is not linked to libpython: fdi's binary loads one in a process that has none
+  (docs/fmus.md, FMI 3.0).
 """
 
 import ctypes
