@@ -16,7 +16,9 @@ from fmpy import extract, read_model_description
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
-from fdi.fmi.build import BuildError, build_fmus, discover
+from fdi.fmi.build import SYSTEM_SSP, BuildError, build_fmus, discover
+from fdi.fmi.master import CoSimulation
+from fdi.fmi.ssp import read_ssd
 from fdi.simulation import paper_scenarios
 from fdi.studies.cosim import cosim_scenario
 
@@ -26,10 +28,10 @@ NAMES = sorted(discover())
 
 @pytest.fixture(scope="module")
 def fmus3(tmp_path_factory):
-    """Every FMU of fmu_src/ built once as FMI 3.0."""
+    """Every FMU of fmu_src/ built once as FMI 3.0, and RobotSystem.ssp of them."""
     out = tmp_path_factory.mktemp("fmus3")
     built = build_fmus(out, fmi=3)
-    assert sorted(built) == NAMES
+    assert sorted(built) == sorted(NAMES + ["RobotSystem"])
     return out
 
 
@@ -490,3 +492,46 @@ print(rss() - r0)
     grown_kb = int(proc.stdout.split()[-1])
     print(f"RSS grew {grown_kb} kB over 300 reuses of one state")
     assert grown_kb < 1000, grown_kb
+
+
+FAULT_1 = {"FaultInjection.fault_time1": 0.1, "FaultInjection.severity1": 1.0}
+FLAGS = ["Diagnoser.fault1", "Diagnoser.fault2", "Diagnoser.fault3"]
+
+
+def _latches(archive, order):
+    with CoSimulation(archive) as cs:
+        res = cs.run(0.3, H, parameters=FAULT_1, record=FLAGS, order=order)
+    return [next((k for k, v in enumerate(res.data[f]) if v), None) for f in FLAGS]
+
+
+def test_the_packed_fmi3_system_validates_and_runs_from_the_archive_alone(fmus3, fmu_dir):
+    """RobotSystem.ssp of the FMI 3.0 FMUs (SSP 1.0: Real connectors on Float64 variables) validates against FMPy's
+    SSP 1.0 schemas and runs in our master from the archive alone, with the FMI 2.0 archive's latches (fault 1 at
+    0.1 s: row 132 Gauss-Seidel, 133 Jacobi)."""
+    archive = fmus3 / SYSTEM_SSP["python"]
+    system = read_ssd(archive, validate=True)
+    assert sorted(system.components) == ["Diagnoser", "FaultInjection", "RobotPlant", "SensorNoise", "Supervisor"]
+    for order in ("gauss-seidel", "jacobi"):
+        assert _latches(archive, order) == _latches(fmu_dir / SYSTEM_SSP["python"], order), order
+    assert _latches(archive, "jacobi") == [133, None, None]
+
+
+def test_ecos_runs_the_packed_fmi3_system_as_our_jacobi_master(fmus3, tmp_path):
+    """ECOS 0.7.2 (ecospy; FMI 3.0 through fmi4c) runs the FMI 3.0 archive with fault 1 at 0.1 s: our Jacobi latch
+    step and no other flag (it also prints 'Function "fmi3GetVersion" is not provided by this FMU.' per FMU, as for
+    pythonfmu3's library alone)."""
+    from test_external_tools import ECOS_RUN, TOOLS
+    try:
+        venv = cached_venv(TOOLS["ecos"], pip=True)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    site = next((venv / "lib").glob("python3*/site-packages"))
+    script = tmp_path / "ecos_run.py"
+    script.write_text(ECOS_RUN.format(h=H))
+    env = {"PYTHONPATH": str(site), "LD_LIBRARY_PATH": str(venv / "lib"), "PATH": "/usr/bin:/bin",
+           "HOME": str(tmp_path)}
+    proc = subprocess.run([sys.executable, str(script), str(fmus3 / SYSTEM_SSP["python"])], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    latched = {int(k): v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+    assert latched == {1: 133}, latched

@@ -42,6 +42,6 @@ def register(subparsers):
     p.add_argument("--only", default=None, help="comma-separated FMU names (default: all)")
     p.add_argument("--src", default=None, help="FMU source folder (default: fmu_src/ next to the fdi package)")
     p.add_argument("--native", action="store_true", help="build the native system (five C FMUs and their .ssp)")
-    add_fmi_option(p, "to build (3: the pythonfmu FMUs only; no native diagnoser, no .ssp)")
+    add_fmi_option(p, "to build (3: the pythonfmu FMUs and RobotSystem.ssp of them; no native diagnoser)")
     p.set_defaults(func=run)
     return one_line_errors(p)

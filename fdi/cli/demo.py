@@ -60,6 +60,6 @@ def register(sub):
                         "native C FMUs (docs/native_system.md)")
     d.add_argument("--jobs", type=positive_int, default=None,
                    help="worker processes (default: one per core for runs of 10 s or more)")
-    add_fmi_option(d, "to co-simulate (3: from the SSD of ssp/ with the FMUs of --fmus; no .ssp is packed)")
+    add_fmi_option(d, "to co-simulate (3: the pythonfmu system only)")
     d.set_defaults(func=run)
     return one_line_errors(d)

@@ -633,8 +633,8 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
         when ``out_dir`` then holds every FMU of that system.
     fmi : {2, 3}
         The FMI version: 2 (pythonfmu 0.7, the default) or 3 (pythonfmu3, :mod:`fdi.fmi.build3`,
-        from the same scripts).  FMI 3.0 builds the pythonfmu FMUs only: no native diagnoser,
-        no ``.ssp`` archive.
+        from the same scripts).  FMI 3.0 builds the pythonfmu FMUs only (no native diagnoser),
+        and packs ``RobotSystem.ssp`` of them (SSP 1.0: Real connectors on Float64 variables).
 
     Returns
     -------
@@ -651,7 +651,6 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
     native = fmi == 2 and (names is None or NATIVE_NAME in names)
     if fmi == 3 and names is not None and NATIVE_NAME in names:
         raise BuildError(f"{NATIVE_NAME} is built as FMI 2.0 only; build it without --fmi 3")
-    ssp = ssp and fmi == 2
     if names is not None:
         names = [n for n in names if n != NATIVE_NAME]
         unknown = [n for n in names if n not in scripts]
@@ -691,15 +690,17 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
         if path is not None:
             built[NATIVE_NAME] = path
     if ssp:
-        built.update(_pack_systems(out_dir))
+        built.update(_pack_systems(out_dir, ("python",) if fmi == 3 else tuple(SYSTEM_SSP)))
     return built
 
 
-def _pack_systems(out_dir):
-    """``RobotSystem.ssp`` / ``RobotSystemNative.ssp`` in ``out_dir`` for each diagnoser whose system's FMUs are all
-    there; ``{stem: path}``."""
+def _pack_systems(out_dir, diagnosers):
+    """``RobotSystem.ssp`` / ``RobotSystemNative.ssp`` in ``out_dir`` for each of ``diagnosers`` whose system's FMUs
+    are all there; ``{stem: path}``."""
     out = {}
     for diagnoser, archive in SYSTEM_SSP.items():
+        if diagnoser not in diagnosers:
+            continue
         system = robot_system(diagnoser=diagnoser)
         if all((out_dir / Path(c.source).name).is_file() for c in system.components.values()):
             out[Path(archive).stem] = pack_ssp(out_dir / archive, out_dir, system=system)

@@ -24,7 +24,7 @@ from ..fmi.native_system import NATIVE_SSP, native_replacements, native_robot_sy
 from ..fmi.ssp import DIAGNOSER_FMUS, pack_ssp, robot_system, scenario_file_name
 from ..simulation import paper_scenarios, simulate
 from .campaign import interrupt_guard, stop_pool, worker_init
-from .cosim import cosim_scenario, default_system, ensure_system_fmus, native_diagnoser, write_cosim_run
+from .cosim import cosim_scenario, ensure_system_fmus, native_diagnoser, write_cosim_run
 from .report import scenario_table, verdict, write_json, write_text
 
 __all__ = ["run_demo", "compare_runs"]
@@ -58,12 +58,11 @@ def _md_to_html_table(md):
     return "\n".join(out + ["</table>"])
 
 
-def _run_chunk(ssp, tasks, order, fmus=None):
-    """Co-simulate scenarios from the packed system (FMUs extracted once; or the SSD ``ssp`` with the FMUs of
-    ``fmus``), run ``fdi simulate`` on each, write each scenario's folder; returns ``[(name, summary, comparison,
-    timing)]``."""
+def _run_chunk(ssp, tasks, order):
+    """Co-simulate scenarios from the packed system (FMUs extracted once), run ``fdi simulate`` on
+    each, write each scenario's folder; returns ``[(name, summary, comparison, timing)]``."""
     out = []
-    with CoSimulation(ssp, fmus=fmus) as cs:
+    with CoSimulation(ssp) as cs:
         for name, sc, folder in tasks:
             res = cosim_scenario(sc, cosim=cs, order=order)
             cmp = compare_runs(res, simulate(sc))
@@ -101,9 +100,8 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
         (:func:`fdi.fmi.native_system.native_robot_system`, built into ``fmu_dir`` where missing),
         packed as ``fdi-robot-native.ssp``.
     fmi : {2, 3}
-        3: the pythonfmu FMUs as FMI 3.0 (:func:`fdi.fmi.build.build_fmus` ``fmi=3``), run from
-        the repository's SSD with the FMUs of ``fmu_dir`` (SSP packing of FMI 3.0 FMUs is not
-        done yet); with the python system and diagnoser only.
+        3: the pythonfmu FMUs as FMI 3.0 (:func:`fdi.fmi.build.build_fmus` ``fmi=3``), packed and
+        run as for FMI 2.0; with the python system and diagnoser only.
     """
     if fmi == 3 and (system, diagnoser) != ("python", "python"):
         raise CosimError(f"fmi = 3 runs the pythonfmu system (the native C FMUs are FMI 2.0 only); got "
@@ -117,10 +115,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     else:
         ensure_system_fmus(fmu_dir, fmi=fmi)
     t_build = time.perf_counter() - t
-    fmus = None  # the FMUs packed in the .ssp
-    if fmi == 3:
-        ssp, fmus = default_system(), Path(fmu_dir)
-    elif system == "native":
+    if system == "native":
         ssp = pack_ssp(out / NATIVE_SSP, fmu_dir, system=native_robot_system())
     elif system != "python":
         raise CosimError(f"system must be 'python' or 'native'; got {system!r}")
@@ -135,8 +130,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
         ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
     else:
         raise CosimError(f"diagnoser must be 'python' or 'native'; got {diagnoser!r}")
-    print(f"FMUs ready in {fmu_dir}/ ({t_build:.1f} s); " + (f"system packed as {ssp}" if fmus is None else
-          f"system {ssp} with the FMI 3.0 FMUs of {fmus}/"))
+    print(f"FMUs ready in {fmu_dir}/ ({t_build:.1f} s); system packed as {ssp}")
     scenarios = paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)
     if jobs is None:  # worker start-up (a fresh interpreter and FMU instances) pays off for long runs only
         jobs = (os.cpu_count() or 1) if duration >= 10 else 1
@@ -144,13 +138,13 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     tasks = [(name, sc, out / scenario_file_name(name)) for name, sc in scenarios]
     if jobs == 1:
         with interrupt_guard():   # one Ctrl-C stops the run, even where an FMU catches it
-            results = _run_chunk(ssp, tasks, order, fmus)
+            results = _run_chunk(ssp, tasks, order)
     else:  # one worker process per core, each with its own FMU instances (a fresh interpreter: spawn)
         chunks = [tasks[i::jobs] for i in range(jobs)]
         pool = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=worker_init,
                                    initargs=(os.getpid(),))   # workers die with this process, leave Ctrl-C to it
         try:
-            parts = list(pool.map(_run_chunk, [ssp] * jobs, chunks, [order] * jobs, [fmus] * jobs))
+            parts = list(pool.map(_run_chunk, [ssp] * jobs, chunks, [order] * jobs))
         except BaseException:
             stop_pool(pool)
             raise
