@@ -533,5 +533,6 @@ def test_ecos_runs_the_packed_fmi3_system_as_our_jacobi_master(fmus3, tmp_path):
     proc = subprocess.run([sys.executable, str(script), str(fmus3 / SYSTEM_SSP["python"])], capture_output=True,
                           text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    latched = {int(k): v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("{"))  # ECOS prints its own lines beside it
+    latched = {int(k): v for k, v in json.loads(line).items()}
     assert latched == {1: 133}, latched
