@@ -536,3 +536,20 @@ def test_ecos_runs_the_packed_fmi3_system_as_our_jacobi_master(fmus3, tmp_path):
     line = next(x for x in proc.stdout.splitlines() if x.startswith("{"))  # ECOS prints its own lines beside it
     latched = {int(k): v for k, v in json.loads(line).items()}
     assert latched == {1: 133}, latched
+
+
+def test_reset_starts_the_instance_again(fmus3, tmp_path):
+    """fmi3Reset (pythonfmu3 creates the slave again through the class it holds): the same run again."""
+    d = extract(str(fmus3 / "SensorNoise.fmu"), unzipdir=str(tmp_path / "u"))
+    u = Instance(d, "SensorNoise", "r")
+    try:
+        runs = []
+        for _ in range(2):
+            u.init({"seed": 5})
+            runs.append(u.steps(0, 30))
+            u.fmu.terminate()
+            u.fmu.reset()
+    finally:
+        u.fmu.fmi3FreeInstance(u.fmu.component)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert np.ptp(runs[0]) > 0

@@ -635,8 +635,9 @@ def fmi3_entry(name):
 
     def __new__(cls, **kwargs):
         resources = kwargs.get("resources") or ""
-        folder = fmu_resources() if fmu_resources() == resources else None
-        manifest = read_manifest(folder) if folder else {}
+        inside = os.path.isfile(os.path.join(resources, "slavemodule.txt")) and \
+            os.path.isfile(os.path.join(resources, MANIFEST))  # an FMU's folder, not the builder's (fmi3Reset too)
+        manifest = read_manifest(resources) if inside else {}
         try:
             shared = _shared()
             classes = shared.__dict__.setdefault("classes3", {})
