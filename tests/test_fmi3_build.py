@@ -553,3 +553,18 @@ def test_reset_starts_the_instance_again(fmus3, tmp_path):
         u.fmu.fmi3FreeInstance(u.fmu.component)
     np.testing.assert_array_equal(runs[0], runs[1])
     assert np.ptp(runs[0]) > 0
+
+
+def test_fdi_demo_fmi3_packs_and_runs_the_paper_scenarios(fmus3, tmp_path):
+    """``fdi demo --fmi 3`` (short: faults at 0.2 s, 0.4 s runs): every scenario passes and agrees with fdi simulate."""
+    out = tmp_path / "demo"
+    proc = subprocess.run([sys.executable, "-m", "fdi", "demo", "--fmi", "3", "--fmus", str(fmus3), "--duration", "0.4",
+                           "--fault-time", "0.2", "--jobs", "1", "--out", str(out)], capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "agrees with fdi simulate" in proc.stdout
+    report = (out / "report.md").read_text()
+    assert "Five FMI 3.0 co-simulation FMUs" in report and "FMU3Slave" in report
+    with zipfile.ZipFile(out / "fdi-robot.ssp") as z:
+        with z.open("resources/Diagnoser.fmu") as f, zipfile.ZipFile(f) as fmu:
+            assert b'fmiVersion="3.0"' in fmu.read("modelDescription.xml")
