@@ -568,3 +568,37 @@ def test_fdi_demo_fmi3_packs_and_runs_the_paper_scenarios(fmus3, tmp_path):
     with zipfile.ZipFile(out / "fdi-robot.ssp") as z:
         with z.open("resources/Diagnoser.fmu") as f, zipfile.ZipFile(f) as fmu:
             assert b'fmiVersion="3.0"' in fmu.read("modelDescription.xml")
+
+
+def test_the_bundled_pythonfmu3_sets_arrays_on_this_numpy(fmus3, tmp_path):
+    """pythonfmu3 0.3.4's array setter calls np.reshape(v, newshape=...), a TypeError on numpy 2.4 (the installed
+    copy still does); the copy bundled in the FMUs is mended. (No fdi variable is an array: the FMUs never call it.)"""
+    with zipfile.ZipFile(fmus3 / "FaultInjection.fmu") as z:
+        z.extractall(tmp_path / "u", [n for n in z.namelist() if n.startswith("resources/pythonfmu3/")])
+    code = """
+import sys
+import numpy as np
+from pythonfmu3 import Dimension, Fmi3Slave, Float64, Fmi3Causality
+
+class A(Fmi3Slave):
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.n = 3
+        self.a = np.zeros((3,))
+        self.register_variable(Float64("a", causality=Fmi3Causality.parameter, dimensions=[Dimension(start="3")]))
+
+s = A(instance_name="a")
+try:
+    s.set_float64([0], [1.0, 2.0, 3.0])
+    print("ok", s.a.tolist(), np.__version__)
+except TypeError as exc:
+    print("TypeError", exc)
+"""
+    results = {}
+    for where, path in (("bundled", str(tmp_path / "u" / "resources")), ("installed", "")):
+        proc = _python(f"import sys; sys.path.insert(0, {path!r}) if {path!r} else None\n" + code, tmp_path)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        results[where] = proc.stdout.strip()
+    assert results["bundled"].startswith("ok [1.0, 2.0, 3.0]"), results
+    if tuple(int(x) for x in np.__version__.split(".")[:2]) >= (2, 4):
+        assert results["installed"].startswith("TypeError") and "newshape" in results["installed"], results
