@@ -44,6 +44,10 @@ recorded in the manifest, ``"logger": "pythonfmu-0.7.0-linux64"``), the object's
 is known: the debug flag at offset 8, the instance name (a ``std::string``) at 16, the
 ``fmi2CallbackFunctions*`` at 72.  The name is compared with the instance's before
 anything is called.
+
+FMI 3.0 (pythonfmu3 0.3.4, :mod:`fdi.fmi.slave3`): :func:`fmi3_entry` is the class the FMI 3.0
+script defines, :class:`FmiLogger3` the host's logger behind pythonfmu3's; the end of this file
+says what they mend.
 """
 
 import atexit
