@@ -74,7 +74,7 @@ def _run_chunk(ssp, tasks, order):
 
 
 def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, seed=0, order="gauss-seidel",
-             jobs=None, diagnoser="python", system="python"):
+             jobs=None, diagnoser="python", system="python", fmi=2):
     """Run the main job; returns the exit code (0: every scenario passes and agrees with ``fdi simulate``).
 
     Parameters
@@ -99,7 +99,13 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
         ``"native"``: the Python-free system instead, all five components native C FMUs
         (:func:`fdi.fmi.native_system.native_robot_system`, built into ``fmu_dir`` where missing),
         packed as ``fdi-robot-native.ssp``.
+    fmi : {2, 3}
+        3: the pythonfmu FMUs as FMI 3.0 (:func:`fdi.fmi.build.build_fmus` ``fmi=3``), packed and
+        run as for FMI 2.0; with the python system and diagnoser only.
     """
+    if fmi == 3 and (system, diagnoser) != ("python", "python"):
+        raise CosimError(f"fmi = 3 runs the pythonfmu system (the native C FMUs are FMI 2.0 only); got "
+                         f"system={system!r}, diagnoser={diagnoser!r}")
     t_all = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +113,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     if system == "native":
         native_replacements(paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1], fmu_dir)
     else:
-        ensure_system_fmus(fmu_dir)
+        ensure_system_fmus(fmu_dir, fmi=fmi)
     t_build = time.perf_counter() - t
     if system == "native":
         ssp = pack_ssp(out / NATIVE_SSP, fmu_dir, system=native_robot_system())
@@ -165,12 +171,13 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     agree = all(c["same_flags"] and all(v in (None, 0) for v in c["latch_diff_steps"]) for c in comps.values()) \
         if order == "gauss-seidel" else all(c["same_flags"] for c in comps.values())
     passed = all(verdict(s)[0] for _, s in rows)
-    which = ("native C FMUs, no Python at run time" if system == "native" else "built with pythonfmu" if
+    which = ("native C FMUs, no Python at run time" if system == "native" else "built with pythonfmu3" if fmi == 3
+             else "built with pythonfmu" if
              diagnoser == "python" else "built with pythonfmu, the Diagnoser a native C FMU generated for the paper's "
              "design")
-    intro = (f"Five FMI 2.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
+    intro = (f"Five FMI {fmi}.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
              f"{which}) wired by the SSP system `{ssp.name}`, run by the fdi master "
-             f"(`fdi.fmi.master`, FMPy `FMU2Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
+             f"(`fdi.fmi.master`, FMPy `FMU{fmi}Slave`), {order_s} order, communication step 1 ms, {duration:g} s per "
              f"scenario, faults (complete actuator failures) at {fault_time:g} s, noise variance 1e-6, seed {seed}.")
     md = ["# The paper's scenarios by co-simulation", "", intro, "", "## Isolation results", "", table, "",
           f"Every scenario {'passes' if passed else 'does NOT pass'}: faulty flags latched after the fault, no false "
