@@ -27,7 +27,7 @@ import numpy as np
 
 from .exceptions import ScenarioError
 
-__all__ = ["SeverityEstimate", "estimate_severity"]
+__all__ = ["SeverityEstimate", "estimate_severity", "severity_over_time"]
 
 #: An interval wider than +- this is "too little torque to tell".
 MAX_HALF_WIDTH = 0.15
@@ -177,6 +177,19 @@ def estimate_severity(diagnoser, y, u, latch_steps, h, x0=None, level=0.95, nois
     dict
         ``{wheel: SeverityEstimate}`` for every flagged wheel.
     """
+    return {w: ests[-1] for w, ests in _estimates(diagnoser, y, u, latch_steps, h, x0, level, noise_variance, search,
+                                                  horizon, t0, 1).items()}
+
+
+def severity_over_time(diagnoser, y, u, latch_steps, h, points=25, x0=None, level=0.95, noise_variance=None,
+                       search=SEARCH, horizon=HORIZON, t0=0.0):
+    """The estimate of :func:`estimate_severity` as the data after the latch come in: ``{wheel: [SeverityEstimate,
+    ...]}`` with the window ending at ``points`` times spread evenly from just after the latch to ``horizon`` after
+    it (each estimate uses only the data up to its window's end; the residuals are replayed once)."""
+    return _estimates(diagnoser, y, u, latch_steps, h, x0, level, noise_variance, search, horizon, t0, points)
+
+
+def _estimates(diagnoser, y, u, latch_steps, h, x0, level, noise_variance, search, horizon, t0, points):
     Y = np.asarray(y, dtype=float)
     U = np.asarray(u, dtype=float)
     if Y.ndim != 2 or U.ndim != 2 or U.shape != (Y.shape[0], 3):
@@ -202,31 +215,36 @@ def estimate_severity(diagnoser, y, u, latch_steps, h, x0=None, level=0.95, nois
             w0 = g.P @ diagnoser._initial(start) if start is not None else np.zeros(g.order)
         r = np.zeros((kb, g.M.shape[0]))
         r[k_from:] = _residuals(g, Z[k_from:], V[k_from:], w0, kb - k_from)
-        k0, rho, var1, phi, onsets = _size(g, i, r, U[:, i], ka, kl, kb)
-        window = (t0 + k0 * h, t0 + (kb - 1) * h)
-        if rho is None:
-            out[i + 1] = SeverityEstimate(i + 1, float("nan"), 0.0, 1.0, level, t0 + k0 * h, window, False,
-                                          f"wheel {i + 1} carried no torque after the onset: its fault cannot be "
-                                          "sized")
-            continue
-        if noise_variance is not None:
-            s2 = float(noise_variance)
-        else:
-            pre = r[max(k_from + SETTLE, k0 - round(search / h)):k0]
-            if pre.shape[0] >= MIN_PRE:
-                s2 = float(np.mean(np.einsum("km,km->k", pre, pre))) / _unit_residual_power(g)
-            else:
-                rem = r[k0:kb] - rho * phi
-                s2 = float(np.mean(np.einsum("km,km->k", rem, rem))) / _unit_residual_power(g)
-        sd = np.sqrt(var1 * s2)
-        low, high = _onset_union(onsets, rho, sd, z)
-        half = (high - low) / 2.0
-        excited = bool(half <= MAX_HALF_WIDTH)
-        reason = "" if excited else (
-            f"wheel {i + 1} carried too little torque in the {window[1] - window[0]:.2f} s after the onset to size "
-            f"its fault (interval +-{half:.2f}, wider than +-{MAX_HALF_WIDTH})")
-        out[i + 1] = SeverityEstimate(i + 1, rho, low, high, level, t0 + k0 * h, window, excited, reason)
+        ends = [kb] if points <= 1 else sorted({int(e) for e in np.linspace(kl + 1, kb, points).round()})
+        out[i + 1] = [_one(g, i, r, U[:, i], ka, kl, e, k_from, h, t0, z, level, noise_variance, search)
+                      for e in ends]
     return out
+
+
+def _one(g, i, r, u, ka, kl, kb, k_from, h, t0, z, level, noise_variance, search):
+    """One wheel's estimate from its residual ``r`` on the window ending before ``kb``."""
+    k0, rho, var1, phi, onsets = _size(g, i, r, u, ka, kl, kb)
+    window = (t0 + k0 * h, t0 + (kb - 1) * h)
+    if rho is None:
+        return SeverityEstimate(i + 1, float("nan"), 0.0, 1.0, level, t0 + k0 * h, window, False,
+                                f"wheel {i + 1} carried no torque after the onset: its fault cannot be sized")
+    if noise_variance is not None:
+        s2 = float(noise_variance)
+    else:
+        pre = r[max(k_from + SETTLE, k0 - round(search / h)):k0]
+        if pre.shape[0] >= MIN_PRE:
+            s2 = float(np.mean(np.einsum("km,km->k", pre, pre))) / _unit_residual_power(g)
+        else:
+            rem = r[k0:kb] - rho * phi
+            s2 = float(np.mean(np.einsum("km,km->k", rem, rem))) / _unit_residual_power(g)
+    sd = np.sqrt(var1 * s2)
+    low, high = _onset_union(onsets, rho, sd, z)
+    half = (high - low) / 2.0
+    excited = bool(half <= MAX_HALF_WIDTH)
+    reason = "" if excited else (
+        f"wheel {i + 1} carried too little torque in the {window[1] - window[0]:.2f} s after the onset to size "
+        f"its fault (interval +-{half:.2f}, wider than +-{MAX_HALF_WIDTH})")
+    return SeverityEstimate(i + 1, rho, low, high, level, t0 + k0 * h, window, excited, reason)
 
 
 def _onset_union(onsets, rho, sd, z):

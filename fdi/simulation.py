@@ -54,7 +54,7 @@ from .exceptions import ScenarioError
 from .model import STATE_NAMES, OperatingPoint, RobotParams, linearize
 from .plants import NominalPlant
 from .sensors import SensorFaults, parse_sensor_faults, sensor_fault_arrays
-from .severity import estimate_severity
+from .severity import estimate_severity, severity_over_time
 from .structured import ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
 from .trajectory import (
     STOP_MODES,
@@ -834,14 +834,23 @@ def _tracking_from_traces(scenario, x, ref, stop_step):
     return tracking_of(scenario, err[kf:].max() if kf < err.size else 0.0, err[-1], stop_step is not None)
 
 
-def severity_of(scenario, y, u_cmd, latch):
-    """``{"wheel": SeverityEstimate.as_dict()}`` of every flagged wheel of a run (:mod:`fdi.severity`), sized by the
-    wheel generators of the scenario's scheme from the measured ``y`` and the commanded ``u_cmd``."""
-    if all(k is None for k in latch):
-        return {}
+def _wheel_diagnoser(scenario):
+    """The wheel generators of the scenario's scheme as an online diagnoser (for sizing faults from a record)."""
     _, disc, arr = bank_arrays(scenario)
     cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
-    diag = cls(disc[:3], scenario.window, scenario.threshold, scenario.initial_state())
+    return cls(disc[:3], scenario.window, scenario.threshold, scenario.initial_state())
+
+
+def severity_of(scenario, y, u_cmd, latch, over_time=False):
+    """``{"wheel": SeverityEstimate.as_dict()}`` of every flagged wheel of a run (:mod:`fdi.severity`), sized by the
+    wheel generators of the scenario's scheme from the measured ``y`` and the commanded ``u_cmd``; with
+    ``over_time``, ``{wheel: [SeverityEstimate, ...]}`` as the data after the latch come in
+    (:func:`fdi.severity.severity_over_time`)."""
+    if all(k is None for k in latch):
+        return {}
+    diag = _wheel_diagnoser(scenario)
+    if over_time:
+        return severity_over_time(diag, y, u_cmd, latch, scenario.h)
     return {str(w): e.as_dict() for w, e in estimate_severity(diag, y, u_cmd, latch, scenario.h).items()}
 
 

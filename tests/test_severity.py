@@ -101,3 +101,24 @@ def test_fdi_diagnose_sizes_the_fault_as_fdi_simulate_does(tmp_path):
     for key in ("estimate", "low", "high", "onset"):
         assert b["2"][key] == pytest.approx(a["2"][key], abs=1e-6), key  # run.csv keeps 12 digits
     assert abs(a["2"]["estimate"] - 0.6) < 0.02
+
+
+def test_the_estimate_over_time_uses_only_the_data_so_far_and_ends_at_the_summary(tmp_path):
+    """Each point of severity_over_time is estimate_severity on the record cut at its window's end; the last is
+    the summary's; fdi simulate draws them in severity.png (and the switch of --on-fault in path.png)."""
+    from fdi.cli import main
+    from fdi.severity import severity_over_time
+    sc = Scenario(faults=parse_faults("1", 3.0, severity=0.4), duration=4.5, seed=5, trajectory=FigureEight(0.3, 0.04),
+                  on_fault="compensate")
+    res = simulate(sc)
+    diag = _diagnoser(sc)
+    series = severity_over_time(diag, res.y, res.u_cmd, res.latch_steps, sc.h, points=6)[1]
+    assert len(series) == 6 and [e.window[1] for e in series] == sorted(e.window[1] for e in series)
+    for e in series[::2]:
+        kb = round(e.window[1] / sc.h) + 1
+        cut = estimate_severity(diag, res.y[:kb], res.u_cmd[:kb], res.latch_steps, sc.h)[1]
+        assert cut.estimate == pytest.approx(e.estimate, abs=1e-12) and cut.low == pytest.approx(e.low, abs=1e-12)
+    assert series[-1].as_dict() == res.summary["severity"]["1"]
+    assert main(["simulate", "--trajectory", "figure8", "--faults", "1", "--severity", "0.4", "--fault-time", "3",
+                 "--duration", "4.5", "--on-fault", "compensate", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "severity.png").stat().st_size > 10_000 and (tmp_path / "path.png").exists()

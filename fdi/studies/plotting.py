@@ -107,8 +107,48 @@ def _at(t, v):
     return int(np.clip(np.searchsorted(t, v - 1e-9), 0, len(t) - 1))
 
 
+def plot_severity(series, path=None, truth=None, title=None):
+    """Each flagged wheel's fault size as the data after its latch come in: the estimate and its interval against
+    the end of the window used (:func:`fdi.severity.severity_over_time`), and the injected size when known.
+
+    Parameters
+    ----------
+    series : dict
+        ``{wheel: [SeverityEstimate, ...]}``.
+    path : str or Path, optional
+        Where to save the PNG; the figure is returned either way.
+    truth : dict, optional
+        ``{wheel: rho}`` injected (a simulation's faults).
+    """
+    plt = pyplot()
+    wheels = sorted(series)
+    fig, axes = plt.subplots(1, len(wheels), figsize=(4.6 * len(wheels) + 0.6, 3.6), squeeze=False)
+    for a, w in zip(axes[0], wheels):
+        ests = series[w]
+        te = np.array([e.window[1] for e in ests])
+        est = np.array([e.estimate for e in ests])
+        a.fill_between(te, [e.low for e in ests], [e.high for e in ests], color="C0", alpha=0.25,
+                       label=f"{ests[-1].level:.0%} interval")
+        a.plot(te, est, color="C0", lw=1.4, label=r"estimate $\hat\rho$")
+        if truth and w in truth:
+            a.axhline(truth[w], color="C3", ls="--", lw=1.0, label=fr"injected $\rho$ = {truth[w]:g}")
+        a.set_xlabel("end of the data used [s]")
+        a.set_ylabel(r"lost fraction $\rho$")
+        a.set_ylim(-0.05, 1.15)
+        a.grid(alpha=0.3)
+        a.set_title(f"wheel {w} (onset {ests[-1].onset:.3f} s)", fontsize=10)
+        a.legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
 def plot_path(t, x, ref, rnorm, threshold, path=None, fault_time=None, latch_times=None, stop_time=None,
-              title=None):
+              title=None, switch_time=None, switch_label=None):
     """The X-Y path of a moving robot beside its evaluated residuals.
 
     Left: the true path (solid) and the reference (dashed), with the start, the
@@ -129,6 +169,8 @@ def plot_path(t, x, ref, rnorm, threshold, path=None, fault_time=None, latch_tim
     fault_time, stop_time : float, optional
     latch_times : sequence of float or None, optional
     title : str, optional
+    switch_time, switch_label : float and str, optional
+        Where the supervisor switched to carrying on (``on_fault``), and what it switched to.
     """
     plt = pyplot()
     t = np.asarray(t)
@@ -156,6 +198,10 @@ def plot_path(t, x, ref, rnorm, threshold, path=None, fault_time=None, latch_tim
         if kl is not None:
             events.append((kl, dict(marker=markers[i % len(markers)], color=f"C{i + 4}", ms=9, mfc="none", mew=1.8,
                                     ls="none", label=f"flag {i + 1} at {lt:.3f} s")))
+    kw = _at(t, switch_time)
+    if kw is not None:
+        events.append((kw, dict(marker="*", color="C1", ms=13, ls="none",
+                                label=f"{switch_label or 'switch'} from {switch_time:.3f} s")))
     if ks is not None:
         events.append((ks, dict(marker="s", color="C2", ms=8, mfc="none", mew=1.8, ls="none",
                                 label=f"stop at {stop_time:.3f} s")))

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .plotting import plot_path, plot_residuals
+from ..simulation import severity_of
+from .plotting import plot_path, plot_residuals, plot_severity
 
 __all__ = ["write_run", "write_simulation", "write_summary", "write_csv", "scenario_table", "json_default",
            "write_json", "write_text", "atomic_write", "to_json", "verdict", "SUMMARY_KEYS"]
@@ -157,9 +158,16 @@ def write_simulation(res, outdir, title=None, plot=True):
                        stop_time=res.summary.get("stop_time"), plot=plot)
     if plot and res.scenario.trajectory is not None:
         lt = [summary["latch_times"][str(i + 1)] for i in range(res.rnorm.shape[1])]
+        acc = summary.get("accommodation") or {}
+        moved_on = acc.get("action") in ("compensate", "limp")
         plot_path(res.t, res.x, res.ref, res.rnorm, res.scenario.threshold, outdir / "path.png",
                   fault_time=summary.get("fault_time"), latch_times=lt, stop_time=summary.get("stop_time"),
-                  title=title)
+                  title=title, switch_time=acc.get("switch_time") if moved_on else None,
+                  switch_label=acc.get("action"))
+    if plot and summary.get("severity"):
+        series = severity_of(res.scenario, res.y, res.u_cmd, res.latch_steps, over_time=True)
+        plot_severity(series, outdir / "severity.png", truth={f.actuator: f.severity for f in res.scenario.faults},
+                      title=title)
     return outdir
 
 
