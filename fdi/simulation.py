@@ -80,7 +80,7 @@ _REFERENCE_BYTES = 2 * 9 * 8
 
 __all__ = ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
            "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
-           "tracking_of"]
+           "tracking_of", "sensor_summary"]
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
@@ -805,15 +805,21 @@ def run_summary(scenario, out):
     if out.get("tracking") is not None:
         summary["tracking"] = out["tracking"]
     if verdict is not None:
-        names = out["design"].names
-        summary["sensor_faults"] = {c: k * h for c, k in verdict["sensors"].items()}
-        summary["sensor_detected"] = None if verdict["sensor_detected"] is None else verdict["sensor_detected"] * h
-        summary["unexplained"] = None if verdict["unexplained"] is None else verdict["unexplained"] * h
-        summary["residual_latch_times"] = {n: None if k is None else k * h for n, k in zip(names, out["latch"])}
         summary["peak_pre_fault"] = [float(v) for v in out["peak_pre"][:3]]
         summary["peak_post_fault"] = [float(v) for v in out["peak_post"][:3]]
-        summary["residual_peaks"] = {n: float(max(a, b)) for n, a, b in zip(names, out["peak_pre"], out["peak_post"])}
+        summary.update(sensor_summary(verdict, out["design"].names, out["latch"],
+                                      np.maximum(out["peak_pre"], out["peak_post"]), h))
     return summary
+
+
+def sensor_summary(verdict, names, latch, peaks, h, t0=0.0):
+    """The summary keys of a structured verdict (:func:`fdi.structured.decide`): ``sensor_faults`` (channel: time),
+    ``sensor_detected``, ``unexplained``, every residual's ``residual_latch_times`` and ``residual_peaks``."""
+    at = lambda k: None if k is None else t0 + k * h  # noqa: E731
+    return {"sensor_faults": {c: at(k) for c, k in verdict["sensors"].items()},
+            "sensor_detected": at(verdict["sensor_detected"]), "unexplained": at(verdict["unexplained"]),
+            "residual_latch_times": {n: at(k) for n, k in zip(names, latch)},
+            "residual_peaks": {n: float(v) for n, v in zip(names, peaks)}}
 
 
 #: A path is completed when the robot ends within this distance of its end [m] without having been stopped.

@@ -53,7 +53,8 @@ def run(a):
         raise CLIError(f"--threshold must be positive; got {a.threshold}")
     log = log_from_args(a, design_meta(a.design).get("step") if a.design else None)
     faults = parse_faults(a.faults, a.fault_time) if a.faults else ()
-    d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults, scheme=a.scheme)
+    d = diagnose_log(log, a.design, window=a.window, threshold=a.threshold, faults=faults, scheme=a.scheme,
+                     sensor_isolation=a.sensor_isolation)
     out = Path(a.out or "out/diagnose")
     write_diagnosis(d, out, plot=not a.no_plot, bag=not a.no_bag)
     print(json.dumps({k: d.summary[k] for k in SUMMARY_KEYS if k in d.summary} | {"flagged": d.summary["flagged"]},
@@ -78,6 +79,9 @@ def register(sub):
     p.add_argument("--faults", default="", help="known faulty actuators, for the summary's bookkeeping (default: "
                    "none known: every flag is reported)")
     p.add_argument("--fault-time", type=finite("--fault-time"), default=0.0, help="time of the known faults [s]")
+    p.add_argument("--sensor-isolation", action="store_true",
+                   help="run the structured bank on the design's model (fdi.structured): a failing sensor is named in "
+                        "summary.json's sensor_faults and never reported as a wheel")
     p.add_argument("--no-plot", action="store_true", help="skip residuals.png")
     p.add_argument("--no-bag", action="store_true", help="skip diagnosis.mcap (the statuses and residuals as fdi ros "
                    "publishes them, for Foxglove or ros2 bag)")

@@ -58,11 +58,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..evaluation import summarize
+from ..decoupling import MovingOnlineDiagnoser
+from ..evaluation import OnlineDiagnoser, fault_step, summarize
 from ..exceptions import FDIError
 from ..fmi.codegen import design_spec
-from ..model import STATE_NAMES
+from ..model import STATE_NAMES, OperatingPoint, RobotParams
 from ..severity import estimate_severity
+from ..simulation import sensor_summary
+from ..structured import ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
 from .live import wheel_statuses
 from .plotting import plot_residuals, pyplot
 from .report import json_default, write_csv
@@ -563,7 +566,8 @@ class Diagnosis:
         return names, data
 
 
-def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=None, scheme=None):
+def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=None, scheme=None,
+                 sensor_isolation=False):
     """Run the diagnoser offline on a log, sample by sample (the spec's online diagnoser: the body-frame
     :class:`fdi.decoupling.MovingOnlineDiagnoser` for a decoupled design, :class:`fdi.evaluation.OnlineDiagnoser`
     for a fixed one).
@@ -585,34 +589,90 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
     scheme : {"decoupled", "fixed"}, optional
         Without ``design``: the default body-frame bank (``"decoupled"``, the default: it holds while the robot
         moves) or the bank fixed at the paper's point.  With ``design``: checked against the file's scheme.
+    sensor_isolation : bool
+        Run the structured bank of :mod:`fdi.structured` on the design's model instead of the wheel bank alone: a
+        failing sensor is named (``sensor_faults``) and never reported as a wheel; ``flagged`` and ``latch_times``
+        are then the wheels declared.
     """
     spec, source = design_spec(design, log.h, window, threshold, scheme, error=LogError)
     window, threshold = spec.window, spec.threshold
     spec.x0 = np.array(log.y[0] if x0 is None else x0, dtype=float)
-    diag = spec.diagnoser()
+    structured = _structured_design(spec, log.h) if sensor_isolation else None
+    if structured is not None and x0 is None:
+        spec.x0 = initial_state_fit(log, window)
+    diag = spec.diagnoser() if structured is None else structured_diagnoser(structured, spec, log.h)
     N = log.n
-    RN = np.zeros((N, 3))
-    FL = np.zeros((N, 3), dtype=bool)
+    RN = np.zeros((N, len(diag.generators)))
     for k in range(N):
-        rn, fl = diag.evaluate(log.y[k])
+        RN[k] = diag.evaluate(log.y[k])[0]
         diag.advance(log.y[k], log.u[k])
-        RN[k], FL[k] = rn, fl
-    latch = list(diag.latch_steps)
     t0 = float(log.t[0])
+    verdict = None
+    if structured is None:
+        latch = list(diag.latch_steps)
+    else:
+        verdict = decide(diag.latch_steps, structured.names, fault_step(SENSOR_CONFIRM, log.h), diag.elevated_steps)
+        latch = [verdict["wheels"].get(i) for i in (1, 2, 3)]
+    FL = np.zeros((N, 3), dtype=bool)
+    for i, k in enumerate(latch):
+        if k is not None:
+            FL[k:, i] = True
     faults = tuple(faults or ())
     s = summarize([None if k is None else t0 + k * log.h for k in latch], faults, False, wrong_flag_horizon=1.0)
     kf = None if not faults else int(np.searchsorted(log.t, min(f.time for f in faults) - 1e-9 * log.h))
-    s["peak_pre_fault"] = RN[:kf].max(axis=0).tolist() if kf is None or kf > 0 else [0.0] * 3
-    s["peak_post_fault"] = RN[kf:].max(axis=0).tolist() if kf is not None else [0.0] * 3
+    s["peak_pre_fault"] = RN[:kf, :3].max(axis=0).tolist() if kf is None or kf > 0 else [0.0] * 3
+    s["peak_post_fault"] = RN[kf:, :3].max(axis=0).tolist() if kf is not None else [0.0] * 3
     s["stop_time"] = None
     s["flagged"] = [i + 1 for i in range(3) if latch[i] is not None]
     s["severity"] = {str(w): e.as_dict() for w, e in
                      estimate_severity(diag, log.y, log.u, latch, log.h, t0=t0).items()}
+    if verdict is not None:
+        s.update(sensor_summary(verdict, structured.names, diag.latch_steps, RN.max(axis=0, initial=0.0), log.h, t0))
     s["log"] = log.describe()
-    s["design"] = {"source": source, "scheme": spec.scheme, "window": window, "threshold": threshold, "h": log.h}
+    s["design"] = {"source": source, "scheme": spec.scheme, "window": window, "threshold": threshold, "h": log.h,
+                   "sensor_isolation": verdict is not None}
     s["scheme"] = spec.scheme
     s["engine"] = "diagnose"
-    return Diagnosis(log, RN, FL, latch, s, threshold, window, source)
+    return Diagnosis(log, RN[:, :3].copy(), FL, latch, s, threshold, window, source)
+
+
+def initial_state_fit(log, window):
+    """The state at the log's first sample from a straight line through each channel over its first ``window``
+    seconds (at least 10 samples): the noise of one sample, which the slow kinematic and yaw observers of the
+    structured bank would carry for seconds as an offset, averaged down (by ``2 / sqrt(n)`` for ``n`` samples)."""
+    n = int(min(log.n, max(10, round(window / log.h))))
+    if n < 3:
+        return np.array(log.y[0], dtype=float)
+    t = np.asarray(log.t[:n], dtype=float) - float(log.t[0])
+    A = np.column_stack([np.ones(n), t])
+    coef, *_ = np.linalg.lstsq(A, np.asarray(log.y[:n], dtype=float), rcond=None)
+    return coef[0]
+
+
+def _structured_design(spec, h):
+    """The structured bank (:mod:`fdi.structured`) on the design's model, scheme, point and wheel poles."""
+    params = RobotParams(**spec.params) if spec.params else RobotParams()
+    poles = {tuple(np.round(np.asarray(p, dtype=complex), 12)) for p in spec.poles}
+    if len(poles) > 1:
+        raise LogError(f"--sensor-isolation: the design {spec.source} has generators with different poles; the "
+                       "structured bank takes one pole list for its wheel generators")
+    point = None
+    if spec.scheme == "fixed" and spec.point is not None:
+        pt = spec.point
+        point = OperatingPoint(pt["phi"], pt["vx"], pt["vy"], tau=None if pt.get("tau") is None else tuple(pt["tau"]))
+    poles = np.asarray(spec.poles[0]) if spec.poles else None
+    default = design_structured_bank(params, None, scheme=spec.scheme, point=point, h=h, window=spec.window)
+    if poles is None or np.allclose(np.sort_complex(poles), np.sort_complex(default.generators[0].poles),
+                                    rtol=1e-12, atol=0.0):
+        return default   # the wheel generators' default poles (the others are the bank's own)
+    return design_structured_bank(params, None, scheme=spec.scheme, point=point, poles=poles, h=h,
+                                  window=spec.window)
+
+
+def structured_diagnoser(design, spec, h):
+    """The structured bank's online diagnoser at ``h`` from the spec's x0, window and threshold."""
+    cls = MovingOnlineDiagnoser if spec.scheme == "decoupled" else OnlineDiagnoser
+    return cls(design.discretize(h), spec.window, spec.threshold, spec.x0, elevated=ELEVATED * spec.threshold)
 
 
 def _atomic(path, write):
