@@ -248,3 +248,44 @@ def test_the_body_frame_design_runs_live_as_offline(faulty_bag, tmp_path):
     assert np.allclose(live.rnorm, rn, rtol=1e-9, atol=1e-15)
     assert live.latch_times == [None if s is None else log.t[0] + s * log.h for s in ref.latch_steps]
     assert live.latch_times[0] is None and live.latch_times[2] is None and 1.5 < live.latch_times[1] < 1.7
+
+
+@pytest.mark.parametrize("case", ["VX bias", "wheel 2"])
+def test_with_sensor_isolation_a_failing_sensor_has_its_own_status_and_no_wheel_is_blamed(case, tmp_path):
+    """A figure eight in a bag at the design's 1 ms (the sensor residuals need it: at 100 Hz the sampled commands
+    leave them above the threshold, docs/sensors.md), fed message by message to the node's logic with
+    sensor_isolation: a VX bias sets 'fdi: sensor VX' to ERROR and no wheel; a wheel fault sets its wheel and no
+    sensor; both as `fdi diagnose --sensor-isolation` says on the same bag (the same declared times)."""
+    from fdi.trajectory import FigureEight
+    kw = dict(sensor_faults="VX:bias:2:0.005") if case == "VX bias" else dict(faults=parse_faults("2", 2.0))
+    res = simulate(Scenario(duration=3.5, seed=6, trajectory=FigureEight(0.3, 0.04), **kw))
+    bag = write_bag(tmp_path / "run", res.t, res.y, res.u_cmd, cmd_type="Float64MultiArray")
+    off = diagnose_log(read_bag(bag), sensor_isolation=True)
+    live = _live(sensor_isolation=True)
+    for n, (topic, msg, stamp) in enumerate(_messages(bag)):
+        now = 100.0 + 0.005 * n
+        if topic == "/odom":
+            assert live.on_odometry(stamp, odometry_state(msg), now) is None
+        else:
+            assert live.on_command(stamp, command_values(msg), now) is None
+    st = {s.name: s for s in live.statuses(now)}
+    assert sorted(st) == sorted([f"fdi: wheel {i}" for i in (1, 2, 3)] + [f"fdi: sensor {c}" for c in
+                                                                        ("X", "Y", "phi", "VX", "VY", "Vphi")])
+    errors = sorted(n for n, s in st.items() if s.level == ERROR)
+    assert errors == (["fdi: sensor VX"] if case == "VX bias" else ["fdi: wheel 2"]), errors
+    assert live.sensor_times == pytest.approx(off.summary["sensor_faults"], abs=1e-9)
+    want = [off.summary["latch_times"][str(i)] for i in (1, 2, 3)]
+    assert all((a is None and b is None) or abs(a - b) < 1e-9 for a, b in zip(live.latch_times, want))
+
+
+def test_sensor_isolation_comes_from_the_option_or_the_params_file(tmp_path):
+    from fdi.cli import build_parser
+    from fdi.cli.ros import config_from_args
+    assert config_from_args(build_parser().parse_args(["ros", "--sensor-isolation"])).sensor_isolation is True
+    assert config_from_args(build_parser().parse_args(["ros"])).sensor_isolation is False
+    params = tmp_path / "fdi.yaml"
+    params.write_text("fdi:\n  ros__parameters:\n    sensor_isolation: true\n")
+    assert config_from_args(build_parser().parse_args(["ros", "--params-file", str(params)])).sensor_isolation
+    params.write_text("fdi:\n  ros__parameters:\n    sensor_isolation: sometimes\n")
+    with pytest.raises(Exception, match=r"sensor_isolation must be true or false; got 'sometimes'"):
+        config_from_args(build_parser().parse_args(["ros", "--params-file", str(params)]))

@@ -111,6 +111,9 @@ def register(sub):
     g.add_argument("--scheme", choices=("decoupled", "fixed"), default=None,
                    help="the design file's; without --design, decoupled (the body-frame bank, which holds while the "
                         "robot moves) unless fixed is asked for")
+    g.add_argument("--sensor-isolation", action="store_true", default=None,
+                   help="run the structured bank: a status per measured sensor (fdi: sensor VX), ERROR when that "
+                        "sensor fails, and a failing sensor never reported as a wheel (docs/sensors.md)")
     g.add_argument("--window", type=finite("--window"), help="moving-average window [s] (default: the design "
                    "file's, else 0.1)")
     g.add_argument("--threshold", type=finite("--threshold"), help="threshold on ||r_i|| (default: the design "

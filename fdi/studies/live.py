@@ -50,10 +50,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ..decoupling import MovingOnlineDiagnoser
+from ..evaluation import OnlineDiagnoser, fault_step
 from ..exceptions import FDIError
 from ..fmi.codegen import design_meta, design_spec
+from ..model import OperatingPoint, RobotParams
+from ..structured import DEFAULT_SENSOR_POLE, ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
 
-__all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "odometry_state",
+__all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "sensor_statuses",
+           "structured_design", "structured_diagnoser", "rearm", "WARMUP", "odometry_state",
            "command_values", "stamp_seconds", "make_spec", "ros_environment", "import_rclpy", "run_node",
            "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "RCLPY_MISSING"]
 
@@ -82,6 +87,12 @@ class LiveConfig:
     scheme : str or None
         ``decoupled`` (the body-frame bank, which holds while the robot moves; the default without a design) or
         ``fixed``; with a design, checked against the file's.
+    sensor_isolation : bool
+        Run the structured bank (:mod:`fdi.structured`) on the design's model: one more status per measured
+        channel (``fdi: sensor VX``), ERROR when that sensor is declared faulty; a failing sensor is never reported
+        as a wheel.  The filters start from a line fitted over the first window of samples after each (re)start,
+        as ``fdi diagnose --sensor-isolation`` starts them, so the statuses lag by one window there, and the sensor
+        generators' latches of the first :data:`WARMUP` seconds are let go (:func:`rearm`).
     window, threshold : float or None
         Moving-average window [s] and threshold; None: the design file's, else 0.1 s and 8e-4.
     log_step : float or None
@@ -115,6 +126,7 @@ class LiveConfig:
 
     design: str = None
     scheme: str = None
+    sensor_isolation: bool = False
     window: float = None
     threshold: float = None
     log_step: float = None
@@ -149,6 +161,8 @@ class LiveConfig:
             raise LiveError(f"max_gap must exceed 1 sample period; got {self.max_gap!r}")
         if self.scheme not in (None, "decoupled", "fixed"):
             raise LiveError(f"scheme must be decoupled or fixed; got {self.scheme!r}")
+        if not isinstance(self.sensor_isolation, bool):
+            raise LiveError(f"sensor_isolation must be true or false; got {self.sensor_isolation!r}")
         if self.twist_frame not in ("child", "parent"):
             raise LiveError(f"twist_frame must be child or parent; got {self.twist_frame!r}")
         if self.cmd_type not in ("Float64MultiArray", "JointState"):
@@ -268,16 +282,78 @@ def wheel_statuses(rnorm, latch_times, threshold, hardware_id="", level=None, me
                   ("latch_time", "none" if lt is None else f"{lt:.6f}")]
         if sample_time is not None:
             values.append(("sample_time", f"{sample_time:.6f}"))
-        if lt is not None:
-            msg = f"fault latched at {lt:.3f} s"
-            if message and level not in (None, OK):
-                msg += f"; {message}"
-            out.append(WheelStatus(ERROR, f"fdi: wheel {i + 1}", msg, hardware_id, values))
-        else:
-            out.append(WheelStatus(OK if level is None else level, f"fdi: wheel {i + 1}",
-                                   "no fault" if level in (None, OK) and not message else message, hardware_id,
-                                   values))
+        out.append(_status(f"fdi: wheel {i + 1}", lt, "fault latched", values, hardware_id, level, message))
     return out
+
+
+def _status(name, t, what, values, hardware_id, level, message):
+    """ERROR with ``what at t`` (and the current problem appended) once ``t`` is set, else ``level`` (OK, "no
+    fault" by default) with ``message``."""
+    if t is not None:
+        msg = f"{what} at {t:.3f} s"
+        if message and level not in (None, OK):
+            msg += f"; {message}"
+        return WheelStatus(ERROR, name, msg, hardware_id, values)
+    return WheelStatus(OK if level is None else level, name,
+                       "no fault" if level in (None, OK) and not message else message, hardware_id, values)
+
+
+def sensor_statuses(channels, declared, hardware_id="", level=None, message=None, sample_time=None):
+    """One :class:`WheelStatus` per measured channel of the structured bank (``fdi: sensor VX``): ERROR once that
+    sensor is declared faulty (``declared``: channel -> time), else ``level`` (OK by default), as
+    :func:`wheel_statuses` does for the wheels."""
+    out = []
+    for c in channels:
+        t = declared.get(c)
+        values = [("declared_time", "none" if t is None else f"{t:.6f}")]
+        if sample_time is not None:
+            values.append(("sample_time", f"{sample_time:.6f}"))
+        out.append(_status(f"fdi: sensor {c}", t, "sensor fault declared", values, hardware_id, level, message))
+    return out
+
+
+def structured_design(spec, h):
+    """The structured bank (:mod:`fdi.structured`) on a design's model, scheme, point and wheel poles (the route of
+    ``fdi diagnose --sensor-isolation`` and ``fdi ros --sensor-isolation``)."""
+    params = RobotParams(**spec.params) if spec.params else RobotParams()
+    if len({tuple(np.round(np.asarray(p, dtype=complex), 12)) for p in spec.poles}) > 1:
+        raise LiveError(f"sensor isolation: the design {spec.source} has generators with different poles; the "
+                        "structured bank takes one pole list for its wheel generators")
+    point = None
+    if spec.scheme == "fixed" and spec.point is not None:
+        pt = spec.point
+        point = OperatingPoint(pt["phi"], pt["vx"], pt["vy"], tau=None if pt.get("tau") is None else tuple(pt["tau"]))
+    poles = np.asarray(spec.poles[0]) if spec.poles else None
+    default = design_structured_bank(params, None, scheme=spec.scheme, point=point, h=h, window=spec.window)
+    if poles is None or np.allclose(np.sort_complex(poles), np.sort_complex(default.generators[0].poles),
+                                    rtol=1e-12, atol=0.0):
+        return default   # the wheel generators' default poles (the others are the bank's own)
+    return design_structured_bank(params, None, scheme=spec.scheme, point=point, poles=poles, h=h,
+                                  window=spec.window)
+
+
+#: After the structured bank's filters start from a log or the live stream (not from a known state, as in a
+#: simulation), its kinematic and yaw observers carry the start's error for a few of their time constants
+#: (``1 / DEFAULT_SENSOR_POLE`` = 0.5 s): their latches before this many seconds are let go (:func:`rearm`).
+WARMUP = 3.0 / DEFAULT_SENSOR_POLE
+
+
+def rearm(diag, h):
+    """At the structured bank's ``WARMUP``-th second after its filters started (``diag.k``), let go of the latches
+    and elevations of the sensor generators (all but ``W1..W3``), so that a residual still high then latches again
+    and one that was high only while its observer converged does not count."""
+    if diag.k != round(WARMUP / h):
+        return
+    for i in range(3, len(diag.generators)):
+        diag.flags[i] = False
+        diag.latch_steps[i] = None
+        diag.elevated_steps[i] = None
+
+
+def structured_diagnoser(design, spec, h):
+    """The structured bank's online diagnoser at ``h`` from the spec's x0, window and threshold."""
+    cls = MovingOnlineDiagnoser if spec.scheme == "decoupled" else OnlineDiagnoser
+    return cls(design.discretize(h), spec.window, spec.threshold, spec.x0, elevated=ELEVATED * spec.threshold)
 
 
 # ----------------------------------------------------------------------------- the node's logic
@@ -304,11 +380,17 @@ class LiveDiagnoser:
 
     def __init__(self, spec, config):
         self.config = config
-        self.diag = spec.diagnoser()
+        h = float(spec.generators[0].h)
+        self.structured = structured_design(spec, h) if config.sensor_isolation else None
+        self.diag = spec.diagnoser() if self.structured is None else structured_diagnoser(self.structured, spec, h)
         self.h = float(self.diag.h)
         self.threshold = float(self.diag.threshold)
-        self.rnorm = np.zeros(3)
+        self.rnorm = np.zeros(len(self.diag.generators))
         self.latch_times = [None] * 3
+        self.sensor_times = {}               # channel -> when its sensor was declared faulty (structured bank)
+        self.channels = list(self.structured.measured) if self.structured is not None else []
+        self._warm = None                    # structured bank: the samples of the first window, before the filters start
+        self._confirm = fault_step(SENSOR_CONFIRM, h)
         self.new_latches = []
         self.t_last = None
         self.samples = self.odom_messages = self.cmd_messages = self.dropped = self.restarts = 0
@@ -437,23 +519,69 @@ class LiveDiagnoser:
         return self._cmds[0][1]
 
     def _sample(self, t, y):
-        rn, fl = self.diag.evaluate(y)
-        self.diag.advance(y, self._command_at(t))
-        self.rnorm = rn
-        for i in range(3):
-            if fl[i] and self.latch_times[i] is None:
-                self.latch_times[i] = t
-                self.new_latches.append(i + 1)
+        u = self._command_at(t)
         self.t_last = t
         self.samples += 1
+        if self._warm is not None:   # the structured bank's first window: kept until the filters can start
+            self._warm.append((t, np.array(y, dtype=float), np.array(u, dtype=float)))
+            if len(self._warm) >= self._n_warm:
+                self._flush()
+            return
+        self._step(t, y, u)
+
+    def _step(self, t, y, u):
+        if self.structured is not None:
+            rearm(self.diag, self.h)
+        k = self.diag.k
+        rn, fl = self.diag.evaluate(y)
+        self.diag.advance(y, u)
+        self.rnorm = rn
+        if self.structured is None:
+            for i in range(3):
+                if fl[i] and self.latch_times[i] is None:
+                    self.latch_times[i] = t
+                    self.new_latches.append(i + 1)
+        elif k >= round(WARMUP / self.h) and any(s is not None for s in self.diag.elevated_steps):
+            self._declare(k)   # nothing is declared while the latches of the warm-up may still be let go
+
+    def _declare(self, now):
+        """The structured verdict on the latches so far of this run of the filters, at its sample ``now``: what it
+        declares by then is declared (a verdict step still ahead, such as X's wait for a V generator, is not yet),
+        and stays declared."""
+        v = decide(self.diag.latch_steps, self.structured.names, self._confirm, self.diag.elevated_steps)
+        for i, k in v["wheels"].items():
+            if k <= now and self.latch_times[i - 1] is None:
+                self.latch_times[i - 1] = self._t0 + k * self.h
+                self.new_latches.append(i)
+        for c, k in v["sensors"].items():
+            if k <= now:
+                self.sensor_times.setdefault(c, self._t0 + k * self.h)
+
+    def _flush(self):
+        """Start the structured bank from the state fitted over the first window, then run the window through it."""
+        buf, self._warm = self._warm, None
+        t = np.array([b[0] for b in buf]) - buf[0][0]
+        A = np.column_stack([np.ones(t.size), t])
+        x0 = np.linalg.lstsq(A, np.array([b[1] for b in buf]), rcond=None)[0][0]
+        self._reset_filters(x0)
+        for tk, yk, uk in buf:
+            self._step(tk, yk, uk)
+
+    def _reset_filters(self, y):
+        flags, latch = self.diag.flags.copy(), list(self.diag.latch_steps)
+        self.diag.reset(y)
+        if self.structured is None:   # the wheel flags are the filters' own: kept through a restart
+            self.diag.flags[:] = flags
+            self.diag.latch_steps = latch
 
     def _start(self, stamp, y):
         """(Re)start the grid and the filters at this odometry sample; latched flags are kept."""
-        flags, latch = self.diag.flags.copy(), list(self.diag.latch_steps)
-        self.diag.reset(y)
-        self.diag.flags[:] = flags
-        self.diag.latch_steps = latch
         self._t0, self._k, self._prev = stamp, 0, None
+        if self.structured is not None:   # declared wheels and sensors are kept; the verdict starts again
+            self._warm = []
+            self._n_warm = max(10, round(self.diag.window / self.h))
+        else:
+            self._reset_filters(y)
         self._sample(stamp, y)
         self._k = 1
 
@@ -499,8 +627,9 @@ class LiveDiagnoser:
             level, message = WARN, self._warning[1]
         elif self._cmd_seen is not None and now - self._cmd_seen > c.stale_timeout:
             level, message = WARN, f"no command on {c.cmd_topic} for more than {c.stale_timeout:g} s; holding the last"
-        return wheel_statuses(self.rnorm, self.latch_times, self.threshold, c.hardware_id, level, message,
-                              self.t_last)
+        out = wheel_statuses(self.rnorm[:3], self.latch_times, self.threshold, c.hardware_id, level, message,
+                             self.t_last)
+        return out + sensor_statuses(self.channels, self.sensor_times, c.hardware_id, level, message, self.t_last)
 
 
 # ----------------------------------------------------------------------------- rclpy

@@ -58,15 +58,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..decoupling import MovingOnlineDiagnoser
-from ..evaluation import OnlineDiagnoser, fault_step, summarize
+from ..evaluation import fault_step, summarize
 from ..exceptions import FDIError
 from ..fmi.codegen import design_spec
-from ..model import STATE_NAMES, OperatingPoint, RobotParams
+from ..model import STATE_NAMES
 from ..severity import estimate_severity
 from ..simulation import sensor_summary
-from ..structured import ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
-from .live import wheel_statuses
+from ..structured import SENSOR_CONFIRM, decide
+from .live import rearm, structured_design, structured_diagnoser, wheel_statuses
 from .plotting import plot_residuals, pyplot
 from .report import json_default, write_csv
 
@@ -597,13 +596,15 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
     spec, source = design_spec(design, log.h, window, threshold, scheme, error=LogError)
     window, threshold = spec.window, spec.threshold
     spec.x0 = np.array(log.y[0] if x0 is None else x0, dtype=float)
-    structured = _structured_design(spec, log.h) if sensor_isolation else None
+    structured = structured_design(spec, log.h) if sensor_isolation else None
     if structured is not None and x0 is None:
         spec.x0 = initial_state_fit(log, window)
     diag = spec.diagnoser() if structured is None else structured_diagnoser(structured, spec, log.h)
     N = log.n
     RN = np.zeros((N, len(diag.generators)))
     for k in range(N):
+        if structured is not None:
+            rearm(diag, log.h)
         RN[k] = diag.evaluate(log.y[k])[0]
         diag.advance(log.y[k], log.u[k])
     t0 = float(log.t[0])
@@ -647,32 +648,6 @@ def initial_state_fit(log, window):
     A = np.column_stack([np.ones(n), t])
     coef, *_ = np.linalg.lstsq(A, np.asarray(log.y[:n], dtype=float), rcond=None)
     return coef[0]
-
-
-def _structured_design(spec, h):
-    """The structured bank (:mod:`fdi.structured`) on the design's model, scheme, point and wheel poles."""
-    params = RobotParams(**spec.params) if spec.params else RobotParams()
-    poles = {tuple(np.round(np.asarray(p, dtype=complex), 12)) for p in spec.poles}
-    if len(poles) > 1:
-        raise LogError(f"--sensor-isolation: the design {spec.source} has generators with different poles; the "
-                       "structured bank takes one pole list for its wheel generators")
-    point = None
-    if spec.scheme == "fixed" and spec.point is not None:
-        pt = spec.point
-        point = OperatingPoint(pt["phi"], pt["vx"], pt["vy"], tau=None if pt.get("tau") is None else tuple(pt["tau"]))
-    poles = np.asarray(spec.poles[0]) if spec.poles else None
-    default = design_structured_bank(params, None, scheme=spec.scheme, point=point, h=h, window=spec.window)
-    if poles is None or np.allclose(np.sort_complex(poles), np.sort_complex(default.generators[0].poles),
-                                    rtol=1e-12, atol=0.0):
-        return default   # the wheel generators' default poles (the others are the bank's own)
-    return design_structured_bank(params, None, scheme=spec.scheme, point=point, poles=poles, h=h,
-                                  window=spec.window)
-
-
-def structured_diagnoser(design, spec, h):
-    """The structured bank's online diagnoser at ``h`` from the spec's x0, window and threshold."""
-    cls = MovingOnlineDiagnoser if spec.scheme == "decoupled" else OnlineDiagnoser
-    return cls(design.discretize(h), spec.window, spec.threshold, spec.x0, elevated=ELEVATED * spec.threshold)
 
 
 def _atomic(path, write):
