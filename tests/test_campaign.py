@@ -668,3 +668,26 @@ def test_a_worker_killed_ends_the_campaign_in_one_line(tmp_path):
     assert "the rows written so far are kept: finish with --resume" in err
     time.sleep(0.5)
     assert not [k for k in kids if _alive(k)] and not read_rows(rows)[1]
+
+
+def _die():
+    os._exit(3)
+
+
+def test_stop_pool_leaves_no_manager_thread_for_the_exit_to_race():
+    """After a worker died, stop_pool waits for the executor's manager thread: Python 3.11's exit hook would else
+    write to the wake-up pipe that thread is closing ("OSError: Bad file descriptor", a traceback after our one
+    line; 1 exit in 36 on a busy machine)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    from fdi.studies.campaign import stop_pool
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))
+    manager = None
+    with pytest.raises(BrokenProcessPool):
+        fut = pool.submit(_die)
+        manager = pool._executor_manager_thread
+        fut.result(timeout=60)
+    stop_pool(pool)
+    assert manager is not None and not manager.is_alive()

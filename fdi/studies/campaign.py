@@ -1065,6 +1065,7 @@ def stop_pool(pool):
     a Ctrl-C or an error their results are not wanted.
     """
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)   # shutdown forgets it
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         try:
@@ -1076,6 +1077,11 @@ def stop_pool(pool):
             proc.join(timeout=5)
         except (OSError, ValueError, AssertionError):
             pass
+    # Let the executor's manager thread finish here: at exit, concurrent.futures wakes it through a pipe that the
+    # thread closes on its way out, unlocked in Python 3.11; a worker's death made the two race, and the exit
+    # printed "OSError: Bad file descriptor" with a traceback after our one line (1 run in 36 with the machine busy).
+    if manager is not None:
+        manager.join(timeout=5)
 
 
 class _Interrupt:
