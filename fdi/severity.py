@@ -181,7 +181,7 @@ def estimate_severity(diagnoser, y, u, latch_steps, h, x0=None, level=0.95, nois
                                                   horizon, t0, 1).items()}
 
 
-def severity_over_time(diagnoser, y, u, latch_steps, h, points=25, x0=None, level=0.95, noise_variance=None,
+def severity_over_time(diagnoser, y, u, latch_steps, h, points=10, x0=None, level=0.95, noise_variance=None,
                        search=SEARCH, horizon=HORIZON, t0=0.0):
     """The estimate of :func:`estimate_severity` as the data after the latch come in: ``{wheel: [SeverityEstimate,
     ...]}`` with the window ending at ``points`` times spread evenly from just after the latch to ``horizon`` after

@@ -856,7 +856,7 @@ def severity_of(scenario, y, u_cmd, latch, over_time=False):
         return {}
     diag = _wheel_diagnoser(scenario)
     if over_time:
-        return severity_over_time(diag, y, u_cmd, latch, scenario.h)
+        return severity_over_time(diag, y, u_cmd, latch, scenario.h, points=10)
     return {str(w): e.as_dict() for w, e in estimate_severity(diag, y, u_cmd, latch, scenario.h).items()}
 
 

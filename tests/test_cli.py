@@ -4,7 +4,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -165,8 +164,10 @@ def test_unknown_trajectory_through_the_command_line():
 
 def _interrupted(cmd, delay):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(delay)
-    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=delay)          # finished before the moment: nothing to interrupt
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     return proc.returncode, err
 
