@@ -30,12 +30,14 @@ SLOW_FIXTURES = {"fmu_dir", "native_fmu", "packed", "plants", "fmus", "tool", "v
 SLOW_MODULES = {"test_master_robustness", "test_external_tools", "test_fmu_hygiene", "test_steploop",
                 "test_native_system", "test_fmus", "test_fmu_moving", "test_cosim", "test_build", "test_plantswap",
                 "test_errors", "test_campaign", "test_calibrate", "test_contract", "test_native", "test_ros",
-                "test_fmi3_build"}
+                "test_fmi3_build", "test_diagnose_sensors"}
 #: Single tests of other modules that take seconds (subprocess loops, long simulations).
 SLOW_TESTS = {"test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_130",
               "test_moving_diagnoser_holds_while_turning", "test_reported_95_percent_intervals_cover_over_50_seeds",
               "test_paper_command_short", "test_exact_on_the_nonlinear_plant_turning_fast",
-              "test_plant_loop_is_the_model", "test_hifi_plant_with_lag_and_coulomb_is_recovered"}
+              "test_plant_loop_is_the_model", "test_hifi_plant_with_lag_and_coulomb_is_recovered",
+              "test_placements_kept_between_processes_give_the_same_bank_without_scipy_signal", "test_study_table_and_cli",
+              "test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves"}
 
 
 def pytest_collection_modifyitems(config, items):
