@@ -8,4 +8,5 @@ bash scripts/setup_venv.sh dev
 # Byte-compile the package once: the suite starts hundreds of processes that import it (CLI commands, FMU hosts,
 # campaign workers), and where PYTHONDONTWRITEBYTECODE is set each would compile every module again (0.3-0.5 s).
 .venv/bin/python -m compileall -q fdi >/dev/null
+.venv/bin/python scripts/warm_kernels.py   # the Numba kernels into their disk cache, once (its docstring says why)
 .venv/bin/python -m pytest -n auto "$@"
