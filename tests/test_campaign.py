@@ -691,3 +691,45 @@ def test_stop_pool_leaves_no_manager_thread_for_the_exit_to_race():
         fut.result(timeout=60)
     stop_pool(pool)
     assert manager is not None and not manager.is_alive()
+
+
+SIZED = """
+name = "sized"
+seeds = [1, 2]
+[base]
+duration = 5.0
+fault_time = 3.0
+scheme = "decoupled"
+[base.trajectory]
+name = "figure8"
+size = 0.3
+speed = 0.04
+[grid]
+faults = ["none", "2", "1,3"]
+severity = [0.5]
+size_faults = [false, true]
+"""
+
+
+def test_size_faults_sizes_every_flagged_wheel_and_the_summary_tabulates_the_errors(tmp_path):
+    """With size_faults the faulty runs are run with traces and their rows get fdi simulate's severity; the rows
+    of the same runs without it are the same otherwise, and keep the ids they had before the setting existed."""
+    c = parse_campaign(SIZED)
+    res = run_campaign(c, tmp_path, workers=1, progress=False)
+    assert res["failed"] == 0, [r.get("error") for r in res["rows"]]
+    by = {(r["params"]["size_faults"], tuple(r["faulty"]), r["params"]["seed"]): r for r in res["rows"]}
+    for (sized, faulty, seed), r in by.items():
+        if not sized:
+            assert "severity" not in r
+            continue
+        twin = by[(False, faulty, seed)]
+        assert {k: r[k] for k in ("latch_times", "isolated", "stop_time", "cross")} == \
+            {k: twin[k] for k in ("latch_times", "isolated", "stop_time", "cross")}
+        if faulty:
+            assert set(r["severity"]) == {str(w) for w in faulty}
+            assert all(abs(e["estimate"] - 0.5) < 0.03 for e in r["severity"].values())
+    unsized = parse_campaign(SIZED.replace("size_faults = [false, true]", ""))
+    assert {r.id for r in unsized.runs} == {r["id"] for r in res["rows"] if not r["params"]["size_faults"]}
+    group = next(g for g in res["summary"]["groups"] if g["sizing"])
+    assert group["sizing"]["single partial"]["wheels"] == 2 and group["sizing"]["concurrent partial"]["wheels"] == 4
+    assert "Fault sizes after the flag" in (tmp_path / "summary.md").read_text()

@@ -55,7 +55,7 @@ from ..exceptions import FDIError
 from ..fmi.master import CosimError, CoSimulation
 from ..model import STATE_NAMES, RobotParams
 from ..sensors import SENSOR_FAULT_KINDS, SensorFault
-from ..simulation import MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary
+from ..simulation import MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary, simulate
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
 from .campaign_stats import write_summary
 from .cosim import cosim_scenario, default_system
@@ -292,6 +292,7 @@ SETTINGS = {
     "sensor_fault_size": (lambda w, v: _number(w, v), 0.0),
     "sensor_isolation": (_bool, False),
     "sensor_fault_sigmas": (lambda w, v: None if v is None else _number(w, v, low=0.0, low_open=True), None),
+    "size_faults": (_bool, False),
 }
 #: Settings drawn per entry in ``[random]`` (a table of distributions).
 NESTED = ("plant_scale", "design_scale", "trajectory_params")
@@ -299,7 +300,8 @@ NESTED = ("plant_scale", "design_scale", "trajectory_params")
 #: campaigns written before them do not change.
 MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max", "on_fault")
 #: Settings of the sensor faults (:mod:`fdi.sensors`), left out of a run's id at their defaults as MOVING.
-SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation", "sensor_fault_sigmas")
+SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation", "sensor_fault_sigmas",
+          "size_faults")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 
 
@@ -867,7 +869,11 @@ def run_one(run, engine="fast", thresholds=(), cosim=None, session=None):
     row = {"id": run.id, "index": run.index, "params": run.params}
     try:
         sc = scenario_from_params(run.params)
-        if engine == "fast":
+        if engine == "fast" and run.params.get("size_faults") and sc.faults:
+            # the traces the fault sizes are estimated from (fdi.severity): a run of fdi simulate
+            res = simulate(sc)
+            summary, cross = res.summary, first_crossings(res.rnorm[:, :3], thresholds)
+        elif engine == "fast":
             out = run_kernel(sc, record=False, grid=thresholds)
             summary, cross = run_summary(sc, out), out["cross"][:3]  # the wheel generators' (structured bank too)
         else:

@@ -306,6 +306,12 @@ def _severity_stats(rows, horizon):
     return out
 
 
+def _fault_class(row):
+    """``single`` or ``concurrent``, ``complete`` or ``partial``: the class of a faulty run."""
+    return (("single " if len(row["faulty"]) == 1 else "concurrent ")
+            + ("complete" if row["params"]["severity"] >= 1.0 else "partial"))
+
+
 def _carrying_on(rows):
     """Faulty runs on a path, by ``on_fault`` and fault class (single / concurrent, complete / partial): paths
     completed, the final and the largest position error after the fault, what the supervisor did, and the error of
@@ -314,9 +320,7 @@ def _carrying_on(rows):
     for r in rows:
         if not r["faulty"] or r.get("tracking") is None:
             continue
-        sev = r["params"]["severity"]
-        cls = ("single " if len(r["faulty"]) == 1 else "concurrent ") + ("complete" if sev >= 1.0 else "partial")
-        out.setdefault((r["params"].get("on_fault", "stop"), cls), []).append(r)
+        out.setdefault((r["params"].get("on_fault", "stop"), _fault_class(r)), []).append(r)
     table = {}
     for (mode, cls), sub in sorted(out.items()):
         actions = {}
@@ -333,6 +337,28 @@ def _carrying_on(rows):
             "max_error_after_fault": distribution(r["tracking"]["max_error_after_fault"] for r in sub),
             "size_error": distribution(rho_err)}
     return table
+
+
+def _sizing(rows):
+    """Runs with ``size_faults``, by fault class: each flagged faulty wheel's size estimate (``severity``) against
+    the injected one: the error, how often the interval covers it, and how many said too little torque."""
+    out = {}
+    for r in rows:
+        sev = r.get("severity")
+        if not r["faulty"] or not r["params"].get("size_faults") or sev is None:
+            continue
+        rho = r["params"]["severity"]
+        d = out.setdefault(_fault_class(r), {"wheels": 0, "covered": 0, "not_excited": 0, "errors": []})
+        for w in map(str, r["faulty"]):
+            e = sev.get(w)
+            if e is None:
+                continue
+            d["wheels"] += 1
+            d["covered"] += bool(e["low"] <= rho <= e["high"])
+            d["not_excited"] += not e["excited"]
+            d["errors"].append(abs(e["estimate"] - rho))
+    return {k: {"wheels": v["wheels"], "covered": v["covered"], "not_excited": v["not_excited"],
+                "error": distribution(v["errors"])} for k, v in sorted(out.items())}
 
 
 def _map_axes(campaign, rows):
@@ -417,6 +443,7 @@ def summarize_rows(campaign, rows):
             "confusion": confusion(every),
             "by_severity": _severity_stats(grows, campaign.wrong_flag_horizon),
             "carrying_on": _carrying_on(grows),
+            "sizing": _sizing(grows),
             "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
             "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
             "isolation_map": _isolation_map(grows, axes, campaign.wrong_flag_horizon),
@@ -599,6 +626,14 @@ def _markdown(summary, plots):
                              f"{100 * st['isolation_rate']:.1f} % | {st['missed_detections']} | "
                              f"{st['wrong_isolations']} | {_mpm(dd)} | "
                              f"{_mpm(idl)} |")
+        if g.get("sizing"):
+            lines += ["", "Fault sizes after the flag (`size_faults`; each flagged faulty wheel, docs/theory.md §3.11):",
+                      "", "| fault class | wheels sized | interval covers rho | too little torque | error median / p95 / max |",
+                      "|---|---|---|---|---|"]
+            for name, st in g["sizing"].items():
+                e = st["error"]
+                err = "-" if not e["n"] else f"{e['median']:.4f} / {e['p95']:.4f} / {e['max']:.4f}"
+                lines.append(f"| {name} | {st['wheels']} | {st['covered']} | {st['not_excited']} | {err} |")
         if any(st["on_fault"] != "stop" for st in g.get("carrying_on", {}).values()):
             lines += ["", "After the flag, on a path (`--on-fault`; errors to the reference position):", "",
                       ("| on_fault / fault class | runs | completed | actions | final error median / p95 / max (mm) | "
