@@ -29,6 +29,10 @@ from .exceptions import ScenarioError
 
 __all__ = ["SeverityEstimate", "estimate_severity", "severity_over_time"]
 
+#: Relative model-error floor of the interval: the error left without noise (0.2-0.3 % of rho on a figure eight)
+#: and its spread over random paths (95 % intervals from the noise alone covered rho in 81-93 % of 869 sized
+#: wheels; with the floor 94-97 %).
+MODEL_FLOOR = 0.005
 #: An interval wider than +- this is "too little torque to tell".
 MAX_HALF_WIDTH = 0.15
 #: How far before the latch the onset is looked for [s].
@@ -239,6 +243,11 @@ def _one(g, i, r, u, ka, kl, kb, k_from, h, t0, z, level, noise_variance, search
             s2 = float(np.mean(np.einsum("km,km->k", rem, rem))) / _unit_residual_power(g)
     sd = np.sqrt(var1 * s2)
     low, high = _onset_union(onsets, rho, sd, z)
+    # what the noise does not account for (the sampled known input, the hold of the torque over a sample): a
+    # relative floor, added in quadrature to each side's distance from the estimate
+    floor = MODEL_FLOOR * abs(rho)
+    low = rho - np.hypot(rho - low, floor)
+    high = rho + np.hypot(high - rho, floor)
     half = (high - low) / 2.0
     excited = bool(half <= MAX_HALF_WIDTH)
     reason = "" if excited else (

@@ -21,8 +21,8 @@ def _diagnoser(sc):
 
 def test_the_interval_covers_the_true_size_at_its_level_over_seeds():
     """40 seeds of a 50 % fault of wheel 2 on a figure eight (the body-frame bank), onsets spread over a sample
-    period: the 95 % interval covers rho in at least 36 (38 measured), and the errors scaled by the stated
-    standard deviation have a spread near 1 (0.97 measured)."""
+    period: the 95 % interval covers rho in at least 36 (39 measured), and the errors scaled by the stated
+    half-width / 1.96 have a spread near 1 (0.82 measured: the model floor widens the noise's interval)."""
     covered, z = 0, []
     for seed in range(40):
         sc = Scenario(faults=parse_faults("2", 5.0 + 0.0137 * seed, severity=0.5), duration=7.0, seed=100 + seed,
@@ -56,11 +56,13 @@ def test_every_flagged_wheel_is_sized(scheme, trajectory, wheels, rho):
 
 def test_without_noise_the_estimate_is_the_true_size():
     """No noise: the body-frame bank on a figure eight sizes a 70 % fault within 0.3 % (what is left is the
-    sampled known input), the interval then as narrow as the residual's own scatter."""
+    sampled known input); the interval is then the model floor alone, +-0.5 % of the estimate, and covers it."""
+    from fdi.severity import MODEL_FLOOR
     sc = Scenario(faults=parse_faults("3", 2.0, severity=0.7), duration=3.0, noise_variance=0.0, scheme="decoupled",
                   trajectory=FigureEight(0.3, 0.04))
     e = simulate(sc).summary["severity"]["3"]
-    assert abs(e["estimate"] - 0.7) < 0.003 and e["high"] - e["low"] < 1e-3
+    assert abs(e["estimate"] - 0.7) < 0.003 and e["low"] <= 0.7 <= e["high"]
+    assert e["high"] - e["low"] == pytest.approx(2 * MODEL_FLOOR * e["estimate"], rel=0.05)
 
 
 def test_a_wheel_that_carried_too_little_torque_is_said_so():
