@@ -327,7 +327,10 @@ def _carrying_on(rows):
         rho_err = []
         for r in sub:
             a = r.get("accommodation") or {}
-            act = a.get("action") or "stop"
+            if mode == "stop":
+                act = "stop" if r.get("stopped") else "none"
+            else:
+                act = a.get("action") or "none"   # none: no flag, no switch
             actions[act] = actions.get(act, 0) + 1
             rho_err += [abs(v - r["params"]["severity"]) for v in (a.get("rho") or {}).values()]
         table[f"{mode} / {cls}"] = {
