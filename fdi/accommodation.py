@@ -247,7 +247,7 @@ class FaultTolerantSupervisor(TrackingSupervisor):
         if any_flag and self.first_flag is None:
             self.first_flag = k
         due = self.first_flag is not None and k >= self.first_flag + self.delay_steps
-        if self.action < 0 and due and k == self.first_flag + self.delay_steps:
+        if self.action < 0 and due:   # the first sample it is due: the switch
             self._switch(k)
         if self.action > 0:
             for i in range(3):

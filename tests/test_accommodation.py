@@ -125,3 +125,23 @@ def test_tracking_summary_is_the_distance_to_the_reference():
     assert fault_free["tracking"]["max_error_after_fault"] is None and fault_free["tracking"]["completed"]
     assert fault_free["accommodation"] == {"mode": "limp", "switch_time": None, "action": None, "rho": {},
                                            "reason": ""}
+
+
+def test_the_online_size_is_the_posthoc_glr_on_the_same_window():
+    """size_fault (loops, both engines) and fdi.severity's vectorised GLR are two writings of one estimator: on
+    the same residuals, torques and onsets they give the same size."""
+    import numpy as np
+    from fdi.accommodation import size_fault
+    from fdi.severity import _residuals, _size
+    from fdi.simulation import _wheel_diagnoser
+    sc = Scenario(faults=parse_faults("2", 2.0, severity=0.6), duration=3.0, trajectory=FigureEight(0.3, 0.04), seed=2)
+    res = simulate(sc)
+    diag = _wheel_diagnoser(sc)
+    g = diag.generators[1]
+    Z, V = diag.filter_rows(res.y, res.u_cmd)
+    kl = res.latch_steps[1]
+    ka, kb = kl - 500, kl + 200
+    r = _residuals(g, Z, V, g.P @ diag._initial(diag.x0), kb)
+    k0, rho, *_ = _size(g, 1, r, res.u_cmd[:, 1], ka, kl, kb)
+    online = size_fault(g.Ad, g.Bd[:, g.H.shape[1] + 1], g.M, r[ka:kb], res.u_cmd[ka:kb, 1], kl - ka + 1)
+    assert abs(online - 0.6) < 0.02 and online == pytest.approx(rho, rel=1e-9)

@@ -58,7 +58,7 @@ from ..model import OperatingPoint, RobotParams
 from ..structured import DEFAULT_SENSOR_POLE, ELEVATED, SENSOR_CONFIRM, decide, design_structured_bank
 
 __all__ = ["LiveError", "LiveConfig", "LiveDiagnoser", "WheelStatus", "wheel_statuses", "sensor_statuses",
-           "structured_design", "structured_diagnoser", "rearm", "WARMUP", "odometry_state",
+           "structured_design", "structured_diagnoser", "rearm", "WARMUP", "start_state", "start_samples", "odometry_state",
            "command_values", "stamp_seconds", "make_spec", "ros_environment", "import_rclpy", "run_node",
            "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "RCLPY_MISSING"]
 
@@ -338,6 +338,22 @@ def structured_design(spec, h):
 WARMUP = 3.0 / DEFAULT_SENSOR_POLE
 
 
+def start_samples(window, h):
+    """How many samples the structured bank's start state is fitted over: a window's, at least 10."""
+    return max(10, round(window / h))
+
+
+def start_state(t, Y):
+    """The state at ``t[0]`` from a straight line through each channel of the samples ``Y`` (rows) at times ``t``:
+    one sample's noise, which the slow kinematic and yaw observers of the structured bank would carry for seconds
+    as an offset, averaged down (by ``2 / sqrt(n)`` for ``n`` samples); the first sample itself below 3."""
+    Y = np.asarray(Y, dtype=float)
+    if Y.shape[0] < 3:
+        return Y[0].copy()
+    t = np.asarray(t, dtype=float) - float(t[0])
+    return np.linalg.lstsq(np.column_stack([np.ones(t.size), t]), Y, rcond=None)[0][0]
+
+
 def rearm(diag, h):
     """At the structured bank's ``WARMUP``-th second after its filters started (``diag.k``), let go of the latches
     and elevations of the sensor generators (all but ``W1..W3``), so that a residual still high then latches again
@@ -560,10 +576,7 @@ class LiveDiagnoser:
     def _flush(self):
         """Start the structured bank from the state fitted over the first window, then run the window through it."""
         buf, self._warm = self._warm, None
-        t = np.array([b[0] for b in buf]) - buf[0][0]
-        A = np.column_stack([np.ones(t.size), t])
-        x0 = np.linalg.lstsq(A, np.array([b[1] for b in buf]), rcond=None)[0][0]
-        self._reset_filters(x0)
+        self._reset_filters(start_state([b[0] for b in buf], [b[1] for b in buf]))
         for tk, yk, uk in buf:
             self._step(tk, yk, uk)
 
@@ -579,7 +592,7 @@ class LiveDiagnoser:
         self._t0, self._k, self._prev = stamp, 0, None
         if self.structured is not None:   # declared wheels and sensors are kept; the verdict starts again
             self._warm = []
-            self._n_warm = max(10, round(self.diag.window / self.h))
+            self._n_warm = start_samples(self.diag.window, self.h)
         else:
             self._reset_filters(y)
         self._sample(stamp, y)

@@ -65,7 +65,7 @@ from ..model import STATE_NAMES
 from ..severity import estimate_severity
 from ..simulation import sensor_summary
 from ..structured import SENSOR_CONFIRM, decide
-from .live import rearm, structured_design, structured_diagnoser, wheel_statuses
+from .live import rearm, start_samples, start_state, structured_design, structured_diagnoser, wheel_statuses
 from .plotting import plot_residuals, pyplot
 from .report import json_default, write_csv
 
@@ -598,7 +598,8 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
     spec.x0 = np.array(log.y[0] if x0 is None else x0, dtype=float)
     structured = structured_design(spec, log.h) if sensor_isolation else None
     if structured is not None and x0 is None:
-        spec.x0 = initial_state_fit(log, window)
+        n = min(log.n, start_samples(window, log.h))
+        spec.x0 = start_state(log.t[:n], log.y[:n])
     diag = spec.diagnoser() if structured is None else structured_diagnoser(structured, spec, log.h)
     N = log.n
     RN = np.zeros((N, len(diag.generators)))
@@ -635,19 +636,6 @@ def diagnose_log(log, design=None, window=None, threshold=None, faults=None, x0=
     s["scheme"] = spec.scheme
     s["engine"] = "diagnose"
     return Diagnosis(log, RN[:, :3].copy(), FL, latch, s, threshold, window, source)
-
-
-def initial_state_fit(log, window):
-    """The state at the log's first sample from a straight line through each channel over its first ``window``
-    seconds (at least 10 samples): the noise of one sample, which the slow kinematic and yaw observers of the
-    structured bank would carry for seconds as an offset, averaged down (by ``2 / sqrt(n)`` for ``n`` samples)."""
-    n = int(min(log.n, max(10, round(window / log.h))))
-    if n < 3:
-        return np.array(log.y[0], dtype=float)
-    t = np.asarray(log.t[:n], dtype=float) - float(log.t[0])
-    A = np.column_stack([np.ones(n), t])
-    coef, *_ = np.linalg.lstsq(A, np.asarray(log.y[:n], dtype=float), rcond=None)
-    return coef[0]
 
 
 def _atomic(path, write):
