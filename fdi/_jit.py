@@ -9,13 +9,25 @@ the same order.
 
 Kernels must stay in Numba's nopython subset (scalars, arrays, ``math`` and
 NumPy scalar functions, loops).
+
+The twins are cached on disk in ``cache_dir("numba")`` (``~/.cache/fdi/numba``), in a folder named by a digest
+of the source files of the kernel *and every kernel it calls*, and nothing else: a fresh checkout, another
+virtual environment or a read-only install find what an identical source compiled before (Numba's own cache
+lives beside each source file, keyed by its path), and a change to a callee's file compiles its callers again
+(Numba's own cache checks only the caller's file, and would run the old callee compiled into it).  Where that
+folder cannot be written, Numba's own cache is used.
 """
 
+import hashlib
+import inspect
 import types
 
-__all__ = ["kernel", "compiled"]
+from ._cache import cache_dir
+
+__all__ = ["kernel", "compiled", "njit_cached", "source_digest"]
 
 _TWINS = {}
+_FILES = {}  # (module, qualname) -> the source files a twin's machine code depends on
 
 
 def kernel(fn):
@@ -39,8 +51,6 @@ def compiled(fn):
     key = (fn.__module__, fn.__qualname__)
     twin = _TWINS.get(key)
     if twin is None:
-        from numba import njit  # lazy: Numba (and LLVM) only for the compiled engine
-
         env = dict(fn.__globals__)
         for name in _global_names(fn.__code__):
             callee = env.get(name)
@@ -48,5 +58,82 @@ def compiled(fn):
                 env[name] = compiled(callee)
         py = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
         py.__module__, py.__qualname__, py.__doc__ = fn.__module__, fn.__qualname__, fn.__doc__
-        twin = _TWINS[key] = njit(cache=True)(py)
+        twin = _TWINS[key] = njit_cached(py)
     return twin
+
+
+def njit_cached(fn=None, **options):
+    """``numba.njit(**options)`` with the disk cache of this module (a decorator, with or without options): for
+    compiled functions that are not kernels (the engine's loop), so that they too are compiled again when a kernel
+    they call changes."""
+    if fn is None:
+        return lambda f: njit_cached(f, **options)
+    from numba import njit  # lazy: Numba (and LLVM) only for the compiled engine
+
+    files = {inspect.getsourcefile(fn)}
+    for name in _global_names(fn.__code__):
+        dep = getattr(fn.__globals__.get(name), "py_func", None)   # a Numba dispatcher it calls
+        if dep is not None:
+            files |= _FILES.get((dep.__module__, dep.__qualname__), set())
+    _FILES[(fn.__module__, fn.__qualname__)] = files
+    twin = njit(**options)(fn)
+    cache = _disk_cache(fn, files)
+    if cache is None:
+        twin.enable_caching()
+    else:
+        twin._cache = cache
+    return twin
+
+
+def source_digest(files):
+    """The digest that names a twin's cache folder: SHA-256 over the contents of ``files`` (in sorted order)."""
+    h = hashlib.sha256()
+    for path in sorted(files):
+        with open(path, "rb") as f:
+            data = f.read()
+        h.update(len(data).to_bytes(8, "little") + data)
+    return h.hexdigest()
+
+
+def _disk_cache(py, files):
+    """A Numba function cache for ``py`` in ``cache_dir("numba")/<digest of files>``, or None (Numba's internals
+    not as known, or the folder not writable: Numba's own cache then)."""
+    try:
+        from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator  # lazy: with Numba
+    except ImportError:
+        return None
+    digest = source_digest(files)
+    path = str(cache_dir("numba") / digest[:24])
+
+    class Locator(_CacheLocator):
+        def __init__(self, py_func, py_file):
+            self._lineno = py_func.__code__.co_firstlineno
+
+        def get_cache_path(self):
+            return path
+
+        def get_source_stamp(self):
+            return digest
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                return None
+            return self
+
+    class Impl(CompileResultCacheImpl):
+        _locator_classes = [Locator, *CompileResultCacheImpl._locator_classes]
+
+    class Cache(FunctionCache):
+        _impl_class = Impl
+
+    try:
+        return Cache(py)
+    except Exception:  # noqa: BLE001 -- any surprise in Numba's internals: its own cache instead
+        return None

@@ -19,16 +19,15 @@ Two switches select what the loop runs (one compiled function serves all):
     :func:`fdi.trajectory.hold_command` toward the pose ``y[:3]`` measured at
     the stop sample.
 
-Numba's on-disk cache of this function does not notice edits to the compiled
-functions it calls in other modules (``body_signals``, ``track_command``,
-``hold_command``): after changing those, delete ``fdi/__pycache__/*.nbi``.
+The compiled functions are cached on disk keyed by the contents of this file and
+of every kernel module they call (:func:`fdi._jit.njit_cached`): an edit to
+``body_signals`` or ``size_fault`` compiles the loop again.
 """
 
 import numpy as np
-from numba import njit
 
 from . import accommodation, decoupling, sensors, trajectory
-from ._jit import compiled
+from ._jit import compiled, njit_cached
 
 body_signals = compiled(decoupling.body_signals)
 apply_sensor_faults = compiled(sensors.apply_sensor_faults)
@@ -43,7 +42,7 @@ COMPENSABLE = accommodation.COMPENSABLE
 SQRT3 = np.sqrt(3.0)
 
 
-@njit(cache=True, inline="always")
+@njit_cached(inline="always")
 def _f(coef, x, u, out):
     a1, a2, a4, b1, b2 = coef[0], coef[1], coef[2], coef[3], coef[4]
     phi, vx, vy, vp = x[2], x[3], x[4], x[5]
@@ -60,7 +59,7 @@ def _f(coef, x, u, out):
     out[5] = -b2 * vp + b1 * U3
 
 
-@njit(cache=True)
+@njit_cached
 def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
     _f(coef, x, u, k1)
     for j in range(6):
@@ -76,7 +75,7 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
         x[j] = x[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@njit(cache=True)
+@njit_cached
 def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, sf_kind, sf_k, sf_t, sf_size, Ad, Bd,
                 Mm, H, w0, nw, threshold, low, latch_low, stops, stop, stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
                 hold, rpos, rvel, racc, kp, kd, tau_max, on_fault, search_steps, hist_r, hist_u, accom, trk):

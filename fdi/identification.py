@@ -1167,8 +1167,8 @@ def simulate_velocities(ident, y, u, h):
 
 def _simulate(psi, y, u, h, geometry=None, coulomb_speed=0.05):
     if not _SIM:
-        import numba  # lazy: numba's import and the (disk-cached) compile cost ~0.5 s, only when fitting
-        _SIM.append(numba.njit(cache=True)(_simulate_py))
+        from ._jit import njit_cached  # lazy: numba's import and the (disk-cached) compile cost ~0.5 s, when fitting
+        _SIM.append(njit_cached(_simulate_py))
     y = np.asarray(y, float)
     g = geometry or RobotParams()
     return _SIM[0](np.ascontiguousarray(y[:, 2]), np.ascontiguousarray(u, dtype=float),

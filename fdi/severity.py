@@ -27,7 +27,7 @@ import numpy as np
 
 from .exceptions import ScenarioError
 
-__all__ = ["SeverityEstimate", "estimate_severity", "severity_over_time"]
+__all__ = ["SeverityEstimate", "estimate_severity", "severity_over_time", "OnlineSeverity"]
 
 #: Relative model-error floor of the interval: the error left without noise (0.2-0.3 % of rho on a figure eight)
 #: and its spread over random paths (95 % intervals from the noise alone covered rho in 81-93 % of 869 sized
@@ -219,10 +219,87 @@ def _estimates(diagnoser, y, u, latch_steps, h, x0, level, noise_variance, searc
             w0 = g.P @ diagnoser._initial(start) if start is not None else np.zeros(g.order)
         r = np.zeros((kb, g.M.shape[0]))
         r[k_from:] = _residuals(g, Z[k_from:], V[k_from:], w0, kb - k_from)
-        ends = [kb] if points <= 1 else sorted({int(e) for e in np.linspace(kl + 1, kb, points).round()})
+        ends = _ends(kl, kb, points)
         out[i + 1] = [_one(g, i, r, U[:, i], ka, kl, e, k_from, h, t0, z, level, noise_variance, search)
                       for e in ends]
     return out
+
+
+def _ends(kl, kb, points):
+    """The window ends of :func:`severity_over_time`: ``points`` samples spread evenly from ``kl + 1`` to ``kb``."""
+    return [kb] if points <= 1 else sorted({int(e) for e in np.linspace(kl + 1, kb, points).round()})
+
+
+class OnlineSeverity:
+    """The estimate of :func:`severity_over_time` sample by sample, for a diagnoser that runs online (an FMU, the
+    live node): each sample's residuals and commanded torques go into ring buffers long enough for the estimator's
+    window (``2 search + horizon``), and at each of the ``points`` window ends after a wheel's latch its fault is
+    sized from what is buffered then, with the arithmetic of :func:`estimate_severity`.
+
+    The residuals are those the running diagnoser computed (its filters started at its ``x0``), where
+    :func:`estimate_severity` replays them from the record; they agree once the filters' start is forgotten
+    (tested to 1e-9 on runs whose faults come after it).
+
+    Parameters
+    ----------
+    diagnoser : fdi.evaluation.OnlineDiagnoser or fdi.decoupling.MovingOnlineDiagnoser
+        The diagnoser that runs; :meth:`record` reads its ``residuals`` and ``latch_steps``.
+    level, noise_variance, search, horizon, points
+        As for :func:`severity_over_time`.
+    """
+
+    def __init__(self, diagnoser, level=0.95, noise_variance=None, search=SEARCH, horizon=HORIZON, points=10):
+        if not (0.0 < level < 1.0):
+            raise ScenarioError(f"severity: level must be in (0, 1); got {level}")
+        self.diagnoser = diagnoser
+        self.h = diagnoser.h
+        self.level = level
+        self.noise_variance = noise_variance
+        self.search = search
+        self.n_search = round(search / self.h)
+        self.n_horizon = max(1, round(horizon / self.h))
+        self.points = points
+        self.z = NormalDist().inv_cdf(0.5 + level / 2.0)
+        self.L = 2 * self.n_search + self.n_horizon + 2   # the noise window reaches `search` before the earliest onset
+        gens = diagnoser.generators[:3]
+        self.r = [np.zeros((self.L, g.M.shape[0])) for g in gens]
+        self.u = np.zeros((self.L, 3))
+        self.k = 0
+        self.ends = [None] * len(gens)
+        #: ``{wheel: SeverityEstimate}``: the latest estimate of every wheel sized so far (1-based wheels).
+        self.estimates = {}
+
+    def record(self, u_before):
+        """After the diagnoser evaluated sample ``k``: buffer its residuals and ``u_before``, the command of sample
+        ``k - 1`` (what the diagnoser advanced with), and size every latched wheel whose next window end is due.
+        Returns the wheels (1-based) whose estimate changed."""
+        k = self.k
+        j = k % self.L
+        for i, buf in enumerate(self.r):
+            buf[j] = self.diagnoser.residuals[i]
+        if k > 0:
+            self.u[(k - 1) % self.L] = u_before
+        self.k = k + 1
+        changed = []
+        for i, kl in enumerate(self.diagnoser.latch_steps[:len(self.r)]):
+            if kl is None:
+                continue
+            if self.ends[i] is None:
+                self.ends[i] = _ends(kl, kl + self.n_horizon, self.points)
+            if self.ends[i] and self.ends[i][0] == k + 1:   # the window r[.. k] is complete
+                self.ends[i].pop(0)
+                self.estimates[i + 1] = self._size(i, kl, k + 1)
+                changed.append(i + 1)
+        return changed
+
+    def _size(self, i, kl, kb):
+        k_lo = max(0, kl - 2 * self.n_search, kb - self.L + 1)
+        rows = np.arange(k_lo, kb) % self.L
+        r = self.r[i][rows]
+        u = self.u[rows, i]
+        ka = max(0, kl - self.n_search)
+        return _one(self.diagnoser.generators[i], i, r, u, ka - k_lo, kl - k_lo, kb - k_lo, -k_lo, self.h,
+                    k_lo * self.h, self.z, self.level, self.noise_variance, self.search)
 
 
 def _one(g, i, r, u, ka, kl, kb, k_from, h, t0, z, level, noise_variance, search):
@@ -235,7 +312,7 @@ def _one(g, i, r, u, ka, kl, kb, k_from, h, t0, z, level, noise_variance, search
     if noise_variance is not None:
         s2 = float(noise_variance)
     else:
-        pre = r[max(k_from + SETTLE, k0 - round(search / h)):k0]
+        pre = r[max(0, k_from + SETTLE, k0 - round(search / h)):k0]
         if pre.shape[0] >= MIN_PRE:
             s2 = float(np.mean(np.einsum("km,km->k", pre, pre))) / _unit_residual_power(g)
         else:

@@ -16,10 +16,20 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
-    """A folder with every FMU of fmu_src/ built once per session (``<Name>.fmu``)."""
+    """A folder with every FMU of fmu_src/ built once per test run (``<Name>.fmu``): by the first worker that needs
+    it, under a lock, for every worker of the run (pytest-xdist: the workers share the parent of their base
+    temporary folders)."""
+    import fcntl
+
     from fdi.fmi.build import build_fmus
-    out = tmp_path_factory.mktemp("fmus")
-    build_fmus(out)
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    root = tmp_path_factory.getbasetemp().parent if worker else tmp_path_factory.getbasetemp()
+    out = root / "shared-fmus"
+    with open(root / "shared-fmus.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "done").is_file():
+            build_fmus(out)
+            (out / "done").write_text("")
     return out
 
 
@@ -40,7 +50,17 @@ SLOW_TESTS = {"test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_1
               "test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves"}
 
 
+#: Modules that run first (their tests' cost, heaviest first): with ``--dist loadfile`` (scripts/test.sh) every module
+#: runs on one worker, its module fixtures built once, and what is left for the end are small modules, so both
+#: workers finish together.
+HEAVY_FIRST = ("test_master_robustness", "test_campaign", "test_fmu_hygiene", "test_fmi3_build", "test_calibrate",
+               "test_identification", "test_logs", "test_decoupling", "test_native_system", "test_cli",
+               "test_master_fmi3", "test_cosim", "test_errors", "test_external_tools")
+
+
 def pytest_collection_modifyitems(config, items):
+    rank = {m: i for i, m in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda it: rank.get(it.module.__name__.rsplit(".", 1)[-1], len(rank)))  # stable: files keep order
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1]
         if module in SLOW_MODULES or SLOW_FIXTURES & set(getattr(item, "fixturenames", ())) or \

@@ -130,7 +130,6 @@ def test_tracking_summary_is_the_distance_to_the_reference():
 def test_the_online_size_is_the_posthoc_glr_on_the_same_window():
     """size_fault (loops, both engines) and fdi.severity's vectorised GLR are two writings of one estimator: on
     the same residuals, torques and onsets they give the same size."""
-    import numpy as np
     from fdi.accommodation import size_fault
     from fdi.severity import _residuals, _size
     from fdi.simulation import _wheel_diagnoser

@@ -124,3 +124,34 @@ def test_the_estimate_over_time_uses_only_the_data_so_far_and_ends_at_the_summar
     assert main(["simulate", "--trajectory", "figure8", "--faults", "1", "--severity", "0.4", "--fault-time", "3",
                  "--duration", "4.5", "--on-fault", "compensate", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "severity.png").stat().st_size > 10_000 and (tmp_path / "path.png").exists()
+
+
+@pytest.mark.parametrize("scheme,trajectory,wheels,rho,t_fault",
+                         [("fixed", None, "2", 0.4, 5.0), ("decoupled", FigureEight(0.3, 0.04), "1,3", 0.6, 7.5),
+                          ("decoupled", FigureEight(0.3, 0.04), "3", 1.0, 1.2)])
+def test_online_estimates_are_the_recorded_runs_estimates(scheme, trajectory, wheels, rho, t_fault):
+    """OnlineSeverity run beside a diagnoser fed the record sample by sample (as an FMU is) gives, at each window
+    end, what severity_over_time gives from the whole record, to 1e-9 (1e-15 measured), a fault 1.2 s after the start
+    too (the record's replay starts its filters from the measured state, the running diagnoser from x0)."""
+    from fdi.severity import OnlineSeverity, severity_over_time
+    sc = Scenario(faults=parse_faults(wheels, t_fault, severity=rho), duration=t_fault + 1.5, seed=3, scheme=scheme,
+                  trajectory=trajectory)
+    res = simulate(sc)
+    ref = severity_over_time(_diagnoser(sc), res.y, res.u_cmd, res.latch_steps, sc.h, points=10)
+    diag = _diagnoser(sc)
+    online = OnlineSeverity(diag)
+    seen = {w: [] for w in ref}
+    for k in range(res.y.shape[0]):
+        if k:
+            diag.advance(res.y[k - 1], res.u_cmd[k - 1])
+        diag.evaluate(res.y[k])
+        for w in online.record(res.u_cmd[k - 1] if k else np.zeros(3)):
+            seen[w].append(online.estimates[w])
+    assert diag.latch_steps == list(res.latch_steps)
+    for w, ests in ref.items():
+        assert len(seen[w]) == len(ests) == 10
+        for a, b in zip(seen[w], ests):
+            assert a.window == pytest.approx(b.window, abs=1e-12) and a.onset == pytest.approx(b.onset, abs=1e-12)
+            assert a.excited == b.excited
+            for f in ("estimate", "low", "high"):
+                assert getattr(a, f) == pytest.approx(getattr(b, f), abs=1e-9), (w, f)
