@@ -4,8 +4,10 @@ Every folder ``fmu_src/<Name>/`` holding a script ``<Name>.py`` that defines
 ``class <Name>(Fmi2Slave):`` is one FMU; it is built with pythonfmu's
 ``FmuBuilder`` into ``<out>/<Name>.fmu`` with
 
-* the ``fdi`` package that is imported here (its ``.py`` files) bundled in
-  ``resources/fdi``, so the FMU runs the exact code that was tested, and
+* the modules of the ``fdi`` package that is imported here which the FMU sources can
+  import (:func:`bundled_modules`: their import closure, the same for every FMU of
+  ``fmu_src/``) bundled in ``resources/fdi``, so the FMU runs the exact code that was
+  tested, and
   ``resources/_fdi_fmu_loader.py``, which the script uses to run that copy under a
   name of its own (:mod:`fdi.fmi.bundle`);
 * ``resources/fdi_fmu.json`` (the manifest: the digests of the bundled package and of
@@ -210,14 +212,74 @@ def _fdi_package():
     return Path(__file__).resolve().parents[1]
 
 
-def _stage_fdi(stage):
-    """Copy the fdi package's ``.py`` files to ``stage/fdi``; returns ``{path inside resources/: bytes}``."""
-    pkg = _fdi_package()
-    dest = stage / "fdi"
-    files = {}
+def _module_files(pkg):
+    """``{module name: file}`` of the package's ``.py`` files (``fdi``, ``fdi.fmi``, ``fdi.fmi.slave``, ...)."""
+    out = {}
     for f in sorted(pkg.rglob("*.py")):
         if "__pycache__" in f.parts:
             continue
+        parts = list(f.relative_to(pkg.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        out[".".join(parts)] = f
+    return out
+
+
+def _imported_fdi_modules(path, name, modules):
+    """The fdi modules a source file imports, anywhere in it (functions too): absolute and relative imports,
+    ``from fdi import X`` of the package's lazily loaded names (``fdi.EXPORTS``), and each one's parent packages."""
+    from .. import EXPORTS
+    home = {n: m for m, names in EXPORTS.items() for n in names}
+    tree = ast.parse(Path(path).read_text(encoding="utf-8"), str(path))
+    package = name if Path(path).name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            found.add(mod)
+            for a in node.names:
+                found.add(f"{mod}.{a.name}")
+                if mod == "fdi" and a.name in home:
+                    found.add(f"fdi.{home[a.name]}")
+    out = set()
+    for mod in found:
+        parts = mod.split(".")
+        out |= {".".join(parts[:i]) for i in range(1, len(parts) + 1)} & set(modules)
+    return out
+
+
+def bundled_modules(scripts, pkg=None):
+    """The fdi modules an FMU built from ``scripts`` (``{Name: script}``) can import: the import closure of the
+    scripts, with :mod:`fdi.fmi.bundle` and the FMI 3.0 adapter, through every import in every module reached
+    (also those inside functions, which a run may never reach).  What is left out (the command line, the studies,
+    the master, the builders) no FMU imports."""
+    modules = _module_files(pkg or _fdi_package())
+    todo = ["fdi", "fdi.fmi.bundle", "fdi.fmi.slave3"]
+    for script in scripts.values():
+        todo += _imported_fdi_modules(script, "__fmu__", modules)
+    seen = set()
+    while todo:
+        mod = todo.pop()
+        if mod in seen or mod not in modules:
+            continue
+        seen.add(mod)
+        todo += _imported_fdi_modules(modules[mod], mod, modules)
+    return {m: modules[m] for m in sorted(seen)}
+
+
+def _stage_fdi(stage, scripts):
+    """Copy the fdi modules of :func:`bundled_modules` to ``stage/fdi``; returns ``{path inside resources/:
+    bytes}``."""
+    pkg = _fdi_package()
+    dest = stage / "fdi"
+    files = {}
+    for f in bundled_modules(scripts, pkg).values():
         rel = f.relative_to(pkg)
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -648,6 +710,7 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
     """
     fmi = _fmi_version(fmi)
     scripts = discover(src)
+    every_script = dict(scripts)   # the bundled fdi is the closure of all of them: one copy for every FMU of a build
     native = fmi == 2 and (names is None or NATIVE_NAME in names)
     if fmi == 3 and names is not None and NATIVE_NAME in names:
         raise BuildError(f"{NATIVE_NAME} is built as FMI 2.0 only; build it without --fmi 3")
@@ -665,7 +728,7 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
     built = {}
     with tempfile.TemporaryDirectory(prefix="fdi-build-") as tmp:
         stage = Path(tmp)
-        fdi_files = _stage_fdi(stage)
+        fdi_files = _stage_fdi(stage, every_script)
         parts = {n: _pythonfmu_build(n, script, out_dir, stage, fdi_files, fmi) for n, script in scripts.items()}
         env_key = _environment_key() if parts else ""
 
