@@ -537,7 +537,7 @@ def positive_int(s):
 
 
 def fmi_arg(s):
-    """``--fmi``: the FMI version of the pythonfmu FMUs, 2 (the default) or 3."""
+    """``--fmi``: the FMI version of the FMUs, 2 (the default) or 3."""
     if s.strip() not in ("2", "3"):
         raise argparse.ArgumentTypeError(f"{s!r}; expected 2 (FMI 2.0, the default) or 3 (FMI 3.0)")
     return int(s)
@@ -546,22 +546,15 @@ def fmi_arg(s):
 def add_fmi_option(p, what):
     """``--fmi 2|3`` on ``p``; ``what``: what it chooses, for the help."""
     p.add_argument("--fmi", type=fmi_arg, default=2,
-                   help=f"FMI version of the pythonfmu FMUs {what}: 2 (default; folder fmus/) or 3 (FMI 3.0 with "
-                        "pythonfmu3, from the same sources; folder fmus3/); docs/fmus.md")
+                   help=f"FMI version of the FMUs {what}: 2 (default; folder fmus/) or 3 (FMI 3.0: the pythonfmu FMUs "
+                        "with pythonfmu3, the native ones on their FMI 3.0 API, from the same sources; folder "
+                        "fmus3/); docs/fmus.md, docs/native.md")
 
 
 def fmu_folder(a, fmus=None):
     """The FMU folder of a command with ``--fmus`` and ``--fmi``: the one given, else ``fmus/`` or ``fmus3/``."""
     from ..fmi.build import FMI_VERSIONS  # lazy: the builder imports pythonfmu and pythonfmu3
     return fmus if fmus is not None else FMI_VERSIONS[a.fmi]
-
-
-def check_fmi3(a, *used):
-    """Refuse ``--fmi 3`` beside the options in ``used`` (``"--native"``, ...) that have no FMI 3.0 FMU yet."""
-    for option in used:
-        if a.fmi == 3 and option:
-            raise CLIError(f"--fmi 3 with {option}: the native C FMUs are FMI 2.0 only for now; run {option} "
-                           "without --fmi 3")
 
 
 def order_arg(s):

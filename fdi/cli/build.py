@@ -5,32 +5,31 @@ import time
 
 from ..fmi.build import NATIVE_NAME, build_fmus
 from ..fmi.native_system import build_native_system
-from ._options import CLIError, add_fmi_option, check_fmi3, fmu_folder, one_line_errors
+from ._options import CLIError, add_fmi_option, fmu_folder, one_line_errors
 
 __all__ = ["register"]
 
 
 def run(a):
     t0 = time.perf_counter()
-    check_fmi3(a, a.native and "--native")
     out = fmu_folder(a, a.out)
     if a.native:
         if a.only or a.src:
             raise CLIError("--native builds the five native FMUs and their .ssp; it takes no --only or --src")
-        built = build_native_system(out)
+        built = build_native_system(out, fmi=a.fmi)
     else:
         names = None if not a.only else [s.strip() for s in a.only.split(",") if s.strip()]
         built = build_fmus(out, names, a.src, fmi=a.fmi)
     for name, path in built.items():
         print(f"{name:20s} {path}  ({path.stat().st_size / 1024:.0f} kB)")
     what = ("FMU(s)" if a.fmi == 2 else "FMI 3.0 FMU(s)") if not a.native else \
-        "files of the native system (no Python at run time)"
+        f"files of the native system (FMI {a.fmi}.0, no Python at run time)"
     print(f"built {len(built)} {what} in {time.perf_counter() - t0:.2f} s")
     return 0
 
 
 def register(subparsers):
-    """Add ``fdi build [--out DIR] [--only NAMES] [--src DIR] [--native]``."""
+    """Add ``fdi build [--out DIR] [--only NAMES] [--src DIR] [--native] [--fmi 2|3]``."""
     p = subparsers.add_parser("build", help="build the FMUs of fmu_src/ with pythonfmu (--native: the C system)",
                               description="Build every FMU of fmu_src/ (one folder per FMU) into DIR/<Name>.fmu, "
                               f"and {NATIVE_NAME}.fmu (the diagnoser as C, for the default design). With --native: "
@@ -42,6 +41,6 @@ def register(subparsers):
     p.add_argument("--only", default=None, help="comma-separated FMU names (default: all)")
     p.add_argument("--src", default=None, help="FMU source folder (default: fmu_src/ next to the fdi package)")
     p.add_argument("--native", action="store_true", help="build the native system (five C FMUs and their .ssp)")
-    add_fmi_option(p, "to build (3: the pythonfmu FMUs and RobotSystem.ssp of them; no native diagnoser)")
+    add_fmi_option(p, "to build (3: every FMU as FMI 3.0, the native ones included, and the .ssp archives of them)")
     p.set_defaults(func=run)
     return one_line_errors(p)

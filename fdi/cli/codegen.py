@@ -15,6 +15,7 @@ from ._options import (
     add_point_options,
     add_scheme_option,
     finite,
+    fmi_arg,
     measure_matrix,
     parse_float_list,
     scheme_from_args,
@@ -39,13 +40,15 @@ def _spec_from_args(a):
 
 
 def run(a):
+    if a.fmi != 2 and not a.fmu:
+        raise CLIError(f"--fmi {a.fmi} is the FMI version of the native FMU; give it with --fmu")
     spec = _spec_from_args(a)
     out = Path(a.out)
     paths = write_library(spec, out, a.prefix)
     print(design_comment(spec, "  "))
     print("wrote " + ", ".join(str(p) for p in paths))
     if a.fmu:
-        fmu = build_native_fmu(spec, out, compile=not a.no_compile)
+        fmu = build_native_fmu(spec, out, compile=not a.no_compile, fmi=a.fmi)
         print(f"wrote {fmu}" + (" (sources only)" if a.no_compile else ""))
     return 0
 
@@ -54,8 +57,8 @@ def register(subparsers):
     """Add ``fdi codegen`` to the command line."""
     p = subparsers.add_parser("codegen", help="generate the diagnoser as a C99 library (and a native FMU)",
                               description="Generate a dependency-free C99 library (header and source) for one "
-                              "diagnoser design, and optionally the native FMI 2.0 co-simulation FMU "
-                              f"{NATIVE_MODEL_NAME}.fmu around it.")
+                              "diagnoser design, and optionally the native co-simulation FMU "
+                              f"{NATIVE_MODEL_NAME}.fmu around it (FMI 2.0, or 3.0 with --fmi 3).")
     add_point_options(p)
     p.add_argument("--measure", help="measured states, e.g. X,Y,phi (default: all six; the FMU needs all six)")
     add_scheme_option(p, "the design file's; else decoupled where phi, VX, VY and Vphi are measured and no "
@@ -69,6 +72,7 @@ def register(subparsers):
     p.add_argument("--prefix", default="fdi_diag", help="file and symbol prefix of the library (fdi_diag)")
     p.add_argument("--fmu", action="store_true", help=f"also build {NATIVE_MODEL_NAME}.fmu into --out")
     p.add_argument("--no-compile", action="store_true", help="with --fmu: sources only, no platform binary")
+    p.add_argument("--fmi", type=fmi_arg, default=2, help="with --fmu: the FMI version of the FMU, 2 (default) or 3")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
     return p

@@ -11,7 +11,6 @@ from ._options import (
     add_scenario_options,
     add_timeout_option,
     check_disk,
-    check_fmi3,
     csv_bytes,
     fmu_folder,
     one_line_errors,
@@ -29,7 +28,6 @@ def run(a):
     sc.check_size(True, "cosim")
     out = prepare_out(a.out or "out/cosim")
     check_disk(out, csv_bytes(sc), "run.csv")
-    check_fmi3(a, a.system == "native" and "--system native", a.diagnoser == "native" and "--diagnoser native")
     fmu_dir = fmu_folder(a, a.fmus)
     if a.system == "native":
         pass  # cosim_scenario builds the native FMUs into --fmus where missing (no pythonfmu FMU runs)
@@ -40,7 +38,7 @@ def run(a):
         fmu_dir = None  # the FMUs packed in the .ssp
     with interrupt_guard():   # one Ctrl-C stops the run, even where an FMU catches it
         res = cosim_scenario(sc, fmu_dir=fmu_dir, plant=a.plant, ssp=a.ssp, order=a.order, diagnoser=a.diagnoser,
-                             system=a.system, timeout=a.timeout)
+                             system=a.system, timeout=a.timeout, fmi=a.fmi)
     moving = "" if sc.trajectory is None else f"{sc.trajectory.describe()}, {sc.scheme} diagnoser, "
     write_cosim_run(res, out, title=f"co-simulation{', FMI 3.0' if a.fmi == 3 else ''}, {moving}faults "
                     f"{a.faults or 'none'}"

@@ -9,7 +9,6 @@ from ._options import (
     add_fmi_option,
     check_disk,
     check_fault_time,
-    check_fmi3,
     check_run_options,
     csv_bytes,
     finite,
@@ -35,7 +34,6 @@ def run(a):
     each = sc.footprint(True, "cosim")["total"] + sc.footprint(True)["total"]
     check_fits(at_once * each, f"{at_once} scenarios at a time", f"{fmt_bytes(each)} each for the co-simulation "
                "and the fdi simulate run it is compared with", fix="shorten --duration or use fewer --jobs")
-    check_fmi3(a, a.system == "native" and "--system native", a.diagnoser == "native" and "--diagnoser native")
     a.fmus = fmu_folder(a, a.fmus)
     out = prepare_out(a.out)
     prepare_out(a.fmus, "--fmus")
@@ -60,6 +58,6 @@ def register(sub):
                         "native C FMUs (docs/native_system.md)")
     d.add_argument("--jobs", type=positive_int, default=None,
                    help="worker processes (default: one per core for runs of 10 s or more)")
-    add_fmi_option(d, "to co-simulate (3: the pythonfmu system only)")
+    add_fmi_option(d, "to co-simulate")
     d.set_defaults(func=run)
     return one_line_errors(d)

@@ -64,6 +64,7 @@ from .build3 import REAL_BINARY, documentation3, fix_model_description3, pythonf
 from .bundle import KNOWN_LOGGER_LAYOUT, KNOWN_LOGGER_LAYOUT3, MANIFEST
 from .codegen import spec_from_options, template_dir
 from .native import build_native_fmu
+from .native_fmi import layer_dir
 from .slave import UNITS, unit_of
 from .ssp import pack_ssp, robot_system
 
@@ -633,8 +634,8 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
         when ``out_dir`` then holds every FMU of that system.
     fmi : {2, 3}
         The FMI version: 2 (pythonfmu 0.7, the default) or 3 (pythonfmu3, :mod:`fdi.fmi.build3`,
-        from the same scripts).  FMI 3.0 builds the pythonfmu FMUs only (no native diagnoser),
-        and packs ``RobotSystem.ssp`` of them (SSP 1.0: Real connectors on Float64 variables).
+        from the same scripts) and ``DiagnoserNative`` on the FMI 3.0 API of the native layer
+        (:mod:`fdi.fmi.native_fmi`); the archives are the same SSP 1.0 (Real connectors on Float64 variables).
 
     Returns
     -------
@@ -648,9 +649,7 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
     """
     fmi = _fmi_version(fmi)
     scripts = discover(src)
-    native = fmi == 2 and (names is None or NATIVE_NAME in names)
-    if fmi == 3 and names is not None and NATIVE_NAME in names:
-        raise BuildError(f"{NATIVE_NAME} is built as FMI 2.0 only; build it without --fmi 3")
+    native = names is None or NATIVE_NAME in names
     if names is not None:
         names = [n for n in names if n != NATIVE_NAME]
         unknown = [n for n in names if n not in scripts]
@@ -686,11 +685,11 @@ def build_fmus(out_dir="fmus", names=None, src=None, ssp=True, fmi=2):
         for n in parts:
             built[n] = _finish(n, out_dir, *parts[n], requires[n])
     if native:
-        path = _build_native(out_dir, required=names is not None)
+        path = _build_native(out_dir, required=names is not None, fmi=fmi)
         if path is not None:
             built[NATIVE_NAME] = path
     if ssp:
-        built.update(_pack_systems(out_dir, ("python",) if fmi == 3 else tuple(SYSTEM_SSP)))
+        built.update(_pack_systems(out_dir, tuple(SYSTEM_SSP)))
     return built
 
 
@@ -707,7 +706,7 @@ def _pack_systems(out_dir, diagnosers):
     return out
 
 
-def _build_native(out_dir, required):
+def _build_native(out_dir, required, fmi=2):
     """``DiagnoserNative.fmu``: the C diagnoser of :mod:`fdi.fmi.codegen` for the default design (the interface
     table's defaults).  Needs cmake and a C compiler; without them it is skipped with a warning unless
     ``required``."""
@@ -716,7 +715,7 @@ def _build_native(out_dir, required):
             raise BuildError(f"{NATIVE_NAME} needs cmake and a C compiler on PATH (FMPy compiles it with CMake)")
         warnings.warn(f"{NATIVE_NAME} not built: no cmake or C compiler on PATH", RuntimeWarning, stacklevel=3)
         return None
-    return build_native_fmu(spec_from_options(), out_dir)
+    return build_native_fmu(spec_from_options(), out_dir, fmi=fmi)
 
 
 def _fmi_version(fmi):
@@ -741,14 +740,14 @@ def ensure_fmus(out_dir="fmus", names=None, src=None, fmi=2):
     newest_fdi = _newest_mtime([_fdi_package()])
     stale = []
     for n in wanted:
-        if n == NATIVE_NAME and fmi == 2:
+        if n == NATIVE_NAME:
             folder = template_dir()
         elif n not in scripts:
             raise BuildError(f"no FMU source named {n!r}; fmu_src has {', '.join(scripts) or 'none'}")
         else:
             folder = scripts[n].parent
         fmu = out_dir / f"{n}.fmu"
-        newest = max(newest_fdi, _newest_mtime([folder]))
+        newest = max(newest_fdi, _newest_mtime([folder] + ([layer_dir(BuildError)] if n == NATIVE_NAME else [])))
         if not fmu.is_file() or fmu.stat().st_mtime < newest:
             stale.append(n)
     if stale:

@@ -57,10 +57,11 @@ MAX_WINDOW_SAMPLES = 1_000_000
 #: Model name (and model identifier) of the native diagnoser FMU.
 NATIVE_MODEL_NAME = "DiagnoserNative"
 
-#: The C templates: the library (``diagnoser.h.in``, ``diagnoser.c.in``) and the FMI 2.0 wrapper
-#: (``fmi2Functions.c``), in ``fmu_src/native/`` of the source checkout (see :func:`template_dir`).
+#: The C templates: the library (``diagnoser.h.in``, ``diagnoser.c.in``) and the native FMU's
+#: hooks over the FMI layer of the native FMUs (``fdi_diag_fmu.h``, :mod:`fdi.fmi.native_fmi`), in ``fmu_src/native/``
+#: of the source checkout (see :func:`template_dir`).
 TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "fmu_src" / "native"
-_TEMPLATES = ("diagnoser.h.in", "diagnoser.c.in", "fmi2Functions.c")
+_TEMPLATES = ("diagnoser.h.in", "diagnoser.c.in", "fdi_diag_fmu.h")
 
 
 def template_dir():

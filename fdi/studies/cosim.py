@@ -173,7 +173,7 @@ def default_system():
 
 
 def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-seidel", mapping=None, cosim=None,
-                   diagnoser="python", parameters=None, system="python", timeout=None, loop="auto"):
+                   diagnoser="python", parameters=None, system="python", timeout=None, loop="auto", fmi=2):
     """Co-simulate one :class:`fdi.simulation.Scenario` with the FMUs.
 
     Parameters
@@ -206,6 +206,9 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         (:func:`fdi.fmi.native_system.native_replacements`: the four of ``fmu_dir``, built
         there if missing, and the native diagnoser of the scenario's design); ``plant``
         still replaces RobotPlant.
+    fmi : {2, 3}
+        The FMI version of the native FMUs that ``diagnoser="native"`` or ``system="native"`` finds or
+        builds in ``fmu_dir`` (the other FMUs are whatever ``fmu_dir`` or ``ssp`` holds).
 
     Returns
     -------
@@ -237,9 +240,9 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
         fmus = fmu_dir if fmu_dir is not None else (None if is_archive else Path("fmus"))
         replace = {"RobotPlant": plant} if plant is not None else {}
         if diagnoser == "native":
-            replace["Diagnoser"] = native_diagnoser(scenario, fmus)
+            replace["Diagnoser"] = native_diagnoser(scenario, fmus, fmi)
         if all_native:
-            replace = {**native_replacements(scenario, fmus if fmus is not None else "fmus"), **replace}
+            replace = {**native_replacements(scenario, fmus if fmus is not None else "fmus", fmi), **replace}
         cosim = CoSimulation(system, fmus=fmus, replace=replace or None,
                              mapping={"RobotPlant": mapping} if mapping else None, timeout=timeout)
     try:
@@ -263,8 +266,8 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
     return _scenario_result(scenario, res)
 
 
-def native_diagnoser(scenario, fmu_dir=None):
-    """The native (C) diagnoser FMU for ``scenario``'s design, in ``fmu_dir`` (default ``fmus/``).
+def native_diagnoser(scenario, fmu_dir=None, fmi=2):
+    """The native (C) diagnoser FMU (FMI ``fmi``) for ``scenario``'s design, in ``fmu_dir`` (default ``fmus/``).
 
     The design parameters of that FMU are fixed when it is generated (not the threshold and the initial
     estimate, which it takes as parameters), so each design has its own:
@@ -275,7 +278,7 @@ def native_diagnoser(scenario, fmu_dir=None):
     folder.mkdir(parents=True, exist_ok=True)
     # threshold (tunable) and initial estimate X0..Vphi0 are parameters of the FMU: they need no FMU of their own
     design_only = scenario.with_(threshold=type(scenario)().threshold, x0=None)
-    return native_fmu_for(spec_from_scenario(design_only), folder)
+    return native_fmu_for(spec_from_scenario(design_only), folder, fmi)
 
 
 @dataclass

@@ -100,18 +100,15 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
         (:func:`fdi.fmi.native_system.native_robot_system`, built into ``fmu_dir`` where missing),
         packed as ``fdi-robot-native.ssp``.
     fmi : {2, 3}
-        3: the pythonfmu FMUs as FMI 3.0 (:func:`fdi.fmi.build.build_fmus` ``fmi=3``), packed and
-        run as for FMI 2.0; with the python system and diagnoser only.
+        3: the FMUs as FMI 3.0 (the pythonfmu ones with pythonfmu3, :func:`fdi.fmi.build.build_fmus` ``fmi=3``;
+        the native ones on the FMI 3.0 API of :mod:`fdi.fmi.native_fmi`), packed and run as for FMI 2.0.
     """
-    if fmi == 3 and (system, diagnoser) != ("python", "python"):
-        raise CosimError(f"fmi = 3 runs the pythonfmu system (the native C FMUs are FMI 2.0 only); got "
-                         f"system={system!r}, diagnoser={diagnoser!r}")
     t_all = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     if system == "native":
-        native_replacements(paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1], fmu_dir)
+        native_replacements(paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1], fmu_dir, fmi)
     else:
         ensure_system_fmus(fmu_dir, fmi=fmi)
     t_build = time.perf_counter() - t
@@ -124,7 +121,7 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
             for f in Path(fmu_dir).glob("*.fmu"):
                 shutil.copy(f, stage)
             design = paper_scenarios(duration=duration, fault_time=fault_time, seed=seed)[0][1]
-            shutil.copy(native_diagnoser(design, fmu_dir), Path(stage) / DIAGNOSER_FMUS["native"])
+            shutil.copy(native_diagnoser(design, fmu_dir, fmi), Path(stage) / DIAGNOSER_FMUS["native"])
             ssp = pack_ssp(out / "fdi-robot.ssp", stage, system=robot_system(diagnoser="native"))
     elif diagnoser == "python":
         ssp = pack_ssp(out / "fdi-robot.ssp", fmu_dir)
@@ -171,9 +168,9 @@ def run_demo(out="out/paper", fmu_dir="fmus", duration=35.0, fault_time=25.0, se
     agree = all(c["same_flags"] and all(v in (None, 0) for v in c["latch_diff_steps"]) for c in comps.values()) \
         if order == "gauss-seidel" else all(c["same_flags"] for c in comps.values())
     passed = all(verdict(s)[0] for _, s in rows)
-    which = ("native C FMUs, no Python at run time" if system == "native" else "built with pythonfmu3" if fmi == 3
-             else "built with pythonfmu" if
-             diagnoser == "python" else "built with pythonfmu, the Diagnoser a native C FMU generated for the paper's "
+    tool = "pythonfmu3" if fmi == 3 else "pythonfmu"
+    which = ("native C FMUs, no Python at run time" if system == "native" else f"built with {tool}" if
+             diagnoser == "python" else f"built with {tool}, the Diagnoser a native C FMU generated for the paper's "
              "design")
     intro = (f"Five FMI {fmi}.0 co-simulation FMUs (RobotPlant, SensorNoise, Diagnoser, Supervisor, FaultInjection, "
              f"{which}) wired by the SSP system `{ssp.name}`, run by the fdi master "

@@ -101,7 +101,7 @@ int fdi_comp_init(fdi_instance *inst)
     st->stop_hold = hold;
     st->ctl_mode = CTL_TRACK;
     st->have_flag = 0;
-    inst->boolean[FDI_B_stopped] = fmi2False;
+    inst->boolean[FDI_B_stopped] = 0;
     if (!st->tracking) {
         for (i = 0; i < 3; ++i) {
             R[FDI_R_tau1 + i] = R[FDI_R_tau1_ref + i];
@@ -165,7 +165,7 @@ static void sample(fdi_instance *inst, double t, double h, double delay)
     double *R = inst->real;
     const double *y = &R[FDI_R_X];
     double out[3];
-    int i, stopped = inst->boolean[FDI_B_stopped] != fmi2False;
+    int i, stopped = inst->boolean[FDI_B_stopped] != 0;
     if (inst->boolean[FDI_B_fault_detected] && !st->have_flag) {
         st->have_flag = 1;
         st->t_flag = t;
@@ -179,7 +179,7 @@ static void sample(fdi_instance *inst, double t, double h, double delay)
             }
         }
     }
-    inst->boolean[FDI_B_stopped] = stopped ? fmi2True : fmi2False;
+    inst->boolean[FDI_B_stopped] = stopped ? 1 : 0;
     if (!st->tracking) {
         for (i = 0; i < 3; ++i) {
             R[FDI_R_tau1 + i] = stopped ? 0.0 : R[FDI_R_tau1_ref + i];
