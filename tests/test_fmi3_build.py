@@ -28,10 +28,11 @@ NAMES = sorted(discover())
 
 @pytest.fixture(scope="module")
 def fmus3(tmp_path_factory):
-    """Every FMU of fmu_src/ built once as FMI 3.0, and RobotSystem.ssp of them."""
+    """Every FMU of fmu_src/ built once as FMI 3.0 with DiagnoserNative, and RobotSystem.ssp /
+    RobotSystemNative.ssp of them."""
     out = tmp_path_factory.mktemp("fmus3")
     built = build_fmus(out, fmi=3)
-    assert sorted(built) == sorted(NAMES + ["RobotSystem"])
+    assert sorted(built) == sorted(NAMES + ["DiagnoserNative", "RobotSystem", "RobotSystemNative"])
     return out
 
 
@@ -162,8 +163,8 @@ def test_fdi_cosim_fmi3_against_fdi_cosim(fmus3, fmu_dir, tmp_path):
 
 def test_cli_refuses_what_has_no_fmi3_version_in_one_line(tmp_path):
     for args, needle in ((["build", "--fmi", "4"], "--fmi: '4'; expected 2 (FMI 2.0, the default) or 3"),
-                         (["build", "--fmi", "3", "--native"], "--fmi 3 with --native"),
-                         (["cosim", "--fmi", "3", "--diagnoser", "native"], "--fmi 3 with --diagnoser native")):
+                         (["codegen", "--fmi", "3"], "--fmi 3 is the FMI version of the native FMU; give it with "
+                                                     "--fmu")):
         proc = subprocess.run([sys.executable, "-m", "fdi", *args, "--out", str(tmp_path / "x")], capture_output=True,
                               text=True, timeout=300)
         assert proc.returncode == 2 and needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, \
@@ -355,17 +356,24 @@ def test_builds_are_reproducible_byte_for_byte(fmus3, tmp_path):
         assert path.read_bytes() == (fmus3 / f"{name}.fmu").read_bytes(), name
 
 
-def test_fmu_manipulation_toolbox_finds_every_fmi3_fmu_compliant(fmus3):
+def fmutool_check3(path):
+    """fmu-manipulation-toolbox's checker (its cached venv) on the FMI 3.0 FMU ``path``: asserts it is compliant and
+    returns what it printed."""
     try:
         venv = cached_venv(["fmu-manipulation-toolbox==2.0"], pip=True)
     except RuntimeError as exc:
         pytest.fail(str(exc))
+    proc = subprocess.run([str(venv / "bin" / "fmutool"), "-input", str(path), "-check"], capture_output=True,
+                          text=True, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "This FMU seems to be compliant with FMI-3.0" in out and "No semantic error" in out, out
+    return out
+
+
+def test_fmu_manipulation_toolbox_finds_every_fmi3_fmu_compliant(fmus3):
     for name in NAMES:
-        proc = subprocess.run([str(venv / "bin" / "fmutool"), "-input", str(fmus3 / f"{name}.fmu"), "-check"],
-                              capture_output=True, text=True, timeout=300)
-        out = proc.stdout + proc.stderr
-        assert proc.returncode == 0, out
-        assert "This FMU seems to be compliant with FMI-3.0" in out and "No semantic error" in out, out
+        fmutool_check3(fmus3 / f"{name}.fmu")
 
 
 C_HOST = r"""
@@ -520,6 +528,11 @@ def test_ecos_runs_the_packed_fmi3_system_as_our_jacobi_master(fmus3, tmp_path):
     """ECOS 0.7.2 (ecospy; FMI 3.0 through fmi4c) runs the FMI 3.0 archive with fault 1 at 0.1 s: our Jacobi latch
     step and no other flag (it also prints 'Function "fmi3GetVersion" is not provided by this FMU.' per FMU, as for
     pythonfmu3's library alone)."""
+    assert ecos_latches(fmus3 / SYSTEM_SSP["python"], tmp_path) == {1: 133}
+
+
+def ecos_latches(archive, tmp_path):
+    """ECOS (ecospy, its cached venv) running ``archive`` 0.3 s with fault 1 at 0.1 s: ``{flag: first step}``."""
     from test_external_tools import ECOS_RUN, TOOLS
     try:
         venv = cached_venv(TOOLS["ecos"], pip=True)
@@ -530,12 +543,11 @@ def test_ecos_runs_the_packed_fmi3_system_as_our_jacobi_master(fmus3, tmp_path):
     script.write_text(ECOS_RUN.format(h=H))
     env = {"PYTHONPATH": str(site), "LD_LIBRARY_PATH": str(venv / "lib"), "PATH": "/usr/bin:/bin",
            "HOME": str(tmp_path)}
-    proc = subprocess.run([sys.executable, str(script), str(fmus3 / SYSTEM_SSP["python"])], capture_output=True,
-                          text=True, env=env, timeout=600)
+    proc = subprocess.run([sys.executable, str(script), str(archive)], capture_output=True, text=True, env=env,
+                          timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     line = next(x for x in proc.stdout.splitlines() if x.startswith("{"))  # ECOS prints its own lines beside it
-    latched = {int(k): v for k, v in json.loads(line).items()}
-    assert latched == {1: 133}, latched
+    return {int(k): v for k, v in json.loads(line).items()}
 
 
 def test_reset_starts_the_instance_again(fmus3, tmp_path):
