@@ -1,6 +1,7 @@
 """The Python-free robot system: the plant, fault injection, sensor noise and supervisor as native C FMUs.
 
-Four FMI 2.0 co-simulation FMUs, ``RobotPlantNative``, ``FaultInjectionNative``, ``SensorNoiseNative`` and
+Four co-simulation FMUs (FMI 2.0, or 3.0 with ``fmi=3``: the same C over the one FMI layer of
+:mod:`fdi.fmi.native_fmi`), ``RobotPlantNative``, ``FaultInjectionNative``, ``SensorNoiseNative`` and
 ``SupervisorNative``, built from the C sources in ``fmu_src/native_system/`` with FMPy's CMake tooling, with
 the variables (names, value references, types, causalities, variabilities, units, start values,
 descriptions, initial dependencies) of the pythonfmu FMUs they replace, read from those slaves when the
