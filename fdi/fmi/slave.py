@@ -75,7 +75,9 @@ __all__ = ["StepError", "StepSizeError", "fmi_boundary", "log", "reals", "boolea
            "log_warnings",
            "torque_descriptions", "trajectory_parameter", "parse_trajectory_parameter", "ReferenceSampler",
            "get_state", "set_state", "state_to_bytes", "state_from_bytes", "FMU_STATE_MAGIC", "SAMPLE_TIME",
-           "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS", "ROBOT_PARAM_NAMES"]
+           "DEFAULT_EXPERIMENT", "UNITS", "STATE_DESCRIPTIONS", "ROBOT_PARAMETERS", "ROBOT_PARAM_NAMES",
+           "SIZE_REALS", "SIZE_BOOLEANS", "SUPERVISOR_FAULT_BOOLEANS", "SUPERVISOR_FAULT_REALS", "ON_FAULT_PARAMETER",
+           "SUPERVISOR_ACTION_INTEGERS"]
 
 #: Units that may appear in a description ``"text [unit]"``, with their SI base-unit exponents.
 #: ``"-"`` marks a variable without a single physical unit (Booleans, integers, mixed residuals).
@@ -107,6 +109,36 @@ ROBOT_PARAMETERS = {
     "K": "driving torque gain [1]",
 }
 ROBOT_PARAM_NAMES = tuple(ROBOT_PARAMETERS)
+
+# After the flag (fdi.severity, fdi.accommodation): the variables the Diagnoser FMUs (pythonfmu and native) and the
+# Supervisor FMUs (pythonfmu and native) add for it, each a (name, description) in value-reference order, written
+# once here so that the twins cannot drift apart.
+
+#: The Diagnoser's fault sizes (outputs, Real, discrete): fdi.severity.OnlineSeverity's estimate of each wheel.
+SIZE_REALS = (
+    [(f"rho{i}", f"estimated lost fraction of wheel {i}'s torque (fdi.severity: at 10 points over the 1 s after "
+      "its latch; 0 until sized) [-]") for i in (1, 2, 3)]
+    + [(f"rho{i}_low", f"lower end of the 95 % interval of rho{i} (0 until sized) [-]") for i in (1, 2, 3)]
+    + [(f"rho{i}_high", f"upper end of the 95 % interval of rho{i} (1 until sized) [-]") for i in (1, 2, 3)])
+#: The Diagnoser's Booleans for them (outputs, discrete).
+SIZE_BOOLEANS = [(f"sized{i}", f"wheel {i}'s fault is sized: rho{i} and its interval hold an estimate, the wheel "
+                  "carried enough torque for it (interval within +-0.15) [-]") for i in (1, 2, 3)]
+#: The Supervisor's inputs from the Diagnoser (Boolean, then Real).
+SUPERVISOR_FAULT_BOOLEANS = (
+    [(f"fault{i}", f"wheel {i}'s fault isolated (the Diagnoser's fault{i}), read at the switch [-]") for i in (1, 2, 3)]
+    + [(f"sized{i}", f"wheel {i}'s fault sized (the Diagnoser's sized{i}), read at the switch [-]") for i in (1, 2, 3)])
+SUPERVISOR_FAULT_REALS = [(f"rho{i}", f"wheel {i}'s lost torque fraction (the Diagnoser's rho{i}), read at the "
+                           "switch [-]") for i in (1, 2, 3)]
+#: The Supervisor's parameter (String, fixed; start "stop").
+ON_FAULT_PARAMETER = ("on_fault", "what the robot does stop_delay after the first fault_detected: stop; compensate "
+                      "(a partial fault's command divided by 1 - rho); limp (the flagged wheel released, the two "
+                      "others track X, Y); compensate and limp need a trajectory [-]")
+#: The Supervisor's outputs (Integer, discrete).
+SUPERVISOR_ACTION_INTEGERS = [
+    ("action", "what the switch decided: -1 before it, 0 stop, 1 compensate, 2 limp [-]"),
+    ("reason", "why it stopped instead of carrying on (fdi.accommodation.REASONS): 0 it did not, 1 a fault too large "
+               "to compensate, 2 two or more wheels flagged, 3 a wheel flagged after the switch, 4 a flagged wheel "
+               "not sized [-]")]
 
 #: The default experiment of every fdi FMU: 1 s at the paper's 1 ms step.
 DEFAULT_EXPERIMENT = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
