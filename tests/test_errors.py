@@ -300,7 +300,7 @@ def test_kill_9_during_writes_never_leaves_half_a_file(tmp_path):
 def test_one_ctrl_c_stops_validate_with_the_report_kept(fmu_dir, tmp_path):
     out = tmp_path / "v"
     p = subprocess.Popen([sys.executable, "-m", "fdi", "validate", "--fmus", str(fmu_dir), "--out", str(out),
-                          "--duration", "30", "--fault-time", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          "--duration", "10", "--fault-time", "6"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
     first = p.stdout.readline()
     assert first.startswith("[ 1/13] fault-free"), first

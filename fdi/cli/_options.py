@@ -18,7 +18,6 @@ from .._checks import fmt_bytes
 from ..accommodation import ON_FAULT
 from ..evaluation import fault_step
 from ..exceptions import FDIError
-from ..fmi.master import ORDERS, default_timeout
 from ..model import STATE_NAMES, OperatingPoint, RobotParams
 from ..sensors import parse_sensor_faults
 from ..simulation import SCHEMES, Scenario
@@ -559,6 +558,7 @@ def fmu_folder(a, fmus=None):
 
 def order_arg(s):
     """``--order``: ``gauss-seidel``, ``jacobi`` or a comma-separated component sequence."""
+    from ..fmi.master import ORDERS  # lazy: the master imports FMPy, which the commands that do not co-simulate skip
     if s in ORDERS:
         return s
     parts = [p.strip() for p in s.split(",") if p.strip()]
@@ -581,6 +581,7 @@ def timeout_arg(s):
 
 def add_timeout_option(p):
     """``--timeout SECONDS`` for the commands that co-simulate."""
+    from ..fmi.master import default_timeout  # lazy: FMPy only for the commands that co-simulate
     d = default_timeout()
     p.add_argument("--timeout", type=timeout_arg, default=None,
                    help="seconds one FMU call may take before the run is stopped and the FMU named (default "

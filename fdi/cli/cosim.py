@@ -3,8 +3,8 @@
 import json
 from pathlib import Path
 
-from ..studies.campaign import interrupt_guard
 from ..studies.cosim import cosim_scenario, ensure_system_fmus, write_cosim_run
+from ..studies.interrupt import interrupt_guard
 from ..studies.report import SUMMARY_KEYS
 from ._options import (
     add_fmi_option,

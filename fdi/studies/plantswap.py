@@ -47,8 +47,8 @@ from ..fmi.master import CosimError, CoSimulation
 from ..fmi.ssp import COMPONENTS
 from ..model import linearize
 from ..simulation import Scenario, parse_faults
-from .campaign import interrupt_guard
 from .cosim import cosim_scenario, default_system, write_cosim_run
+from .interrupt import interrupt_guard
 from .plotting import pyplot
 from .report import scenario_table, verdict, write_json, write_text
 
