@@ -44,3 +44,38 @@ def cached_venv(packages, pip=False, no_deps=False):
         (final / "spec.json").write_text(json.dumps(spec, indent=1))
         (final / ".complete").write_text("")
         return final
+
+
+#: fmu-manipulation-toolbox, the FMI checker the tests run (FMI 2.0 and 3.0).
+FMUTOOL = ["fmu-manipulation-toolbox==2.0"]
+
+# its command line `fmutool -input FMU -check`, run on each FMU in one process of its venv (the tool's own entry
+# point, as the command runs it; a process per FMU would cost its start-up each time)
+_FMUTOOL_CHECKS = r"""
+import contextlib, io, json, sys
+from fmu_manipulation_toolbox.cli.fmutool import fmutool
+out = {}
+for path in sys.argv[1:]:
+    buf = io.StringIO()
+    sys.argv = ["fmutool", "-input", path, "-check"]
+    code = 0
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+        try:
+            fmutool()
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out[path] = [code, buf.getvalue()]
+print(json.dumps(out))
+"""
+
+
+def fmutool_checks(paths):
+    """``{path: (exit status, what it printed)}`` of ``fmutool -input <path> -check`` for each FMU of ``paths``."""
+    venv = cached_venv(FMUTOOL, pip=True)
+    paths = [str(p) for p in paths]
+    proc = subprocess.run([str(venv / "bin" / "python"), "-c", _FMUTOOL_CHECKS, *paths], capture_output=True,
+                          text=True, timeout=900)
+    if proc.returncode != 0 or not proc.stdout.strip():
+        raise RuntimeError(f"fmutool checks failed to run (status {proc.returncode}): {proc.stderr[-2000:]}")
+    found = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {Path(p): (found[p][0], found[p][1]) for p in paths}

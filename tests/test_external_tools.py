@@ -12,7 +12,7 @@ import zipfile
 
 import pytest
 from _env import clean_env  # tests/_env.py
-from _venvs import cached_venv  # tests/_venvs.py
+from _venvs import FMUTOOL, cached_venv, fmutool_checks  # tests/_venvs.py
 
 from fdi.fmi.build import SYSTEM_SSP
 from fdi.fmi.master import CoSimulation
@@ -21,7 +21,7 @@ from fdi.fmi.native_system import ensure_native_system
 H = 1e-3
 #: What each tool's venv holds (tbb: Intel TBB's libtbb.so.12, which ecospy's libecosc.so links and Debian
 #: ships as libtbb12; the wheel puts it in the venv's lib/).
-TOOLS = {"fmutool": ["fmu-manipulation-toolbox==2.0"], "ecos": ["ecospy==0.7.2", "tbb==2023.2.0"]}
+TOOLS = {"fmutool": FMUTOOL, "ecos": ["ecospy==0.7.2", "tbb==2023.2.0"]}
 
 
 @pytest.fixture(scope="module")
@@ -36,20 +36,13 @@ def tool():
     return make
 
 
-def _fmutool_check(venv, fmu):
-    proc = subprocess.run([str(venv / "bin" / "fmutool"), "-input", str(fmu), "-check"], capture_output=True,
-                          text=True, timeout=300)
-    return proc.returncode, proc.stdout + proc.stderr
-
-
 def test_fmu_manipulation_toolbox_finds_every_fmu_compliant(fmu_dir, tool, tmp_path):
     """Every FMU of a build (the seven pythonfmu ones and DiagnoserNative) and the four native system ones."""
-    venv = tool("fmutool")
+    tool("fmutool")
     ensure_native_system(tmp_path)
     fmus = sorted(fmu_dir.glob("*.fmu")) + sorted(tmp_path.glob("*.fmu"))
     assert len(fmus) >= 12, [f.name for f in fmus]
-    for fmu in fmus:
-        status, out = _fmutool_check(venv, fmu)
+    for fmu, (status, out) in fmutool_checks(fmus).items():
         assert status == 0, out
         assert "This FMU seems to be compliant with FMI-2.0" in out and "No semantic error" in out, out
 
@@ -63,7 +56,8 @@ def test_the_checker_does_fail_a_wrong_fmu(fmu_dir, tool, tmp_path):
             if item.filename == "modelDescription.xml":
                 data = data.replace(b'causality="parameter"', b'causality="output"', 1)
             zout.writestr(item, data)
-    status, out = _fmutool_check(tool("fmutool"), bad)
+    tool("fmutool")
+    status, out = fmutool_checks([bad])[bad]
     assert status != 0 and "cannot be combined" in out, out
 
 

@@ -11,7 +11,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from _venvs import cached_venv  # tests/_venvs.py
+from _venvs import cached_venv, fmutool_checks  # tests/_venvs.py
 from fmpy import extract, read_model_description
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
@@ -356,24 +356,21 @@ def test_builds_are_reproducible_byte_for_byte(fmus3, tmp_path):
         assert path.read_bytes() == (fmus3 / f"{name}.fmu").read_bytes(), name
 
 
-def fmutool_check3(path):
-    """fmu-manipulation-toolbox's checker (its cached venv) on the FMI 3.0 FMU ``path``: asserts it is compliant and
-    returns what it printed."""
+def fmutool_check3(*paths):
+    """fmu-manipulation-toolbox's checker (its cached venv) on the FMI 3.0 FMUs ``paths``: asserts each is compliant
+    and returns what it printed for each."""
     try:
-        venv = cached_venv(["fmu-manipulation-toolbox==2.0"], pip=True)
+        found = fmutool_checks(paths)
     except RuntimeError as exc:
         pytest.fail(str(exc))
-    proc = subprocess.run([str(venv / "bin" / "fmutool"), "-input", str(path), "-check"], capture_output=True,
-                          text=True, timeout=300)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out
-    assert "This FMU seems to be compliant with FMI-3.0" in out and "No semantic error" in out, out
-    return out
+    for path, (status, out) in found.items():
+        assert status == 0, (path, out)
+        assert "This FMU seems to be compliant with FMI-3.0" in out and "No semantic error" in out, (path, out)
+    return [out for _, out in found.values()]
 
 
 def test_fmu_manipulation_toolbox_finds_every_fmi3_fmu_compliant(fmus3):
-    for name in NAMES:
-        fmutool_check3(fmus3 / f"{name}.fmu")
+    fmutool_check3(*(fmus3 / f"{name}.fmu" for name in NAMES))
 
 
 C_HOST = r"""

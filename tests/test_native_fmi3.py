@@ -138,8 +138,7 @@ def test_fmpy_command_line_simulates_each_fmu(systems, tmp_path):
 
 
 def test_fmu_manipulation_toolbox_finds_each_compliant(systems):
-    for model in MODELS:
-        fmutool_check3(systems[3] / model)
+    fmutool_check3(*(systems[3] / model for model in MODELS))
 
 
 # --------------------------------------------------------------------------- the same runs as FMI 2.0
