@@ -241,12 +241,13 @@ _PLACEMENT_DIR = None
 
 
 def use_placement_cache(folder=None):
-    """Keep pole placements between processes, one small JSON file per placement in ``folder`` (default
-    ``~/.cache/fdi/placements``, see :func:`fdi._cache.cache_dir`; ``folder=False`` turns it off again).
+    """Keep pole placements (and zero-order-hold discretisations, :func:`zoh`) between processes, one small JSON
+    file per placement in ``folder`` (default ``~/.cache/fdi/placements``, see :func:`fdi._cache.cache_dir`;
+    ``folder=False`` turns it off again).
 
     A placement is a pure function of the exact bytes of its inputs, so a file gives what placing again would,
     bit for bit, and a process that finds all it needs there never imports scipy.signal (1-2 s of start-up
-    per process: every ``fdi`` command and campaign worker that designs).  The ``fdi`` command turns it on;
+    per process: every ``fdi`` command and campaign worker that designs), nor scipy.linalg for a discretisation.  The ``fdi`` command turns it on;
     a library user chooses.  A file that cannot be read, or does not hold a finite gain of the expected
     shape, is ignored (and written again); a folder that cannot be written to costs only the saving.  The
     placed eigenvalues are checked against the request whatever the gain's source."""
@@ -314,6 +315,23 @@ def add_placements(entries):
         _PLACEMENTS[str(e["key"])] = np.array(e["K"], dtype=float)
 
 
+def _kept(key, shape, compute):
+    """The array ``compute()`` gives for ``key`` (a digest of its inputs' exact bytes): the one this process
+    already has, else the one kept on disk (:func:`use_placement_cache`), else computed, kept and stored; recorded
+    by every open :func:`placement_record`."""
+    K = _PLACEMENTS.get(key)
+    if K is None:
+        K = _stored_placement(key, shape)
+        if K is not None:
+            _PLACEMENTS[key] = K
+    if K is None:
+        _PLACEMENTS[key] = K = np.array(compute(), dtype=float)
+        _store_placement(key, K)
+    for rec in _RECORDING:
+        rec.append({"key": key, "K": K.tolist()})
+    return K
+
+
 def _place(A0, Mm, poles, fault):
     """``D1`` with ``eig(A0 + D1 M) = poles`` (dual of state-feedback placement).
 
@@ -324,27 +342,20 @@ def _place(A0, Mm, poles, fault):
     At = np.asarray(A0.T, dtype=float)
     Mt = np.asarray(Mm.T, dtype=float)
     p = np.atleast_1d(np.squeeze(np.asarray(poles)))
-    key = _placement_key(At, Mt, p)
-    K = _PLACEMENTS.get(key)
-    if K is None:
-        K = _stored_placement(key, (Mt.shape[1], At.shape[0]))
-        if K is not None:
-            _PLACEMENTS[key] = K
-    if K is None:
+
+    def place():
         from scipy.signal import place_poles  # lazy: scipy.signal costs ~1 s to import; only a new placement needs it
         try:
             with warnings.catch_warnings():
                 # scipy's YT iteration warns when it stops short of its robustness goal; the placed
                 # eigenvalues are checked against the request by the caller, which is what matters here
                 warnings.filterwarnings("ignore", message="Convergence was not reached")
-                K = place_poles(At, Mt, p, method="YT").gain_matrix
+                return place_poles(At, Mt, p, method="YT").gain_matrix
         except Exception as exc:  # scipy raises ValueError and others
             raise DesignError(f"fault {fault}: pole placement failed for poles {np.round(poles, 6).tolist()}: "
                               f"{exc}", fault, "placement") from exc
-        _PLACEMENTS[key] = K = np.array(K, dtype=float)
-        _store_placement(key, K)
-    for rec in _RECORDING:
-        rec.append({"key": key, "K": K.tolist()})
+
+    K = _kept(_placement_key(At, Mt, p), (Mt.shape[1], At.shape[0]), place)
     return -np.asarray(K).T
 
 
@@ -619,8 +630,13 @@ def zoh(F, Bw, h):
     Z = np.zeros((q + k, q + k))
     Z[:q, :q] = F
     Z[:q, q:] = Bw
-    from scipy.linalg import expm  # lazy: a design that is not discretised needs numpy alone
-    Phi = expm(Z * h)
+
+    def exponential():
+        from scipy.linalg import expm  # lazy: numpy alone for a design not discretised, or discretised before
+        return expm(Z * h)
+
+    # kept like a pole placement (same bytes in, same bytes out): the Diagnoser FMU ships its default designs'
+    Phi = _kept("zoh-" + _placement_key(Z, np.array([float(h)]), np.zeros(0)), Z.shape, exponential)
     return Phi[:q, :q].copy(), Phi[:q, q:].copy()
 
 

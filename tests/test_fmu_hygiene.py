@@ -576,9 +576,9 @@ def test_a_scenario_at_another_step_sets_every_fmus_sample_time(fmu_dir):
 
 
 def test_the_diagnoser_ships_the_pole_placements_of_its_default_designs(fmu_dir, tmp_path):
-    """Default parameters, either scheme: the bank designed with resources/placements.json, without importing
-    scipy.signal, giving the outputs of a Diagnoser that places its poles itself (the file removed) bit for bit;
-    other poles are placed as usual (scipy.signal imported)."""
+    """Default parameters, either scheme: the bank designed and discretised with resources/placements.json, without
+    importing scipy at all, giving the outputs of a Diagnoser that places its poles and discretises itself (the
+    file removed) bit for bit; other poles are placed as usual (scipy.signal imported)."""
     code = """
 import json, shutil, sys
 from fmpy import extract
@@ -591,7 +591,8 @@ if sys.argv[3] == "without":
 values = json.loads(sys.argv[4])
 out = io.StringIO()
 assert run(d, 0.02, values=list(values.items()), out=out) == 0
-print(json.dumps({"signal": "scipy.signal" in sys.modules, "rows": out.getvalue().splitlines()[-2]}))
+print(json.dumps({"signal": "scipy.signal" in sys.modules, "scipy": "scipy" in sys.modules,
+                  "rows": out.getvalue().splitlines()[-2]}))
 """
     results = {}
     for case, values in (("fixed", {}), ("decoupled", {"decoupled": True}), ("poles", {"pole1": -90.0})):
@@ -602,6 +603,6 @@ print(json.dumps({"signal": "scipy.signal" in sys.modules, "rows": out.getvalue(
             assert proc.returncode == 0, proc.stderr
             results[case, how] = json.loads(proc.stdout.strip().splitlines()[-1])
     for case in ("fixed", "decoupled"):
-        assert not results[case, "with"]["signal"] and results[case, "without"]["signal"], case
+        assert not results[case, "with"]["scipy"] and results[case, "without"]["signal"], case
         assert results[case, "with"]["rows"] == results[case, "without"]["rows"], case
     assert results["poles", "with"]["signal"] and results["poles", "with"]["rows"] == results["poles", "without"]["rows"]
