@@ -314,7 +314,7 @@ def _compiled_steps(fn, steps, S, t0, h, N, jacobi, rec_cols, REC, pv, at):
     for cur, do_step, c, _, _, sets, gets, cc, fin in steps:
         fmi3 = int(cur.version == "3.0")
         u = steploop.FdiUnit(component=c.value, do_step=_address(do_step), fmi3=fmi3, step_code=cc,
-                             set0=len(calls), nset=len(sets))
+                             set0=len(calls), nset=len(sets), every=1)
         if not fmi3:
             dll = cur.fmu.dll
             u.bool_status, u.real_status = _address(dll.fmi2GetBooleanStatus), _address(dll.fmi2GetRealStatus)
@@ -374,10 +374,8 @@ def _compiled_steps(fn, steps, S, t0, h, N, jacobi, rec_cols, REC, pv, at):
                 raise _Failed(cur, _CALL_NAME[int(fail[3]) & 0xFF], int(fail[2]))
             k = end
     finally:
-        done = at[0] + 1 if at[0] >= 0 else k  # macro steps entered; the timed ones: k % TIME_EVERY == 0
-        scale = done / max(1, -(-done // steploop.TIME_EVERY))
         for (cur, *_), u in zip(steps, U):
-            cur.step_time += u.step_time * scale
+            cur.step_time += steploop.unit_step_time(u)
         del word  # releases the progress word's buffer (an mmap cannot close while it is exported)
     return k, ended
 

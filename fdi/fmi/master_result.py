@@ -80,7 +80,8 @@ class CosimResult:
         Seconds spent in the stepping loop (instantiation and initialisation excluded).
     step_times : dict
         Seconds spent inside each component's ``fmi2DoStep`` or ``fmi3DoStep`` in the loop (the compiled loop
-        times one macro step in :data:`fdi.fmi.steploop.TIME_EVERY` and scales the sums).
+        times every step, or for an FMU whose steps take under 2 us one macro step in
+        :data:`fdi.fmi.steploop.TIME_EVERY`, scaled).
     init_time : float
         Seconds to instantiate, parameterise and initialise the FMUs.
     logs : dict

@@ -58,10 +58,15 @@ typedef struct {
     int64_t step_code, bool_status_code, real_status_code;
     int64_t set0, nset, get0, nget;   /* its calls: calls[set0 .. set0+nset-1], calls[get0 .. get0+nget-1] */
     int64_t fin_first, fin_n;         /* its Float64 outputs in SR, checked finite (fin_n 0: no check) */
-    double step_time;                 /* seconds inside doStep in the timed macro steps, accumulated */
+    double step_time;                 /* seconds inside doStep while every step is timed, accumulated */
     int64_t ended;                    /* 1: it ended the simulation */
     int64_t ended_status;             /* the status of the doStep that ended it */
     double ended_at;                  /* the last successful time it reported then */
+    int64_t every;                    /* 1: time every doStep (the caller starts it at 1); 0: one in FDI_TIME_EVERY */
+    int64_t n_every;                  /* doSteps timed while every */
+    double sampled_time;              /* seconds inside the sampled doSteps, once sampling */
+    int64_t n_sampled;                /* doSteps timed while sampling */
+    int64_t n_sampling;               /* doSteps run while sampling (the caller scales sampled_time by these) */
 } fdi_unit;
 
 typedef struct {
@@ -74,9 +79,14 @@ typedef struct {
 
 enum { FDI_OK = 0, FDI_FAILED = 1, FDI_NONFINITE = 2, FDI_TERMINATED = 3, FDI_EARLY = 4 };
 
-/* doStep is timed in macro steps k with k % FDI_TIME_EVERY == 0 (the caller scales the sums): a clock read
- * costs about as much as a native FMU's whole step, so timing every call would double the loop's own cost. */
+/* Every doStep is timed, unless the FMU's steps are cheap: a clock read costs about as much as a native FMU's
+ * whole step, so after FDI_PROBE_STEPS timed steps averaging under FDI_CHEAP seconds, an FMU's doStep is timed in
+ * macro steps k with k % FDI_TIME_EVERY == 0 only (the caller scales that sum).  An FMU with expensive steps now
+ * and then (a Python FMU sampling its reference in chunks, sizing a fault) stays timed at every step: sampling at
+ * a fixed period would count such a step FDI_TIME_EVERY times, or never. */
 #define FDI_TIME_EVERY 16
+#define FDI_PROBE_STEPS 64
+#define FDI_CHEAP 2e-6
 
 static double now(void)
 {
@@ -195,16 +205,30 @@ static int finite_outputs(const fdi_unit *u, const double *SR, int64_t *fail)
 }
 
 /* 0: stepped; 1: failed (fail[] set); and u->ended set when the FMU ended the simulation. */
-static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int64_t kb, int64_t *fail, int timed)
+static void timed_step(fdi_unit *u, double dt)
+{
+    if (u->every) {
+        u->step_time += dt;
+        if (++u->n_every == FDI_PROBE_STEPS && u->step_time < FDI_CHEAP * (double)FDI_PROBE_STEPS)
+            u->every = 0;
+    } else {
+        u->sampled_time += dt;
+        u->n_sampled++;
+    }
+}
+
+static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int64_t kb, int64_t *fail, int64_t k)
 {
     *prog = kb | u->step_code;
+    int timed = u->every || k % FDI_TIME_EVERY == 0;
+    if (!u->every) u->n_sampling++;
     double a = timed ? now() : 0.0;
     int st;
     if (u->fmi3) {
         bool event = false, terminate = false, early = false;
         double last = t + h;
         st = ((do_step3_t)u->do_step)(u->component, t, h, true, &event, &terminate, &early, &last);
-        if (timed) u->step_time += now() - a;
+        if (timed) timed_step(u, now() - a);
         if (st <= 2 && terminate) {
             u->ended = 1; u->ended_status = st; u->ended_at = last;
             return 0;
@@ -216,7 +240,7 @@ static int do_step(fdi_unit *u, double t, double h, volatile int64_t *prog, int6
         }
     } else {
         st = ((do_step2_t)u->do_step)(u->component, t, h, 1);
-        if (timed) u->step_time += now() - a;
+        if (timed) timed_step(u, now() - a);
         if (st == 2 && u->bool_status) {
             int done = 0;
             *prog = kb | u->bool_status_code;
@@ -264,12 +288,11 @@ int64_t fdi_step_loop(fdi_unit *units, int64_t nu, fdi_call *calls, const double
     for (int64_t k = k0; k < k1; k++) {
         double t = t0 + (double)k * h;
         int64_t kb = (k + 2) << 24;
-        int timed = k % FDI_TIME_EVERY == 0;
         if (jacobi) {
             for (int64_t ui = 0; ui < nu; ui++)
                 if (set_inputs(&units[ui], calls, prog, kb, fail)) { fail[0] = ui; return k; }
             for (int64_t ui = 0; ui < nu; ui++)
-                if (do_step(&units[ui], t, h, prog, kb, fail, timed)) { fail[0] = ui; return k; }
+                if (do_step(&units[ui], t, h, prog, kb, fail, k)) { fail[0] = ui; return k; }
             for (int64_t ui = 0; ui < nu; ui++)
                 if (get_outputs(&units[ui], calls, prog, kb, fail)) { fail[0] = ui; return k; }
             for (int64_t ui = 0; ui < nu; ui++)
@@ -277,7 +300,7 @@ int64_t fdi_step_loop(fdi_unit *units, int64_t nu, fdi_call *calls, const double
         } else {
             for (int64_t ui = 0; ui < nu; ui++) {
                 fdi_unit *u = &units[ui];
-                if (set_inputs(u, calls, prog, kb, fail) || do_step(u, t, h, prog, kb, fail, timed) ||
+                if (set_inputs(u, calls, prog, kb, fail) || do_step(u, t, h, prog, kb, fail, k) ||
                     get_outputs(u, calls, prog, kb, fail) || finite_outputs(u, SR, fail)) {
                     fail[0] = ui;
                     return k;

@@ -23,7 +23,7 @@ from pathlib import Path
 from .._cache import cache_dir
 
 __all__ = ["load", "use_stubs", "FdiCall", "FdiUnit", "FdiRec", "KINDS", "reason", "FAILED", "NONFINITE",
-           "TERMINATED", "EARLY", "TIME_EVERY"]
+           "TERMINATED", "EARLY", "TIME_EVERY", "unit_step_time"]
 
 SOURCE = Path(__file__).with_name("steploop.c")
 #: How the loop stopped (``fail[1]``): a call failed, a Float64 output is not finite, an FMU ended the simulation,
@@ -31,8 +31,8 @@ SOURCE = Path(__file__).with_name("steploop.c")
 FAILED, NONFINITE, TERMINATED, EARLY = 1, 2, 3, 4
 #: NumPy type of a signal buffer or a call's values -> its code in steploop.c (``K_*``)
 KINDS = {"f8": 0, "f4": 1, "i1": 2, "i2": 3, "i4": 4, "i8": 5, "u1": 6, "u2": 7, "u4": 8, "u8": 9, "?": 10}
-#: The compiled loop times doStep in one macro step of every TIME_EVERY (steploop.c's FDI_TIME_EVERY): its
-#: step times are those sums scaled by the steps run over the steps timed.
+#: The compiled loop times every doStep of an FMU, or, once its first 64 steps averaged under 2 us, one macro step
+#: in every TIME_EVERY (steploop.c's FDI_TIME_EVERY); :func:`unit_step_time` scales what it sampled.
 TIME_EVERY = 16
 #: Why the compiled loop is not used (None while it is, or before the first :func:`load`).
 reason = None
@@ -50,7 +50,14 @@ class FdiUnit(ctypes.Structure):
     _fields_ = [("component", _P), ("do_step", _P), ("bool_status", _P), ("real_status", _P), ("fmi3", _I),
                 ("step_code", _I), ("bool_status_code", _I), ("real_status_code", _I), ("set0", _I), ("nset", _I),
                 ("get0", _I), ("nget", _I), ("fin_first", _I), ("fin_n", _I), ("step_time", _D), ("ended", _I),
-                ("ended_status", _I), ("ended_at", _D)]
+                ("ended_status", _I), ("ended_at", _D), ("every", _I), ("n_every", _I), ("sampled_time", _D),
+                ("n_sampled", _I), ("n_sampling", _I)]
+
+
+def unit_step_time(u):
+    """Seconds a unit of the compiled loop spent in doStep: the steps timed one by one, and the sampled ones scaled
+    by the steps run while sampling."""
+    return u.step_time + (u.sampled_time * u.n_sampling / u.n_sampled if u.n_sampled else 0.0)
 
 
 class FdiRec(ctypes.Structure):
