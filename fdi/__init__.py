@@ -33,7 +33,7 @@ EXPORTS = {
                "make_plant"],
     "simulation": ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
                    "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
-                   "tracking_of", "sensor_summary"],
+                   "tracking_of", "tracking_from_traces", "accommodation_summary", "sensor_summary"],
     "severity": ["SeverityEstimate", "estimate_severity", "severity_over_time", "OnlineSeverity"],
 }
 _HOME = {name: module for module, names in EXPORTS.items() for name in names}

@@ -80,7 +80,7 @@ _REFERENCE_BYTES = 2 * 9 * 8
 
 __all__ = ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
            "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
-           "tracking_of", "sensor_summary"]
+           "tracking_of", "tracking_from_traces", "accommodation_summary", "sensor_summary"]
 
 
 def parse_faults(spec, time=25.0, severity=1.0):
@@ -764,7 +764,7 @@ def _reference(scenario, plant=None):
             "peak_post": peaks[1], "x": X, "u_cmd": U, "u_applied": UA, "rnorm": RN, "noise": noise, "C": C,
             "design": d, "ref": None if ctl is None else sup.reference[0],
             "accommodation": accommodation_summary(scenario, getattr(sup, "accom", None)),
-            "tracking": None if ctl is None else _tracking_from_traces(scenario, X, sup.reference[0], sup.stopped_at)}
+            "tracking": None if ctl is None else tracking_from_traces(scenario, X, sup.reference[0], sup.stopped_at)}
 
 
 def _verdict(scenario, out):
@@ -834,7 +834,8 @@ def tracking_of(scenario, max_after, final, stopped):
             "completed": bool(not stopped and final <= TRACK_TOL)}
 
 
-def _tracking_from_traces(scenario, x, ref, stop_step):
+def tracking_from_traces(scenario, x, ref, stop_step):
+    """:func:`tracking_of` from the true states ``x`` (N, 6) and the reference positions ``ref`` (N, 3) of a run."""
     err = np.sqrt((x[:, 0] - ref[:, 0]) ** 2 + (x[:, 1] - ref[:, 1]) ** 2)
     kf = min((fault_step(f.time, scenario.h) for f in scenario.faults), default=err.size)
     return tracking_of(scenario, err[kf:].max() if kf < err.size else 0.0, err[-1], stop_step is not None)

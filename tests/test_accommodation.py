@@ -114,8 +114,6 @@ def test_what_cannot_carry_on_is_refused_in_one_line():
         Scenario(on_fault="limp")
     with pytest.raises(ScenarioError, match=r"needs a trajectory and the stop \(not --no-stop\)"):
         Scenario(trajectory=Line(0.02), on_fault="compensate", stop=False)
-    from fdi.cli import main
-    assert main(["cosim", "--trajectory", "line", "--on-fault", "limp"]) == 2
 
 
 def test_tracking_summary_is_the_distance_to_the_reference():

@@ -8,6 +8,7 @@ interface table as components and connects them components to components::
     RobotPlant.X..Vphi   -> SensorNoise.X_true..Vphi_true
     SensorNoise.X..Vphi  -> Diagnoser.X..Vphi, Supervisor.X..Vphi (the tracking controller's measurement)
     Diagnoser.fault_detected -> Supervisor.fault_detected
+    Diagnoser.fault*, sized*, rho* -> Supervisor.fault*, sized*, rho* (which wheels, how large: on_fault)
 
 Conventions chosen so that FMPy's ``read_ssd``/``simulate_ssp``, libcosim and
 :mod:`fdi.fmi.master` all accept the same files:
@@ -65,6 +66,7 @@ SSP_DIR = Path(__file__).resolve().parents[2] / "ssp"
 
 _STATES = ("X", "Y", "phi", "VX", "VY", "Vphi")
 _TAUS = ("tau1", "tau2", "tau3")
+_AFTER_FLAG = (("fault", "Boolean"), ("sized", "Boolean"), ("rho", "Real"))  # Diagnoser -> Supervisor, per wheel
 
 #: The five components: name -> list of (connector, kind, type), from the interface table (docs/theory.md §6),
 #: in the Gauss-Seidel step order along the signal flow, the plant (the stateful one) last (see fdi.fmi.master).
@@ -72,9 +74,12 @@ COMPONENTS = {
     "SensorNoise": [(n + "_true", "input", "Real") for n in _STATES] + [(n, "output", "Real") for n in _STATES],
     "Diagnoser": ([(n, "input", "Real") for n in _STATES] + [(n, "input", "Real") for n in _TAUS]
                   + [(f"r{i}", "output", "Real") for i in (1, 2, 3)]
-                  + [(f"fault{i}", "output", "Boolean") for i in (1, 2, 3)] + [("fault_detected", "output", "Boolean")]),
+                  + [(f"fault{i}", "output", "Boolean") for i in (1, 2, 3)] + [("fault_detected", "output", "Boolean")]
+                  + [(f"rho{i}", "output", "Real") for i in (1, 2, 3)]
+                  + [(f"sized{i}", "output", "Boolean") for i in (1, 2, 3)]),
     "Supervisor": ([("fault_detected", "input", "Boolean")] + [(n, "input", "Real") for n in _STATES]
-                   + [(n, "output", "Real") for n in _TAUS]),
+                   + [(n, "output", "Real") for n in _TAUS]
+                   + [(f"{n}{i}", "input", t) for n, t in _AFTER_FLAG for i in (1, 2, 3)]),
     "FaultInjection": [(n + "_cmd", "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _TAUS],
     "RobotPlant": [(n, "input", "Real") for n in _TAUS] + [(n, "output", "Real") for n in _STATES],
 }
@@ -86,7 +91,8 @@ CONNECTIONS = ([("Supervisor", n, "FaultInjection", n + "_cmd") for n in _TAUS]
                + [("RobotPlant", n, "SensorNoise", n + "_true") for n in _STATES]
                + [("SensorNoise", n, "Diagnoser", n) for n in _STATES]
                + [("SensorNoise", n, "Supervisor", n) for n in _STATES]
-               + [("Diagnoser", "fault_detected", "Supervisor", "fault_detected")])
+               + [("Diagnoser", "fault_detected", "Supervisor", "fault_detected")]
+               + [("Diagnoser", f"{n}{i}", "Supervisor", f"{n}{i}") for n, _ in _AFTER_FLAG for i in (1, 2, 3)])
 
 
 class SSPError(FDIError, ValueError):

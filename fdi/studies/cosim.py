@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..accommodation import COMPENSABLE
 from ..design import default_poles
 from ..evaluation import fault_step
 from ..fmi.build import ensure_fmus
@@ -23,7 +24,7 @@ from ..fmi.native_system import native_replacements
 from ..fmi.slave import trajectory_parameter
 from ..fmi.ssp import COMPONENTS, SSP_DIR, ParameterSet, robot_system, scenario_file_name
 from ..model import STATE_NAMES, linearize
-from ..simulation import SimulationResult, run_summary
+from ..simulation import SimulationResult, accommodation_summary, run_summary, severity_of, tracking_from_traces
 from ..trajectory import required_torques, sample_reference
 from .plotting import plot_path
 from .report import write_run
@@ -59,9 +60,6 @@ def scenario_parameters(scenario):
     if sc.sensor_isolation:
         raise CosimError("the Diagnoser FMU runs the wheel bank; the structured bank of sensor isolation runs in "
                          "fdi simulate (drop --sensor-isolation to co-simulate)")
-    if sc.on_fault != "stop":
-        raise CosimError(f"the Supervisor FMU stops after isolation; --on-fault {sc.on_fault} runs in fdi simulate "
-                         "(drop it to co-simulate)")
     if sc.C is not None:
         raise CosimError("the Diagnoser FMU measures all six states; a scenario with its own C "
                          f"({len(sc.C)} outputs) cannot be co-simulated")
@@ -103,6 +101,8 @@ def scenario_parameters(scenario):
               "Supervisor.zeta": float(sc.control_zeta)})
     cp = controller_params(sc)
     p.update({f"Supervisor.{n}": float(getattr(cp, n)) for n in _ROBOT_PARAMS})
+    if sc.on_fault != "stop":  # only then: a Supervisor without on_fault still runs every other scenario
+        p["Supervisor.on_fault"] = sc.on_fault
     return p
 
 
@@ -160,11 +160,21 @@ def scenario_system(scenario, name="scenario"):
     return system
 
 
-def _record_names():
-    return ([f"RobotPlant.{n}" for n in _STATES] + [f"SensorNoise.{n}" for n in _STATES]
-            + [f"Supervisor.tau{i}" for i in (1, 2, 3)] + [f"FaultInjection.tau{i}" for i in (1, 2, 3)]
-            + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)]
-            + ["Supervisor.stopped"])
+#: What is recorded when the FMUs have it (the Diagnoser's fault sizes, the Supervisor's switch): FMUs from elsewhere
+#: need not.
+AFTER_FLAG_RECORD = ([f"Diagnoser.{n}{i}" for n in ("rho", "sized") for i in (1, 2, 3)]
+                     + [f"Diagnoser.rho{i}_{e}" for e in ("low", "high") for i in (1, 2, 3)]
+                     + ["Supervisor.action", "Supervisor.reason"])
+
+
+def _record_names(cosim=None):
+    names = ([f"RobotPlant.{n}" for n in _STATES] + [f"SensorNoise.{n}" for n in _STATES]
+             + [f"Supervisor.tau{i}" for i in (1, 2, 3)] + [f"FaultInjection.tau{i}" for i in (1, 2, 3)]
+             + [f"Diagnoser.r{i}" for i in (1, 2, 3)] + [f"Diagnoser.fault{i}" for i in (1, 2, 3)]
+             + ["Supervisor.stopped"])
+    if cosim is not None:
+        names += [n for n in AFTER_FLAG_RECORD if cosim.has_variable(*n.split("."))]
+    return names
 
 
 def default_system():
@@ -258,7 +268,10 @@ def cosim_scenario(scenario, fmu_dir=None, plant=None, ssp=None, order="gauss-se
             if cosim.has_variable(c, "h"):
                 params[f"{c}.h"] = float(scenario.h)
         params.update(parameters or {})
-        res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(), order=order,
+        if scenario.on_fault != "stop" and not cosim.has_variable("Supervisor", "on_fault"):
+            raise CosimError(f"on_fault {scenario.on_fault!r} needs a Supervisor FMU with the parameter 'on_fault' "
+                             "(and the Diagnoser's fault sizes rho1..3); this one has none", "Supervisor")
+        res = cosim.run(scenario.duration, scenario.h, parameters=params, record=_record_names(cosim), order=order,
                         timeout=timeout, loop=loop)
     finally:
         if own:
@@ -304,12 +317,44 @@ def _scenario_result(scenario, res):
     stopped = np.asarray(d["Supervisor.stopped"][after], dtype=bool)
     stop_step = int(np.argmax(stopped)) if stopped.any() else None
     kf = min((fault_step(f.time, h) for f in scenario.faults), default=N)
-    summary = run_summary(scenario, {"latch": latch, "stop_step": stop_step,
-                                     "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),
-                                     "peak_post": rn[kf:].max(axis=0) if kf < N else np.zeros(3)})
-    t = np.arange(N) * h + (d["time"][0])
     ref = None if scenario.trajectory is None else sample_reference(scenario.trajectory, N, h)[0]
+    summary = run_summary(scenario, {
+        "latch": latch, "stop_step": stop_step, "peak_pre": rn[:kf].max(axis=0) if kf > 0 else np.zeros(3),
+        "peak_post": rn[kf:].max(axis=0) if kf < N else np.zeros(3),
+        "accommodation": accommodation_summary(scenario, _recorded_accommodation(d, after, flags)),
+        "tracking": None if ref is None else tracking_from_traces(scenario, x, ref, stop_step)})
+    summary["severity"] = severity_of(scenario, y, u, latch)
+    t = np.arange(N) * h + (d["time"][0])
     return CosimScenarioResult(scenario, t, x, y, u, ua, rn, flags, latch, stop_step, summary, None, ref, cosim=res)
+
+
+def _recorded_accommodation(d, rows, flags):
+    """The engine's ``accom`` (action, reason, wheel, rho1..3, switch sample) from the recorded Supervisor.action,
+    Supervisor.reason and the Diagnoser's sizes at the switch (None when they were not recorded)."""
+    if "Supervisor.action" not in d.dtype.names:
+        return None
+    action = np.asarray(d["Supervisor.action"][rows], dtype=int)
+    accom = np.full(7, np.nan)
+    accom[:3] = -1, 0, -1
+    if not (action >= 0).any():
+        return accom
+    ks = int(np.argmax(action >= 0))
+    reason = int(d["Supervisor.reason"][rows][-1])
+    flagged = flags[ks]
+    sized = [bool(d[f"Diagnoser.sized{i}"][rows][ks]) if f"Diagnoser.sized{i}" in d.dtype.names else False
+             for i in (1, 2, 3)]
+    rho = [float(d[f"Diagnoser.rho{i}"][rows][ks]) if flagged[i - 1] and sized[i - 1] else np.nan for i in (1, 2, 3)]
+    wheel = -1
+    if reason == 3:   # the wheel flagged after the switch
+        late = [i for i in range(3) if flags[:, i].any() and not flagged[i]]
+        wheel = late[0] if late else -1
+    elif reason in (1, 4):
+        wheel = next((i for i in range(3) if flagged[i] and (reason == 4) == (rho[i] != rho[i])
+                      and (reason == 4 or rho[i] >= COMPENSABLE)), -1)
+    accom[:3] = int(action[-1]), reason, wheel
+    accom[3:6] = rho
+    accom[6] = ks
+    return accom
 
 
 def ensure_system_fmus(fmu_dir, fmi=2):

@@ -30,6 +30,14 @@ advances nothing.  A communication step n h takes the n samples t, t + h, ..., t
 with the inputs held at their values at t (each sample completes the one before it with the torque
 input, then evaluates y) and outputs those of the last.  A step that is not a whole multiple of h
 is an error (the filters are discretised at h), not a silent re-discretisation.
+
+After a wheel's flag latches, its fault is sized (fdi.severity.OnlineSeverity, docs/theory.md §3.11): the lost
+fraction rho of its torque with a 95 % interval, from the raw residual of its own generator and the commanded
+torque, at 10 window ends spread over the 1 s after the latch, each from the data up to it (the onset searched
+over the 3 s before the latch); the outputs rho_i, rho_i_low, rho_i_high hold the latest estimate (0, 0, 1 until
+the first, or when the wheel carried no torque), and sized_i is true once the wheel carried enough torque for the
+interval to be within +-0.15.  These are the values fdi simulate's summary reports as `severity` for the same
+record, window end by window end.
 """
 
 import json
@@ -48,6 +56,8 @@ if bundle is None:  # building from fmu_src/: the fdi that builds it
     from fdi.fmi import bundle
 
 with bundle.bundled_fdi():
+    import numpy as np
+
     from fdi._checks import finite_scalar
     from fdi.decoupling import MovingOnlineDiagnoser, design_moving_bank
     from fdi.design import add_placements, default_poles, design_bank, placement_record
@@ -65,7 +75,9 @@ with bundle.bundled_fdi():
         reals,
         torque_descriptions,
     )
+    from fdi.fmi.slave import SIZE_BOOLEANS, SIZE_REALS
     from fdi.model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize
+    from fdi.severity import OnlineSeverity
 
 FIXED = Fmi2Variability.fixed
 PARAM = Fmi2Causality.parameter
@@ -74,6 +86,8 @@ R_NAMES = ("r1", "r2", "r3")
 POLE_NAMES = ("pole1", "pole2", "pole3", "pole4")
 PLACEMENTS = "placements.json"  # in resources/: the default designs' pole placements (build_resources)
 X0_NAMES = tuple(n + "0" for n in STATE_NAMES)
+SIZE_NAMES = tuple(n for n, _ in SIZE_REALS + SIZE_BOOLEANS)
+UNSIZED = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0)  # rho_i, rho_i_low, rho_i_high before a wheel is sized
 
 
 @fmi_boundary
@@ -138,9 +152,15 @@ class Diagnoser(Fmi2Slave):
         boolean(self, "decoupled", "true: the body-frame bank of fdi.decoupling, exact at every heading and "
                 "speed (op_* unused); false: the bank designed at the design point op_* [-]", PARAM, start=False,
                 variability=FIXED)
-        #: ModelStructure/InitialUnknowns: before the first step the outputs are 0 / false.
-        self.initial_dependencies = {n: [] for n in R_NAMES + FLAG_NAMES + ("fault_detected",)}
+        # after every earlier variable, so that their value references stay
+        self.size = reals(self, [n for n, _ in SIZE_REALS], [d for _, d in SIZE_REALS], Fmi2Causality.output,
+                          start=UNSIZED, variability=Fmi2Variability.discrete)
+        for name, desc in SIZE_BOOLEANS:
+            boolean(self, name, desc, Fmi2Causality.output)
+        #: ModelStructure/InitialUnknowns: before the first step the outputs are 0 / false (rho_i_high 1).
+        self.initial_dependencies = {n: [] for n in R_NAMES + FLAG_NAMES + ("fault_detected",) + SIZE_NAMES}
         self.diag = None
+        self.sizer = None
         self.h = None
         self.y_prev = None
 
@@ -164,6 +184,9 @@ class Diagnoser(Fmi2Slave):
                 design = design_bank(linearize(point, params), poles=self.poles.copy())
                 self.diag = OnlineDiagnoser(design.discretize(self.h), window, threshold, self.x0.copy())
         log_warnings(self, records)
+        self.sizer = OnlineSeverity(self.diag)
+        self.size[:] = UNSIZED
+        self.sized1 = self.sized2 = self.sized3 = False
         self.y_prev = None
 
     def do_step(self, current_time, step_size):
@@ -174,11 +197,19 @@ class Diagnoser(Fmi2Slave):
             if self.y_prev is not None:  # complete the sample before with the command computed from it
                 self.diag.advance(self.y_prev, self.u)
             rnorm, flags = self.diag.evaluate(self.y)
+            for w in self.sizer.record(self.u):
+                self._show_size(w, self.sizer.estimates[w])
             self.y_prev = self.y.copy()
         self.r[:] = rnorm
         self.fault1, self.fault2, self.fault3 = flags.tolist()
         self.fault_detected = self.fault1 or self.fault2 or self.fault3
         return True
+
+    def _show_size(self, wheel, e):
+        i = wheel - 1
+        known = bool(np.isfinite([e.estimate, e.low, e.high]).all())   # NaN: no torque after the onset
+        self.size[i], self.size[3 + i], self.size[6 + i] = (e.estimate, e.low, e.high) if known else (0.0, 0.0, 1.0)
+        setattr(self, f"sized{wheel}", bool(known and e.excited))
 
 
 bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)

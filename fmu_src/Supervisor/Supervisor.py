@@ -26,6 +26,16 @@ the last one.  The stop is latched; the extra output `stopped` tells whether it 
 step the outputs are tau_ref, or the reference's feedforward torques at the start with a
 trajectory.  tau_ref, stop and stop_delay are tunable; the trajectory and the controller's
 parameters (stop_mode, tau_max, wn, zeta, Rw..K: the model it inverts) are fixed.
+
+After the flag (fdi.accommodation, docs/theory.md §4.5), the String parameter on_fault says what the stop instant
+becomes: "stop" (the default) stops as above; with a trajectory, "compensate" divides each flagged wheel's command
+by 1 - rho (its size, the input rho_i from the Diagnoser) and scales the whole vector into tau_max, and "limp"
+releases the flagged wheel and tracks X, Y with the two others (heading free).  At that instant (the switch) the
+Supervisor reads the Diagnoser's fault1..3 (which wheels), sized1..3 and rho1..3 and decides as
+fdi.accommodation.decide_action: a controlled stop instead, with the reason in the output reason, when a flagged
+wheel is not sized, lost at least 90 % of its torque (compensate), or when two wheels are flagged (limp); a wheel
+flagged after the switch stops the robot too (reason 3).  The output action is -1 before the switch, then 0 stop,
+1 compensate, 2 limp.
 """
 
 from typing import ClassVar
@@ -45,18 +55,25 @@ with bundle.bundled_fdi():
     import numpy as np
 
     from fdi._checks import finite_scalar
+    from fdi.accommodation import COMPENSABLE, COMPENSATE, LIMP, ON_FAULT, STOP, compensate_command, decide_action, \
+        limp_command
     from fdi.evaluation import STEP_SLACK
     from fdi.exceptions import ScenarioError
     from fdi.fmi.slave import (
         DEFAULT_EXPERIMENT,
+        ON_FAULT_PARAMETER,
         ROBOT_PARAM_NAMES,
         ROBOT_PARAMETERS,
         STATE_DESCRIPTIONS,
+        SUPERVISOR_ACTION_INTEGERS,
+        SUPERVISOR_FAULT_BOOLEANS,
+        SUPERVISOR_FAULT_REALS,
         ReferenceSampler,
         StepError,
         boolean,
         finite_inputs,
         fmi_boundary,
+        integer,
         log,
         parse_trajectory_parameter,
         reals,
@@ -132,9 +149,21 @@ class Supervisor(Fmi2Slave):
                              PARAM, start=(0.5, 4.0, 1.0), variability=FIXED)
         self.p = reals(self, ROBOT_PARAM_NAMES, {n: f"controller model: {d}" for n, d in ROBOT_PARAMETERS.items()},
                        PARAM, start=[params.as_dict()[n] for n in ROBOT_PARAM_NAMES], variability=FIXED)
+        # after every earlier variable, so that their value references stay
+        for name, desc in SUPERVISOR_FAULT_BOOLEANS:
+            boolean(self, name, desc, Fmi2Causality.input, start=False)
+        self.rho = reals(self, [n for n, _ in SUPERVISOR_FAULT_REALS], [d for _, d in SUPERVISOR_FAULT_REALS],
+                         Fmi2Causality.input)
+        string(self, ON_FAULT_PARAMETER[0], ON_FAULT_PARAMETER[1], PARAM, start="stop", variability=FIXED)
+        for name, desc in SUPERVISOR_ACTION_INTEGERS:
+            integer(self, name, desc, Fmi2Causality.output, start=-1 if name == "action" else 0,
+                    variability=Fmi2Variability.discrete)
         #: ModelStructure/InitialUnknowns: tau_i starts at tau_i_ref (or the trajectory's feedforward), stopped false.
         self.initial_dependencies = dict(zip(INPUT_NAMES, ([r, "trajectory"] + list(ROBOT_PARAM_NAMES)
-                                                           for r in REF_NAMES)), stopped=[])
+                                                           for r in REF_NAMES)), stopped=[], action=[], reason=[])
+        self.flagged = np.zeros(3, dtype=bool)
+        self.sizes = np.full(3, np.nan)
+        self.dead = -1
         self.t_flag = None
         self.t_start = 0.0
         self.t_stop = None
@@ -160,6 +189,16 @@ class Supervisor(Fmi2Slave):
             raise ScenarioError("stop_mode = 'hold' needs the tracking controller, i.e. a trajectory; without one "
                                 "the stop is 'zero-torque'")
         self.mode = mode
+        on_fault = self.on_fault.strip()
+        if on_fault not in ON_FAULT:
+            raise ScenarioError(f"on_fault = {self.on_fault!r}; expected one of {', '.join(ON_FAULT)}")
+        if on_fault != "stop" and traj is None:
+            raise ScenarioError(f"on_fault = {on_fault!r} carries the robot on along its path after the flag: it "
+                                "needs a trajectory")
+        self.on_fault_code = ON_FAULT.index(on_fault)
+        self.action, self.reason, self.dead = -1, 0, -1
+        self.flagged[:] = False
+        self.sizes[:] = np.nan
         self.t_flag = None
         self.stopped = False
         self.ctl = self.reference = None
@@ -199,15 +238,41 @@ class Supervisor(Fmi2Slave):
     def _sample(self, t, h, delay):
         if self.fault_detected and self.t_flag is None:
             self.t_flag = t
-        if not self.stopped and self.stop and self.t_flag is not None:
-            self.stopped = t - self.t_flag >= delay - STEP_SLACK * h
-            if self.stopped and self.ctl is not None:
+        due = self.stop and self.t_flag is not None and t - self.t_flag >= delay - STEP_SLACK * h
+        if due and self.action < 0:
+            self._switch()
+        if self.action > STOP:   # carrying on: a wheel flagged since stops the robot (fdi.accommodation)
+            late = [i for i in range(3) if getattr(self, f"fault{i + 1}") and not self.flagged[i]]
+            if late:
+                self.action, self.reason = STOP, 3
+        if not self.stopped and due and self.action == STOP:
+            self.stopped = True
+            if self.ctl is not None:
                 self.ctl.stop(self.y, self.mode)
         if self.ctl is None:
             self.tau[:] = 0.0 if self.stopped else self.ref
             return
         pos, vel, acc = self.reference.at(t - self.t_start, h)
-        self.tau[:] = self.ctl.command(self.y, pos, vel, acc)
+        u = self.ctl.command(self.y, pos, vel, acc)
+        if not self.stopped and self.action == COMPENSATE:
+            compensate_command(self.flagged, self.sizes, self.ctl.tau_max, u)
+        elif not self.stopped and self.action == LIMP:
+            c = self.ctl
+            limp_command(c.coef, np.ascontiguousarray(self.y, dtype=float), pos[0], pos[1], vel[0], vel[1], acc[0],
+                         acc[1], c.kp, c.kd, c.tau_max, self.dead, u)
+        self.tau[:] = u
+
+    def _switch(self):
+        """The stop instant: which wheels are flagged and how large their faults are (the Diagnoser's), and what
+        fdi.accommodation.decide_action makes of them."""
+        for i in range(3):
+            self.flagged[i] = bool(getattr(self, f"fault{i + 1}"))
+            sized = bool(getattr(self, f"sized{i + 1}"))
+            self.sizes[i] = float(self.rho[i]) if self.flagged[i] and sized else np.nan
+            if self.flagged[i]:
+                self.dead = i
+        action, reason, _ = decide_action(self.on_fault_code, self.flagged, self.sizes, COMPENSABLE)
+        self.action, self.reason = int(action), int(reason)
 
 
 bundle.finish(globals(), locals())  # the class pythonfmu instantiates (fdi/fmi/bundle.py)
