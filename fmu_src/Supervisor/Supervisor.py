@@ -149,6 +149,7 @@ class Supervisor(Fmi2Slave):
                              PARAM, start=(0.5, 4.0, 1.0), variability=FIXED)
         self.p = reals(self, ROBOT_PARAM_NAMES, {n: f"controller model: {d}" for n, d in ROBOT_PARAMETERS.items()},
                        PARAM, start=[params.as_dict()[n] for n in ROBOT_PARAM_NAMES], variability=FIXED)
+        self.h = sample_time_parameter(self)
         # after every earlier variable, so that their value references stay
         for name, desc in SUPERVISOR_FAULT_BOOLEANS:
             boolean(self, name, desc, Fmi2Causality.input, start=False)
@@ -170,7 +171,6 @@ class Supervisor(Fmi2Slave):
         self.ctl = None
         self.reference = None
         self.mode = "zero-torque"
-        self.h = sample_time_parameter(self)
 
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.t_start = float(start_time or 0.0)
