@@ -54,7 +54,13 @@ from .native_fmi import (
     variable,
     write_fmu,
 )
-from .slave import unit_of
+from .slave import (
+    ON_FAULT_PARAMETER,
+    SUPERVISOR_ACTION_INTEGERS,
+    SUPERVISOR_FAULT_BOOLEANS,
+    SUPERVISOR_FAULT_REALS,
+    unit_of,
+)
 from .ssp import Component, pack_ssp, robot_system
 
 __all__ = ["NativeSystemError", "NATIVE_COMPONENTS", "SYSTEM_FMUS", "NATIVE_SSP", "SOURCE_DIR", "source_dir",
@@ -75,7 +81,12 @@ SOURCE_DIR = Path(__file__).resolve().parents[2] / "fmu_src" / "native_system"
 
 #: Common sources of every component, and the extra ones each needs.
 _COMMON = ("fdi_sys.h", "fdi_model.c")
-_EXTRA = {"RobotPlant": (), "FaultInjection": (), "SensorNoise": ("fdi_rng.c",), "Supervisor": ("fdi_traj.c",)}
+_EXTRA = {"RobotPlant": (), "FaultInjection": (), "SensorNoise": ("fdi_rng.c",),
+          "Supervisor": ("fdi_traj.c", "fdi_accom.c")}
+
+def _names(pairs):
+    return tuple(n for n, _ in pairs)
+
 
 #: What the C code of each component uses: {type: names}; groups of names must be consecutive Reals.
 _STATES = ("X", "Y", "phi", "VX", "VY", "Vphi")
@@ -89,9 +100,11 @@ _EXPECTED = {
                              tuple(n + "_fault_time" for n in _STATES), tuple(n + "_fault_size" for n in _STATES)),
                     "Integer": (("seed",), tuple(n + "_fault" for n in _STATES))},
     "Supervisor": {"Real": (_STATES, _TAUS, tuple(n + "_ref" for n in _TAUS), ("stop_delay",), ("tau_max",),
-                            ("wn",), ("zeta",), _PARAMS),
-                   "Boolean": (("fault_detected",), ("stopped",), ("stop",)),
-                   "String": (("trajectory",), ("stop_mode",))},
+                            ("wn",), ("zeta",), _PARAMS, _names(SUPERVISOR_FAULT_REALS)),
+                   "Boolean": (("fault_detected",), ("stopped",), ("stop",), _names(SUPERVISOR_FAULT_BOOLEANS[:3]),
+                               _names(SUPERVISOR_FAULT_BOOLEANS[3:])),
+                   "Integer": (_names(SUPERVISOR_ACTION_INTEGERS),),
+                   "String": (("trajectory",), ("stop_mode",), (ON_FAULT_PARAMETER[0],))},
 }
 
 #: Variables a component implements when its pythonfmu FMU has them (the FMI layer, fdi_fmu_core.h: the sample time
@@ -169,8 +182,31 @@ def component_variables(component):
         rows.append({"vr": int(vr), "name": v.name, "type": typ, "causality": causality, "variability": variability,
                      "kind": kind, "start": value if kind != "output" else None, "value": value,
                      "unit": unit_of(v.description) if typ == "Real" else None, "description": v.description})
+    deps = dict(getattr(slave, "initial_dependencies", {}))
+    if component == "Supervisor":
+        _after_flag_rows(rows, deps)
     _check_variables(component, rows, script)
-    return rows, dict(getattr(slave, "initial_dependencies", {})), (module.__doc__ or "").strip()
+    return rows, deps, (module.__doc__ or "").strip()
+
+
+def _after_flag_rows(rows, deps):
+    """The Supervisor's variables of on_fault (fdi.fmi.slave's, named and described there) after all the others
+    when the pythonfmu Supervisor does not have them yet: Boolean inputs, Real inputs, the String parameter, the
+    Integer outputs, in the order it registers them."""
+    names = {r["name"] for r in rows}
+    new = ([(n, d, "Boolean", "input", "discrete", False) for n, d in SUPERVISOR_FAULT_BOOLEANS]
+           + [(n, d, "Real", "input", None, 0.0) for n, d in SUPERVISOR_FAULT_REALS]
+           + [(*ON_FAULT_PARAMETER, "String", "fixed", "fixed", "stop")]
+           + [(n, d, "Integer", "output", "discrete", -1 if n == "action" else 0) for n, d in SUPERVISOR_ACTION_INTEGERS])
+    if any(n in names for n, *_ in new):
+        return  # the slave has them (or some: _check_variables names what is missing)
+    vr = max(r["vr"] for r in rows) + 1
+    for j, (name, desc, typ, kind, variability, value) in enumerate(new):
+        rows.append({"vr": vr + j, "name": name, "type": typ, "causality": "parameter" if kind == "fixed" else kind,
+                     "variability": variability, "kind": kind, "start": value if kind != "output" else None,
+                     "value": value, "unit": unit_of(desc) if typ == "Real" else None, "description": desc})
+        if kind == "output":
+            deps[name] = []
 
 
 def _check_variables(component, rows, script):

@@ -12,6 +12,14 @@
  * feedforward torques exceed 80 % of tau_max over the experiment is refused; without a stop time that is
  * checked over one lap (or 1 s) and only logged as a warning.  With the sample-time parameter h, a step of n h
  * takes the samples t, t + h, ..., t + (n - 1) h with the inputs held and outputs the command of the last.
+ *
+ * After the flag (fdi.accommodation, docs/theory.md §4.5; fdi_accom.c): the stop instant is the switch.  There the
+ * Supervisor reads fault1..3 (the flagged wheels), sized1..3 and rho1..3 (a flagged wheel not sized counts as NaN)
+ * and decides with on_fault as decide_action: "stop" (the default) stops as above, "compensate" divides each
+ * flagged wheel's tracking command by 1 - rho from then on (the vector scaled into tau_max), "limp" releases the
+ * flagged wheel and tracks X, Y with the two others; a controlled stop instead, with the reason, when a flagged
+ * wheel is not sized or lost at least 90 % (compensate), two wheels are flagged (limp), or a wheel is flagged after
+ * the switch.  Outputs action (-1 before the switch) and reason.
  */
 #include <math.h>
 #include <stdio.h>
@@ -32,6 +40,10 @@ typedef struct {
     double hold_pos[3];
     int have_flag;
     double t_flag;
+    int on_fault;        /* fdi.accommodation.ON_FAULT's index */
+    int flagged[3];      /* the wheels flagged at the switch */
+    double sizes[3];     /* their sizes (NaN: not sized) */
+    int dead;            /* limp: the released wheel */
 } state;
 
 size_t fdi_comp_state_size(void) { return sizeof(state); }
@@ -99,6 +111,27 @@ int fdi_comp_init(fdi_instance *inst)
              "'zero-torque'");
     }
     st->stop_hold = hold;
+    {
+        const char *on_fault = fdi_string(inst, FDI_S_on_fault);
+        static const char *const words[3] = {"stop", "compensate", "limp"};  /* fdi.accommodation.ON_FAULT */
+        for (st->on_fault = 0; st->on_fault < 3 && !trimmed_is(on_fault, words[st->on_fault], &empty);
+             ++st->on_fault) {
+        }
+        if (st->on_fault == 3) {
+            FAIL("on_fault = '%s'; expected one of stop, compensate, limp", on_fault);
+        }
+        if (st->on_fault != FDI_STOP && !st->tracking) {
+            FAIL("on_fault = '%s' carries the robot on along its path after the flag: it needs a trajectory",
+                 words[st->on_fault]);
+        }
+    }
+    inst->integer[FDI_I_action] = -1;
+    inst->integer[FDI_I_reason] = 0;
+    st->dead = -1;
+    for (i = 0; i < 3; ++i) {
+        st->flagged[i] = 0;
+        st->sizes[i] = NAN;
+    }
     st->ctl_mode = CTL_TRACK;
     st->have_flag = 0;
     inst->boolean[FDI_B_stopped] = 0;
@@ -158,21 +191,49 @@ int fdi_comp_init(fdi_instance *inst)
     return FDI_OK;
 }
 
-/* one sample at t (Supervisor._sample): the stop bookkeeping and the command */
+/* the switch (the stop instant): which wheels are flagged, how large their faults are, what decide_action makes
+   of them */
+static void switch_action(fdi_instance *inst)
+{
+    state *st = (state *)inst->state;
+    int i, wheel;
+    for (i = 0; i < 3; ++i) {
+        st->flagged[i] = inst->boolean[FDI_B_fault1 + i] != 0;
+        st->sizes[i] = st->flagged[i] && inst->boolean[FDI_B_sized1 + i] ? inst->real[FDI_R_rho1 + i] : NAN;
+        if (st->flagged[i]) {
+            st->dead = i;
+        }
+    }
+    inst->integer[FDI_I_action] = fdi_decide_action(st->on_fault, st->flagged, st->sizes, FDI_COMPENSABLE,
+                                                    &inst->integer[FDI_I_reason], &wheel);
+}
+
+/* one sample at t (Supervisor._sample): the stop bookkeeping, the switch and the command */
 static void sample(fdi_instance *inst, double t, double h, double delay)
 {
     state *st = (state *)inst->state;
     double *R = inst->real;
     const double *y = &R[FDI_R_X];
+    int *action = &inst->integer[FDI_I_action];
     double out[3];
-    int i, stopped = inst->boolean[FDI_B_stopped] != 0;
+    int i, due, stopped = inst->boolean[FDI_B_stopped] != 0;
     if (inst->boolean[FDI_B_fault_detected] && !st->have_flag) {
         st->have_flag = 1;
         st->t_flag = t;
     }
-    if (!stopped && inst->boolean[FDI_B_stop] && st->have_flag) {
-        stopped = t - st->t_flag >= delay - FDI_STEP_SLACK * h;
-        if (stopped && st->tracking) {  /* TrackingController.stop(y, mode) */
+    due = inst->boolean[FDI_B_stop] && st->have_flag && t - st->t_flag >= delay - FDI_STEP_SLACK * h;
+    if (due && *action < 0) {
+        switch_action(inst);
+    }
+    for (i = 0; i < 3 && *action > FDI_STOP; ++i) {  /* carrying on: a wheel flagged since stops the robot */
+        if (inst->boolean[FDI_B_fault1 + i] && !st->flagged[i]) {
+            *action = FDI_STOP;
+            inst->integer[FDI_I_reason] = 3;
+        }
+    }
+    if (!stopped && due && *action == FDI_STOP) {
+        stopped = 1;
+        if (st->tracking) {  /* TrackingController.stop(y, mode) */
             st->ctl_mode = st->stop_hold ? CTL_HOLD : CTL_ZERO;
             for (i = 0; i < 3; ++i) {
                 st->hold_pos[i] = y[i];
@@ -195,6 +256,12 @@ static void sample(fdi_instance *inst, double t, double h, double delay)
         double pos[3], vel[3], acc[3];
         fdi_traj_sample(&st->traj, t - inst->start_time, pos, vel, acc);
         fdi_track(&st->coef, y, pos, vel, acc, st->kp, st->kd, st->tau_max, out);
+        if (*action == FDI_COMPENSATE) {
+            fdi_compensate_command(st->flagged, st->sizes, st->tau_max, out);
+        } else if (*action == FDI_LIMP) {
+            fdi_limp_command(&st->coef, y, pos[0], pos[1], vel[0], vel[1], acc[0], acc[1], st->kp, st->kd,
+                             st->tau_max, st->dead, out);
+        }
     }
     for (i = 0; i < 3; ++i) {
         R[FDI_R_tau1 + i] = out[i];

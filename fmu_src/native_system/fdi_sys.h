@@ -11,6 +11,8 @@
  *   fdi_inverse_torques   fdi.trajectory.inverse_torques / _inverse_np
  *   fdi_track             fdi.trajectory._track (track_command, hold_command)
  *   fdi_traj_*            fdi.trajectory.Line, Circle, FigureEight, Spin (make_trajectory's checks)
+ *   fdi_decide_action,    fdi.accommodation.decide_action, compensate_command, limp_command (after the
+ *   fdi_*_command         flag: on_fault)
  *   fdi_normal_*          numpy.random.default_rng(seed).normal: SeedSequence, PCG64 (XSL-RR) and
  *                         numpy's 256-layer ziggurat, bit for bit
  *
@@ -93,6 +95,22 @@ void fdi_traj_describe(const fdi_traj *tr, char *buf, size_t n);
 /* fdi.trajectory.check_feasible(traj, duration, tau_max, params) (margin 0.8, sampled every 0.01 s):
  * 0, or 1 with the message of its ScenarioError */
 int fdi_traj_feasible(const fdi_traj *tr, const fdi_coef *k, double duration, double tau_max, char *msg, size_t n);
+
+/* ------------------------------------------------------------------ after the flag (fdi_accom.c) */
+
+/* fdi.accommodation's action codes (the index of ON_FAULT is the on_fault code) */
+enum { FDI_STOP = 0, FDI_COMPENSATE = 1, FDI_LIMP = 2 };
+/* fdi.accommodation.COMPENSABLE: a wheel sized at or above this lost fraction is not compensated */
+#define FDI_COMPENSABLE 0.9
+
+/* decide_action(on_fault, flagged, rho, limit): the action; the reason code (fdi.accommodation.REASONS) and the
+   wheel it names (0-based, -1: none) */
+int fdi_decide_action(int on_fault, const int flagged[3], const double rho[3], double limit, int *reason, int *wheel);
+/* compensate_command: each flagged wheel's command divided by 1 - max(rho, 0), the vector scaled into tau_max */
+void fdi_compensate_command(const int flagged[3], const double rho[3], double tau_max, double u[3]);
+/* limp_command: wheel `dead` released, the two others track (X, Y) at the measured heading; written into out */
+void fdi_limp_command(const fdi_coef *k, const double y[6], double px, double py, double vx, double vy, double ax,
+                      double ay, const double kp[3], const double kd[3], double tau_max, int dead, double out[3]);
 
 /* ------------------------------------------------------------------ the noise stream */
 
