@@ -13,10 +13,14 @@ from test_native_fmi3 import Unit  # one FMU instance of either version through 
 
 from fdi.accommodation import COMPENSABLE, ON_FAULT, compensate_command, decide_action, limp_command
 from fdi.evaluation import Fault
+from fdi.fmi.codegen import spec_from_scenario, write_library
+from fdi.fmi.native import build_native_fmu
 from fdi.fmi.native_system import SOURCE_DIR, build_component
-from fdi.fmi.slave import ReferenceSampler, trajectory_parameter
-from fdi.model import RobotParams
-from fdi.simulation import Scenario, simulate
+from fdi.fmi.replay import diagnoser_inputs
+from fdi.fmi.slave import SIZE_BOOLEANS, SIZE_REALS, ReferenceSampler, trajectory_parameter
+from fdi.model import INPUT_NAMES, STATE_NAMES, RobotParams
+from fdi.severity import OnlineSeverity
+from fdi.simulation import Scenario, parse_faults, simulate
 from fdi.trajectory import FigureEight, TrackingController
 
 H = 1e-3
@@ -195,3 +199,174 @@ def test_on_fault_refusals(supervisors, record):
 @pytest.mark.parametrize("fmi", (2, 3))
 def test_supervisor_validates(supervisors, fmi):
     assert validate_fmu(str(supervisors[fmi])) == []
+
+
+# --------------------------------------------------------------------------- DiagnoserNative's fault sizes
+
+#: Runs to size: both schemes, single and concurrent faults, partial and complete; a fault early enough that the
+#: noise level comes from the fit's remainder (fewer than MIN_PRE samples before the onset).
+SIZE_RUNS = {
+    "fixed-13-partial": Scenario(faults=parse_faults("1,3", 1.2, severity=0.5), duration=2.3, seed=3),
+    "fixed-2-complete-early": Scenario(faults=parse_faults("2", 0.2, severity=1.0), duration=1.3, seed=1),
+    "decoupled-2-partial": Scenario(faults=parse_faults("2", 1.2, severity=0.5), duration=2.3, seed=3,
+                                    trajectory=TRAJ),
+    "decoupled-12-complete": Scenario(faults=parse_faults("1,2", 1.5, severity=1.0), duration=2.6, seed=4,
+                                      trajectory=TRAJ),
+}
+SIZE_NAMES = [n for n, _ in SIZE_REALS]
+SIZED_NAMES = [n for n, _ in SIZE_BOOLEANS]
+
+
+@pytest.fixture(scope="module")
+def sized_runs():
+    """Each run's record and, sample by sample, what OnlineSeverity beside an OnlineDiagnoser (MovingOnlineDiagnoser)
+    fed the same samples gives: the changed wheels, and the outputs rho1..3, rho1..3_low, rho1..3_high, sized1..3
+    (0, 0, 1, false without an estimate)."""
+    out = {}
+    for name, sc in SIZE_RUNS.items():
+        res = simulate(sc)
+        spec = spec_from_scenario(sc)
+        diag = spec.diagnoser()
+        online = OnlineSeverity(diag)
+        changed, rows = [], []
+        shown = np.array([0.0] * 6 + [1.0] * 3 + [0.0] * 3)
+        for k in range(res.y.shape[0]):
+            if k:
+                diag.advance(res.y[k - 1], res.u_cmd[k - 1])
+            diag.evaluate(res.y[k])
+            ch = online.record(res.u_cmd[k - 1] if k else np.zeros(3))
+            for w in ch:
+                e = online.estimates[w]
+                known = bool(np.isfinite([e.estimate, e.low, e.high]).all())
+                shown[[w - 1, w + 2, w + 5, w + 8]] = (e.estimate, e.low, e.high, e.excited) if known else (0, 0, 1, 0)
+            changed.append(ch)
+            rows.append(shown.copy())
+        assert sum(map(len, changed)) == 10 * len(sc.faults)
+        out[name] = (sc, spec, res, changed, np.array(rows), dict(online.estimates))
+    return out
+
+
+DRIVER = r"""
+#include <stddef.h>
+
+#include "fdi_diag.h"
+/* a record through the library: per sample and wheel (changed, estimate, low, high, excited, onset, window end) */
+void run(long N, const double *y, const double *u, double *out)
+{
+    static fdi_diag_state s;
+    static fdi_diag_sizer z;
+    long k;
+    int i;
+    fdi_diag_init(&s, NULL);
+    fdi_diag_size_init(&z);
+    for (k = 0; k < N; ++k) {
+        int ch;
+        if (k) {
+            fdi_diag_advance(&s, y + (k - 1) * FDI_DIAG_NY, u + (k - 1) * FDI_DIAG_NU);
+        }
+        fdi_diag_evaluate(&s, y + k * FDI_DIAG_NY, NULL, NULL);
+        ch = fdi_diag_size_record(&z, &s, k ? u + (k - 1) * FDI_DIAG_NU : NULL);
+        for (i = 0; i < FDI_DIAG_NS; ++i) {
+            double *o = out + (k * FDI_DIAG_NS + i) * 7;
+            o[0] = (ch >> i) & 1;
+            o[1] = z.est[i].estimate;
+            o[2] = z.est[i].low;
+            o[3] = z.est[i].high;
+            o[4] = z.est[i].excited;
+            o[5] = (double)z.est[i].onset;
+            o[6] = (double)z.est[i].window_end;
+        }
+    }
+}
+"""
+
+
+@pytest.mark.parametrize("name", list(SIZE_RUNS))
+def test_the_c_library_sizes_as_online_severity(sized_runs, name, tmp_path):
+    """fdi_diag_size_record beside fdi_diag_evaluate: at every window end the wheel, estimate, interval, excited,
+    onset and window of OnlineSeverity, to 1e-9 (measured 4e-15), nothing at any other sample."""
+    sc, spec, res, changed, _, _ = sized_runs[name]
+    write_library(spec, tmp_path)
+    (tmp_path / "driver.c").write_text(DRIVER)
+    so = tmp_path / "lib.so"
+    subprocess.run([GCC, "-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-ffp-contract=off", "-O2", "-shared",
+                    "-fPIC", str(tmp_path / "fdi_diag.c"), str(tmp_path / "driver.c"), "-o", str(so), "-lm"],
+                   check=True)
+    N = res.y.shape[0]
+    y, u, out = np.ascontiguousarray(res.y), np.ascontiguousarray(res.u_cmd), np.zeros((N, 3, 7))
+    P = ctypes.POINTER(ctypes.c_double)
+    ctypes.CDLL(str(so)).run(ctypes.c_long(N), y.ctypes.data_as(P), u.ctypes.data_as(P), out.ctypes.data_as(P))
+    diag = spec.diagnoser()
+    online = OnlineSeverity(diag)
+    for k in range(N):
+        if k:
+            diag.advance(y[k - 1], u[k - 1])
+        diag.evaluate(y[k])
+        ch = online.record(u[k - 1] if k else np.zeros(3))
+        assert [i + 1 for i in range(3) if out[k, i, 0]] == ch, k
+        for w in ch:
+            e, o = online.estimates[w], out[k, w - 1]
+            np.testing.assert_allclose(o[1:4], [e.estimate, e.low, e.high], rtol=0, atol=1e-9)
+            assert bool(o[4]) == e.excited
+            assert o[5] * sc.h == pytest.approx(e.onset, abs=1e-9) and o[6] * sc.h == pytest.approx(e.window[1],
+                                                                                                   abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def diagnosers(sized_runs, tmp_path_factory):
+    """DiagnoserNative of the first (fixed) run's design as FMI 2.0 and 3.0, and of the decoupled runs' as FMI 2.0."""
+    d = tmp_path_factory.mktemp("diag")
+    fixed, dec = sized_runs["fixed-13-partial"][1], sized_runs["decoupled-2-partial"][1]
+    return {("fixed", 2): build_native_fmu(fixed, d / "fixed2.fmu"), ("fixed", 3): build_native_fmu(
+        fixed, d / "fixed3.fmu", fmi=3), ("decoupled", 2): build_native_fmu(dec, d / "dec2.fmu")}
+
+
+def replay_sizes(path, res, k_state=None):
+    """The FMU stepped on the record (inputs y_k, u_{k-1}); per sample the 12 size outputs.  ``k_state``: the state
+    saved there, the rest run, restored and run again (the second run returned)."""
+    unit = Unit(path)
+    unit.start()
+    ins = diagnoser_inputs(res.y, res.u_cmd)
+    boolean = unit.fmu.getBoolean
+    rows, state = [], None
+    k = 0
+    while k < ins.shape[0]:
+        if k == k_state and state is None:
+            state = unit.fmu.getFMUState() if unit.fmi == 3 else unit.fmu.getFMUstate()
+            blob = (unit.fmu.serializeFMUState if unit.fmi == 3 else unit.fmu.serializeFMUstate)(state)
+        unit.set(**dict(zip(STATE_NAMES + INPUT_NAMES, map(float, ins[k]))))
+        unit.step(k)
+        rows.append(unit.real(*SIZE_NAMES) + [float(v) for v in boolean([unit.vr[n] for n in SIZED_NAMES])])
+        k += 1
+        if k == ins.shape[0] and state is not None and k_state is not None:
+            first, rows, k, k_state = rows, rows[:k_state], k_state, None
+            restored = (unit.fmu.deserializeFMUState if unit.fmi == 3 else unit.fmu.deSerializeFMUstate)(blob)
+            (unit.fmu.setFMUState if unit.fmi == 3 else unit.fmu.setFMUstate)(restored)
+    unit.free()
+    return np.array(rows) if state is None else (np.array(first), np.array(rows))
+
+
+@pytest.mark.parametrize("key, name", [(("fixed", 2), "fixed-13-partial"), (("fixed", 3), "fixed-13-partial"),
+                                       (("decoupled", 2), "decoupled-2-partial"),
+                                       (("decoupled", 2), "decoupled-12-complete")])
+def test_the_fmu_outputs_the_sizes_of_online_severity(diagnosers, sized_runs, key, name):
+    """rho_i, rho_i_low, rho_i_high, sized_i at every sample: OnlineSeverity's latest estimate (0, 0, 1, false before
+    it), to 1e-9."""
+    _, _, res, _, want, estimates = sized_runs[name]
+    got = replay_sizes(diagnosers[key], res)
+    assert np.max(np.abs(got - want)) <= 1e-9
+    assert all(e.excited for e in estimates.values()) and got[-1, 9:].sum() == len(estimates)
+
+
+def test_the_sizer_is_in_the_fmu_state(diagnosers, sized_runs):
+    """Saved between two window ends of both wheels, serialised, restored: the rest of the run bit for bit."""
+    _, _, res, changed, _, _ = sized_runs["fixed-13-partial"]
+    k = [j for j, c in enumerate(changed) if c][12]   # after the first few estimates of both wheels
+    for fmi in (2, 3):
+        first, second = replay_sizes(diagnosers["fixed", fmi], res, k_state=k)
+        np.testing.assert_array_equal(first, second)
+
+
+@pytest.mark.parametrize("key", [("fixed", 2), ("fixed", 3), ("decoupled", 2)])
+def test_diagnoser_validates(diagnosers, key):
+    assert validate_fmu(str(diagnosers[key])) == []

@@ -31,6 +31,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from statistics import NormalDist
 from string import Template
 from xml.sax.saxutils import escape as _escape
 
@@ -43,6 +44,7 @@ from ..design import DECOUPLING_RTOL, DiscreteGenerator, ResidualGenerator, desi
 from ..evaluation import OnlineDiagnoser, window_samples
 from ..exceptions import DesignError, DimensionError, FDIError, IsolabilityError
 from ..model import INPUT_NAMES, STATE_NAMES, OperatingPoint, RobotParams, linearize
+from ..severity import HORIZON, MAX_HALF_WIDTH, MIN_PRE, MODEL_FLOOR, SEARCH, SETTLE, _stationary, _unit_residual_power
 from ..simulation import bank_arrays
 
 __all__ = ["NativeSpec", "CodegenError", "spec_from_design", "spec_from_options", "spec_from_scenario",
@@ -803,8 +805,30 @@ def generate_library(spec, prefix="fdi_diag"):
                P=_c_array(_padded([g.P for g in gens], (qmax, nx))),
                x0=_c_array(spec.x0), order="{" + ", ".join(str(g.order) for g in gens) + "}",
                nres="{" + ", ".join(str(g.M.shape[0]) for g in gens) + "}", names=names)
+    sub.update(_sizing(spec, qmax))
     return {f"{prefix}.h": _template("diagnoser.h.in").substitute(sub),
             f"{prefix}.c": _template("diagnoser.c.in").substitute(sub)}
+
+
+#: The sizes of the generated C are fdi.severity.OnlineSeverity's with its defaults: the level and the window ends.
+SIZE_LEVEL = 0.95
+SIZE_POINTS = 10
+
+
+def _sizing(spec, qmax):
+    """The template values of the fault sizes (fdi.severity): the windows in samples, the constants, and what
+    depends on the design only, computed here: each sized generator's stationary covariance under unit output noise
+    and the residual power it gives."""
+    h = spec.h
+    ns = min(spec.ng, spec.nu, 3)
+    n_search, n_horizon = round(SEARCH / h), max(1, round(HORIZON / h))
+    gens = spec.generators[:ns]
+    return dict(ns=ns, n_search=n_search, n_horizon=n_horizon, size_l=2 * n_search + n_horizon + 2,
+                points=SIZE_POINTS, level=c_literal(SIZE_LEVEL), search=_r(SEARCH), horizon=_r(HORIZON),
+                z=c_literal(NormalDist().inv_cdf(0.5 + SIZE_LEVEL / 2.0)), model_floor=c_literal(MODEL_FLOOR),
+                max_half_width=c_literal(MAX_HALF_WIDTH), settle=SETTLE, min_pre=MIN_PRE,
+                Pst=_c_array(_padded([_stationary(g.Ad, g.Bd[:, :spec.ny]) for g in gens], (qmax, qmax))),
+                upow=_c_array([_unit_residual_power(g) for g in gens]))
 
 
 def write_library(spec, out, prefix="fdi_diag"):

@@ -43,7 +43,7 @@ from .native_fmi import (
     variable,
     write_fmu,
 )
-from .slave import ROBOT_PARAMETERS, STATE_DESCRIPTIONS, unit_of
+from .slave import ROBOT_PARAMETERS, SIZE_BOOLEANS, SIZE_REALS, STATE_DESCRIPTIONS, unit_of
 
 #: The diagnoser's hooks over the FMI layer (fmu_src/native/), compiled in the layer's translation unit.
 MODEL_HEADER = "fdi_diag_fmu.h"
@@ -96,6 +96,8 @@ def _fmu_variables(spec):
           ("h", "Real", "design", spec.h, "sample time the filters are discretised at; must equal the "
            "communication step [s]")]
     v += [(f"{n}0", "Real", "free", x0[n], f"initial estimate of the {STATE_DESCRIPTIONS[n]}") for n in STATE_NAMES]
+    # the fault sizes after every earlier Real and Boolean, so that their value references stay
+    v += [(name, "Real", "output", 1.0 if name.endswith("_high") else 0.0, desc) for name, desc in SIZE_REALS]
     reals = v
     bools = [("op_equilibrium", "Boolean", op_kind, equilibrium,
               "true: design torques from the equilibrium at op_phi, op_VX, op_VY instead of op_tau1..3 [-]")]
@@ -105,6 +107,7 @@ def _fmu_variables(spec):
     # last, so that the value references of the others stay those of the first native FMUs
     bools.append(("decoupled", "Boolean", "design", body, "true: the body-frame bank of fdi.decoupling, exact at "
                   "every heading and speed (op_* unused); false: the bank designed at the design point op_* [-]"))
+    bools += [(name, "Boolean", "output", False, desc) for name, desc in SIZE_BOOLEANS]
     return reals, bools
 
 

@@ -16,6 +16,12 @@
  * uses it), no parameter may be NaN or Inf.  A non-finite input is refused by fmi2SetReal (fmi2Error; the instance
  * stays in its error state until fmi2Reset) in FMI 2.0; in FMI 3.0 fmi3SetFloat64 takes it and fmi3DoStep is
  * fmi3Discard naming it, the outputs unchanged (as the pythonfmu Diagnoser's step).
+ *
+ * Fault sizes (fdi.severity.OnlineSeverity; fdi_diag_size_record of the library): after each sample's evaluation
+ * the raw residuals and the command of the sample before go into the sizer's ring buffers (allocated with the
+ * instance, part of its FMU state); at each of the 10 window ends after a wheel's latch its fault is sized, and
+ * rho_i, rho_i_low, rho_i_high, sized_i show the latest estimate: 0, 0, 1, false before the first and when it has
+ * none (no torque after the onset, or an interval without noise to scale it), sized_i = the estimate's `excited`.
  */
 #ifndef FDI_DIAG_FMU_H
 #define FDI_DIAG_FMU_H
@@ -24,6 +30,7 @@
 
 typedef struct {
     fdi_diag_state diag;
+    fdi_diag_sizer size;            /* the fault sizes' buffers and estimates */
     double y_prev[FDI_DIAG_NY];     /* the measurement evaluated at the previous step */
     int have_prev;                  /* 1 once a step has evaluated one */
 } diag_model;
@@ -35,7 +42,24 @@ size_t fdi_comp_state_size(void) { return sizeof(diag_model); }
 void fdi_comp_reset(fdi_instance *inst)
 {
     fdi_diag_init(&MODEL(inst)->diag, NULL);
+    fdi_diag_size_init(&MODEL(inst)->size);
     MODEL(inst)->have_prev = 0;
+}
+
+/* rho_i, rho_i_low, rho_i_high, sized_i from the sizer's latest estimates */
+static void show_sizes(fdi_instance *inst)
+{
+    const fdi_diag_sizer *z = &MODEL(inst)->size;
+    int i;
+    for (i = 0; i < FDI_DIAG_NS; ++i) {
+        const fdi_diag_size *e = &z->est[i];
+        double d = (e->estimate - e->estimate) + (e->low - e->low) + (e->high - e->high);
+        int known = z->count[i] > 0 && d == d;   /* finite: not NaN (no torque), not +-Inf (no noise) */
+        inst->real[FDI_R_rho1 + i] = known ? e->estimate : 0.0;
+        inst->real[FDI_R_rho1_low + i] = known ? e->low : 0.0;
+        inst->real[FDI_R_rho1_high + i] = known ? e->high : 1.0;
+        inst->boolean[FDI_B_sized1 + i] = known && e->excited;
+    }
 }
 
 int fdi_comp_check(fdi_instance *inst, const char *fn, int type, int index, double value)
@@ -85,6 +109,8 @@ int fdi_comp_init(fdi_instance *inst)
         inst->boolean[FDI_B_fault1 + i] = 0;
     }
     inst->boolean[FDI_B_fault_detected] = 0;
+    fdi_diag_size_init(&m->size);
+    show_sizes(inst);
     m->have_prev = 0;
     return FDI_OK;
 }
@@ -103,11 +129,15 @@ int fdi_comp_step(fdi_instance *inst, double t, double dt)
         return FDI_DISCARD;  /* checked before anything changes */
     }
     for (j = 0; j < n && !bad; ++j) {  /* the samples of this step, inputs held */
+        int advanced = m->have_prev;
         if (m->have_prev) {  /* complete the previous sample with the command computed from it */
             bad = fdi_diag_advance(&m->diag, m->y_prev, u);
         }
         if (!bad) {
             bad = fdi_diag_evaluate(&m->diag, y, rnorm, flag);
+        }
+        if (!bad) {  /* the raw residuals of this sample and the command of the one before */
+            fdi_diag_size_record(&m->size, &m->diag, advanced ? u : NULL);
         }
         for (i = 0; i < FDI_DIAG_NY && !bad; ++i) {
             m->y_prev[i] = y[i];
@@ -124,6 +154,7 @@ int fdi_comp_step(fdi_instance *inst, double t, double dt)
         any |= flag[i];
     }
     inst->boolean[FDI_B_fault_detected] = any != 0;
+    show_sizes(inst);
     return FDI_OK;
 }
 
