@@ -8,7 +8,9 @@ fault, from ``fdi.simulate``):
 * the pythonfmu ``Diagnoser`` FMU through FMPy, with the very same loop (skipped,
   with a message, if ``fdi.fmi.build`` is not available);
 * the bare generated C step function (``fdi_diag_step``), in a small C timing
-  harness compiled here with ``-O2`` (``benchmarks/bench_step.c``).
+  harness compiled here with ``-O2`` (``benchmarks/bench_step.c``), alone and with the fault sizes
+  (``fdi_diag_size_record`` after every step): the average per step, the ratio to the bare step and the
+  slowest single step (one with an estimate at a window end).
 
 The FMUs are stepped alternately, best of ``--repeat`` passes each, so machine
 load hits both alike.  Targets: native FMU at least 5x cheaper per step through
@@ -85,8 +87,8 @@ def main(argv=None):
                         str(tmp / "lib" / "fdi_diag.c"), "-o", str(exe), "-lm"], check=True)
         csv = tmp / "inputs.csv"
         np.savetxt(csv, np.column_stack([y, u]), delimiter=",", fmt="%.17g")
-        rows, ns, _ = subprocess.run([str(exe), str(csv), str(a.c_repeat)], capture_output=True, text=True,
-                                     check=True).stdout.split()
+        rows, ns, _, ns_sized, slowest, estimates = subprocess.run(
+            [str(exe), str(csv), str(a.c_repeat)], capture_output=True, text=True, check=True).stdout.split()
         assert int(rows) == n
     ns = float(ns)
     what = f"{sc.trajectory.describe()}, decoupled scheme, " if moving else ""
@@ -96,6 +98,10 @@ def main(argv=None):
         print(f"{name:18s}: {t * 1e6:8.2f} us/step through FMPy (set inputs, doStep, get outputs; best of "
               f"{a.repeat})")
     print(f"{'bare C step':18s}: {ns / 1e3:8.4f} us/step (fdi_diag_step, gcc -O2, best of {a.c_repeat})")
+    ns_sized = float(ns_sized)
+    print(f"{'with fault sizes':18s}: {ns_sized / 1e3:8.4f} us/step (+ fdi_diag_size_record, best of {a.c_repeat}; "
+          f"{ns_sized / ns:.2f}x the bare step); {estimates} estimates, the slowest step {float(slowest) / 1e3:.0f} "
+          "us (one with an estimate)")
     nat = best["native FMU (C)"]
     if "pythonfmu FMU" in best:
         ratio = best["pythonfmu FMU"] / nat

@@ -1,7 +1,10 @@
 /* Timing harness for the generated diagnoser's bare step function.
    Reads a CSV of [y; u] rows (as tests/native/replay.c), loads it in memory,
    then steps through it REPEAT times (init between passes) and prints the best
-   pass's nanoseconds per step and a checksum (so the work cannot be optimised away).
+   pass's nanoseconds per step and a checksum (so the work cannot be optimised away); then the same with the
+   fault sizes (fdi_diag_size_record after every step): nanoseconds per step, the slowest single step (one
+   with an estimate) and the number of estimates.
+   Output: ROWS NS_PER_STEP CHECKSUM NS_PER_STEP_WITH_SIZES NS_SLOWEST_STEP ESTIMATES
    Usage: bench_step FILE.csv REPEAT */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -14,6 +17,7 @@
 #define MAXROWS 200000
 
 static double z[MAXROWS][NZ];
+static fdi_diag_sizer sizer;  /* large: static */
 
 static double now(void)
 {
@@ -63,6 +67,37 @@ int main(int argc, char **argv)
             best = t;
         }
     }
-    printf("%ld %.6g %.17g\n", n, 1e9 * best / n, check);
+    {
+        double best_sized = 1e300, slowest = 0.0;
+        int estimates = 0;
+        for (rep = 0; rep <= repeat; ++rep) {  /* the last pass times every step on its own */
+            double t0, t;
+            fdi_diag_init(&s, NULL);
+            fdi_diag_size_init(&sizer);
+            t0 = now();
+            for (k = 0; k < n; ++k) {
+                double t1 = rep == repeat ? now() : 0.0;
+                int ch;
+                if (fdi_diag_step(&s, z[k], z[k] + FDI_DIAG_NY, rnorm, flag)) {
+                    return 2;
+                }
+                ch = fdi_diag_size_record(&sizer, &s, k ? z[k - 1] + FDI_DIAG_NY : NULL);
+                if (rep == repeat) {
+                    double dt = now() - t1;
+                    slowest = dt > slowest ? dt : slowest;
+                    for (j = 0; j < FDI_DIAG_NS; ++j) {
+                        estimates += (ch >> j) & 1;
+                    }
+                }
+            }
+            t = now() - t0;
+            check += sizer.est[0].estimate + sizer.est[1].estimate + sizer.est[2].estimate;
+            if (rep < repeat && t < best_sized) {
+                best_sized = t;
+            }
+        }
+        printf("%ld %.6g %.17g %.6g %.6g %d\n", n, 1e9 * best / n, check, 1e9 * best_sized / n, 1e9 * slowest,
+               estimates);
+    }
     return 0;
 }

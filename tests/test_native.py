@@ -32,6 +32,7 @@ from fdi.fmi.codegen import (
 )
 from fdi.fmi.native import native_fmu_for, native_guid
 from fdi.fmi.replay import diagnoser_inputs, replay_fmu
+from fdi.fmi.slave import SIZE_BOOLEANS, SIZE_REALS
 from fdi.simulation import Scenario, parse_faults, simulate
 
 HERE = Path(__file__).resolve().parent
@@ -48,7 +49,8 @@ needs_cc = pytest.mark.skipif(GCC is None or shutil.which("cmake") is None, reas
 
 INTERFACE = {  # the Diagnoser row of the shared FMU interface table
     "input": {"X", "Y", "phi", "VX", "VY", "Vphi", "tau1", "tau2", "tau3"},
-    "output": {"r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"},
+    "output": {"r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"}
+    | {n for n, _ in SIZE_REALS + SIZE_BOOLEANS},  # the fault sizes (fdi.fmi.slave)
     "parameter": {"op_phi", "op_VX", "op_VY", "op_tau1", "op_tau2", "op_tau3", "op_equilibrium", "Rw", "M", "R",
                   "Io", "IQ", "beta", "K", "pole1", "pole2", "pole3", "pole4", "window", "threshold", "h",
                   "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "decoupled"},
@@ -170,7 +172,7 @@ def test_native_fmu_validates_and_ships_sources(native_fmu):
     assert all(v.variability == "fixed" for n, v in fixed.items() if n != "threshold")
     assert fixed["threshold"].variability == "tunable"
     assert float(fixed["pole1"].start) == pytest.approx(-78.6655, abs=1e-4) and float(fixed["h"].start) == 1e-3
-    assert len(md.outputs) == 7 and len(md.initialUnknowns) == 7
+    assert len(md.outputs) == len(INTERFACE["output"]) == len(md.initialUnknowns)
 
 
 def test_native_fmu_has_the_pythonfmu_diagnosers_variables(native_fmu, fmu_dir):

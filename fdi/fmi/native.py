@@ -251,9 +251,17 @@ Supervisor, the command computed from that measurement), then evaluates y(t) and
 at t; the first step advances nothing. fmi2DoStep(t, n h) takes the n samples t, t + h, ..., t + (n - 1) h that way
 with the inputs held, and outputs those of the last. Any other step size is fmi2Error with the reason in the log
 (h = {c_literal(spec.h)} s).</p>
+<h2>Fault sizes</h2>
+<p>After each sample's evaluation the raw residuals and the command of the sample before go into ring buffers (3 s
+of onset search before the latch, twice, and the 1 s after it); at each of 10 window ends spread over the 1 s after
+a wheel's latch its fault is sized from what is buffered then, as fdi.severity.OnlineSeverity does: rho_i (the lost
+fraction of its torque), rho_i_low and rho_i_high (the 95 % interval) hold the latest estimate, sized_i whether the
+wheel carried enough torque for it (interval within +-0.15). Before the first estimate, and when the estimate has
+no value (no torque after the onset, or no noise to scale the interval), they are 0, 0, 1 and false.</p>
 <h2>FMU state</h2>
 <p>fmi2GetFMUstate, fmi2SetFMUstate, fmi2FreeFMUstate and the serialisation functions save and restore the whole
-instance (the filters, moving-average buffers, latches, the previous measurement, every variable); a serialised state
+instance (the filters, moving-average buffers, latches, the fault sizes' buffers and estimates, the previous
+measurement, every variable); a serialised state
 is read back only by an FMU with this GUID.</p>
 <h2>Errors</h2>
 <p>{_NAN_TEXT[fmi]} Errors are logged through the FMI logger whether or not logging is on.</p>
