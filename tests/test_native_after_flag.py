@@ -370,3 +370,10 @@ def test_the_sizer_is_in_the_fmu_state(diagnosers, sized_runs):
 @pytest.mark.parametrize("key", [("fixed", 2), ("fixed", 3), ("decoupled", 2)])
 def test_diagnoser_validates(diagnosers, key):
     assert validate_fmu(str(diagnosers[key])) == []
+
+
+def test_fmi3_builds_are_compliant(supervisors, diagnosers):
+    """fmu-manipulation-toolbox's checker finds both FMI 3.0 FMUs compliant."""
+    from test_fmi3_build import fmutool_check3  # the outside tool's helper (its cached venv)
+    for path in (supervisors[3], diagnosers["fixed", 3]):
+        fmutool_check3(path)
