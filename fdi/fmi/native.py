@@ -43,7 +43,7 @@ from .native_fmi import (
     variable,
     write_fmu,
 )
-from .slave import ROBOT_PARAMETERS, STATE_DESCRIPTIONS, unit_of
+from .slave import ROBOT_PARAMETERS, SIZE_BOOLEANS, SIZE_REALS, STATE_DESCRIPTIONS, unit_of
 
 #: The diagnoser's hooks over the FMI layer (fmu_src/native/), compiled in the layer's translation unit.
 MODEL_HEADER = "fdi_diag_fmu.h"
@@ -96,6 +96,8 @@ def _fmu_variables(spec):
           ("h", "Real", "design", spec.h, "sample time the filters are discretised at; must equal the "
            "communication step [s]")]
     v += [(f"{n}0", "Real", "free", x0[n], f"initial estimate of the {STATE_DESCRIPTIONS[n]}") for n in STATE_NAMES]
+    # the fault sizes after every earlier Real and Boolean, so that their value references stay
+    v += [(name, "Real", "output", 1.0 if name.endswith("_high") else 0.0, desc) for name, desc in SIZE_REALS]
     reals = v
     bools = [("op_equilibrium", "Boolean", op_kind, equilibrium,
               "true: design torques from the equilibrium at op_phi, op_VX, op_VY instead of op_tau1..3 [-]")]
@@ -105,6 +107,7 @@ def _fmu_variables(spec):
     # last, so that the value references of the others stay those of the first native FMUs
     bools.append(("decoupled", "Boolean", "design", body, "true: the body-frame bank of fdi.decoupling, exact at "
                   "every heading and speed (op_* unused); false: the bank designed at the design point op_* [-]"))
+    bools += [(name, "Boolean", "output", False, desc) for name, desc in SIZE_BOOLEANS]
     return reals, bools
 
 
@@ -248,9 +251,17 @@ Supervisor, the command computed from that measurement), then evaluates y(t) and
 at t; the first step advances nothing. fmi2DoStep(t, n h) takes the n samples t, t + h, ..., t + (n - 1) h that way
 with the inputs held, and outputs those of the last. Any other step size is fmi2Error with the reason in the log
 (h = {c_literal(spec.h)} s).</p>
+<h2>Fault sizes</h2>
+<p>After each sample's evaluation the raw residuals and the command of the sample before go into ring buffers (3 s
+of onset search before the latch, twice, and the 1 s after it); at each of 10 window ends spread over the 1 s after
+a wheel's latch its fault is sized from what is buffered then, as fdi.severity.OnlineSeverity does: rho_i (the lost
+fraction of its torque), rho_i_low and rho_i_high (the 95 % interval) hold the latest estimate, sized_i whether the
+wheel carried enough torque for it (interval within +-0.15). Before the first estimate, and when the estimate has
+no value (no torque after the onset, or no noise to scale the interval), they are 0, 0, 1 and false.</p>
 <h2>FMU state</h2>
 <p>fmi2GetFMUstate, fmi2SetFMUstate, fmi2FreeFMUstate and the serialisation functions save and restore the whole
-instance (the filters, moving-average buffers, latches, the previous measurement, every variable); a serialised state
+instance (the filters, moving-average buffers, latches, the fault sizes' buffers and estimates, the previous
+measurement, every variable); a serialised state
 is read back only by an FMU with this GUID.</p>
 <h2>Errors</h2>
 <p>{_NAN_TEXT[fmi]} Errors are logged through the FMI logger whether or not logging is on.</p>
