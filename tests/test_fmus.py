@@ -33,7 +33,9 @@ from fdi.simulation import Scenario, parse_faults, simulate
 TABLE = {  # the shared interface table of HELPERS.md: inputs, outputs, parameters
     "RobotPlant": (INPUT_NAMES, STATE_NAMES,
                    ("X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "Rw", "M", "R", "Io", "IQ", "beta", "K", "h")),
-    "Diagnoser": (STATE_NAMES + INPUT_NAMES, ("r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected"),
+    "Diagnoser": (STATE_NAMES + INPUT_NAMES, ("r1", "r2", "r3", "fault1", "fault2", "fault3", "fault_detected")
+                  + tuple(f"{n}{i}{e}" for n, e in (("rho", ""), ("rho", "_low"), ("rho", "_high"), ("sized", ""))
+                          for i in (1, 2, 3)),
                   ("op_phi", "op_VX", "op_VY", "op_tau1", "op_tau2", "op_tau3", "op_equilibrium", "Rw", "M", "R",
                    "Io", "IQ", "beta", "K", "pole1", "pole2", "pole3", "pole4", "window", "threshold", "h",
                    "X0", "Y0", "phi0", "VX0", "VY0", "Vphi0", "decoupled")),
@@ -42,9 +44,10 @@ TABLE = {  # the shared interface table of HELPERS.md: inputs, outputs, paramete
     "SensorNoise": (tuple(n + "_true" for n in STATE_NAMES), STATE_NAMES,
                     ("variance", "seed", "h") + tuple(n + "_fault" for n in STATE_NAMES)
                     + tuple(n + "_fault_time" for n in STATE_NAMES) + tuple(n + "_fault_size" for n in STATE_NAMES)),
-    "Supervisor": (("fault_detected",) + STATE_NAMES, INPUT_NAMES,
+    "Supervisor": (("fault_detected",) + STATE_NAMES + tuple(f"{n}{i}" for n in ("fault", "sized", "rho")
+                                                             for i in (1, 2, 3)), INPUT_NAMES + ("action", "reason"),
                    ("tau1_ref", "tau2_ref", "tau3_ref", "stop", "stop_delay", "trajectory", "stop_mode", "tau_max",
-                    "wn", "zeta", "Rw", "M", "R", "Io", "IQ", "beta", "K", "h")),
+                    "wn", "zeta", "Rw", "M", "R", "Io", "IQ", "beta", "K", "h", "on_fault")),
 }
 H = 1e-3
 

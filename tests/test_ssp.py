@@ -37,7 +37,7 @@ def test_system_structure_read_back():
     s = read_ssd(SSP_DIR, validate=True)
     assert list(s.components) == list(COMPONENTS)
     assert [(c.start_element, c.start_connector, c.end_element, c.end_connector) for c in s.connections] == CONNECTIONS
-    assert len(s.connections) == 28
+    assert len(s.connections) == 37  # 28, and the nine after the flag (fault_i, sized_i, rho_i)
     # the tracking controller in the Supervisor measures what the Diagnoser measures
     for n in ("X", "Y", "phi", "VX", "VY", "Vphi"):
         assert ("SensorNoise", n, "Supervisor", n) in CONNECTIONS
@@ -82,7 +82,7 @@ def test_packed_ssp_validates_with_fmpy(tmp_path):
     ssd = fmpy_read_ssd(str(ssp), validate=True)  # raises on a schema violation (also of the bound .ssv)
     names = [e.name for e in ssd.system.elements]
     assert names == list(COMPONENTS)
-    assert len(ssd.system.connections) == 28
+    assert len(ssd.system.connections) == 37
     with zipfile.ZipFile(ssp) as zf:
         members = set(zf.namelist())
     assert {f"resources/{n}.fmu" for n in COMPONENTS} <= members

@@ -183,30 +183,8 @@ def component_variables(component):
                      "kind": kind, "start": value if kind != "output" else None, "value": value,
                      "unit": unit_of(v.description) if typ == "Real" else None, "description": v.description})
     deps = dict(getattr(slave, "initial_dependencies", {}))
-    if component == "Supervisor":
-        _after_flag_rows(rows, deps)
     _check_variables(component, rows, script)
     return rows, deps, (module.__doc__ or "").strip()
-
-
-def _after_flag_rows(rows, deps):
-    """The Supervisor's variables of on_fault (fdi.fmi.slave's, named and described there) after all the others
-    when the pythonfmu Supervisor does not have them yet: Boolean inputs, Real inputs, the String parameter, the
-    Integer outputs, in the order it registers them."""
-    names = {r["name"] for r in rows}
-    new = ([(n, d, "Boolean", "input", "discrete", False) for n, d in SUPERVISOR_FAULT_BOOLEANS]
-           + [(n, d, "Real", "input", None, 0.0) for n, d in SUPERVISOR_FAULT_REALS]
-           + [(*ON_FAULT_PARAMETER, "String", "fixed", "fixed", "stop")]
-           + [(n, d, "Integer", "output", "discrete", -1 if n == "action" else 0) for n, d in SUPERVISOR_ACTION_INTEGERS])
-    if any(n in names for n, *_ in new):
-        return  # the slave has them (or some: _check_variables names what is missing)
-    vr = max(r["vr"] for r in rows) + 1
-    for j, (name, desc, typ, kind, variability, value) in enumerate(new):
-        rows.append({"vr": vr + j, "name": name, "type": typ, "causality": "parameter" if kind == "fixed" else kind,
-                     "variability": variability, "kind": kind, "start": value if kind != "output" else None,
-                     "value": value, "unit": unit_of(desc) if typ == "Real" else None, "description": desc})
-        if kind == "output":
-            deps[name] = []
 
 
 def _check_variables(component, rows, script):
