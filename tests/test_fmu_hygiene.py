@@ -348,7 +348,8 @@ def test_closed_loop_restored_from_saved_states_replays_bit_for_bit(fmu_dir):
 # ---------------------------------------------------------------------------------------------------------
 # item 3: reproducible builds
 
-def test_builds_are_byte_for_byte_reproducible(fmu_dir, tmp_path):
+def test_builds_are_byte_for_byte_reproducible(fmu_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("FDI_BUILD_CACHE", "0")   # the native binaries compiled again, not taken from those kept
     again = build_fmus(tmp_path / "again")
     assert set(again) >= set(PYTHONFMU) | {NATIVE_NAME} | {Path(a).stem for a in SYSTEM_SSP.values()}
     for name, path in again.items():

@@ -30,7 +30,7 @@ from fdi.fmi.codegen import (
     spec_from_scenario,
     write_library,
 )
-from fdi.fmi.native import native_fmu_for, native_guid
+from fdi.fmi.native import build_native_fmu, native_fmu_for, native_guid
 from fdi.fmi.replay import diagnoser_inputs, replay_fmu
 from fdi.fmi.slave import SIZE_BOOLEANS, SIZE_REALS
 from fdi.simulation import Scenario, parse_faults, simulate
@@ -588,3 +588,25 @@ def test_ssp_variant_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path):
         r = series[f"r{i}"][1]
         assert len(r) == 1300
         np.testing.assert_allclose(r, jacobi[f"Diagnoser.r{i}"][:1300], rtol=RTOL, atol=ATOL)
+
+
+def test_compiled_binaries_are_kept_by_what_the_compile_reads(tmp_path, monkeypatch):
+    """A second build of the same design takes the binary kept from the first (the same bytes as compiling again,
+    FDI_BUILD_CACHE=0); another design is another key, and so compiled."""
+    from fdi.fmi.native_fmi import build_key
+    monkeypatch.setenv("FDI_CACHE_DIR", str(tmp_path / "cache"))
+    first = build_native_fmu(spec_from_options(), tmp_path / "a" / "D.fmu")
+    kept = list((tmp_path / "cache" / "native").iterdir())
+    assert len(kept) == 1 and (kept[0] / "complete").is_file()
+    again = build_native_fmu(spec_from_options(), tmp_path / "b" / "D.fmu")
+    monkeypatch.setenv("FDI_BUILD_CACHE", "0")
+    fresh = build_native_fmu(spec_from_options(), tmp_path / "c" / "D.fmu")
+    assert first.read_bytes() == again.read_bytes() == fresh.read_bytes()
+    monkeypatch.delenv("FDI_BUILD_CACHE")
+    build_native_fmu(spec_from_options(threshold=9e-4, window=0.2), tmp_path / "d" / "D.fmu")
+    assert len(list((tmp_path / "cache" / "native").iterdir())) == 2
+    for d in ("a", "d"):
+        (tmp_path / d / "x").mkdir()
+        with zipfile.ZipFile(tmp_path / d / "D.fmu") as z:
+            z.extractall(tmp_path / d / "x")
+    assert build_key(tmp_path / "a" / "x") != build_key(tmp_path / "d" / "x")

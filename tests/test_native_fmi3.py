@@ -296,7 +296,8 @@ def test_event_mode_is_declined_at_instantiation(systems):
     assert any("has no event mode (hasEventMode is false)" in m for m in log), log
 
 
-def test_builds_are_reproducible_byte_for_byte(systems, tmp_path):
+def test_builds_are_reproducible_byte_for_byte(systems, tmp_path, monkeypatch):
+    monkeypatch.setenv("FDI_BUILD_CACHE", "0")   # compiled again, not taken from the binaries kept
     again = [build_native_fmu(spec_from_options(), tmp_path / "DiagnoserNative.fmu", fmi=3),
              build_component("FaultInjection", tmp_path, fmi=3)]
     for path in again:

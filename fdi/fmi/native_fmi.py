@@ -14,6 +14,7 @@ The model descriptions of both versions are written from the same rows (:func:`m
 project (``binaries/linux64`` or ``binaries/x86_64-linux``) and writes a reproducible archive.
 """
 
+import hashlib
 import json
 import math
 import os
@@ -29,6 +30,7 @@ from xml.sax.saxutils import escape as _escape
 import fmpy
 
 from .. import __version__
+from .._cache import cache_dir
 from .archive import generation_time, zip_reproducibly
 from .slave import UNITS
 
@@ -356,16 +358,66 @@ def compile_binary(model, unzipdir, build_dir, error=RuntimeError):
     (its bundled FMI 2.0 and 3.0 headers, :data:`CMAKE_OPTIONS`); raises ``error`` with CMake's output when it fails.
 
     FMPy's build runs in a child interpreter so that CMake's output is captured
-    (and shown only when the build fails).
+    (and shown only when the build fails).  The binaries are kept in ``cache_dir("native")``
+    (``~/.cache/fdi/native``) under a digest of everything the compile reads (:func:`build_key`): the same
+    sources compiled once per machine, not once per folder or design export (a CMake configuration and compile
+    costs about 2 s a binary).  ``FDI_BUILD_CACHE=0`` compiles every time.
     """
     if shutil.which("cmake") is None:
         raise error(f"compiling {model} needs cmake (FMPy's build uses it); none on PATH")
+    unzipdir = Path(unzipdir)
+    key = build_key(unzipdir) if os.environ.get("FDI_BUILD_CACHE", "1").strip() != "0" else None
+    kept = cache_dir("native") / key if key else None
+    if kept is not None and (kept / "complete").is_file():
+        for f in sorted((kept / "binaries").rglob("*")):
+            if f.is_file():
+                target = unzipdir / f.relative_to(kept)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(f, target)
+        return
     build_dir.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-c", _BUILD_SCRIPT, str(unzipdir), str(build_dir), json.dumps(CMAKE_OPTIONS)]
     res = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, check=False)
     if res.returncode:
         raise error(f"compiling {model} with fmpy.build.build_platform_binary failed (exit "
                     f"{res.returncode}):\n{res.stdout[-4000:]}")
+    if kept is not None:
+        _keep_binaries(unzipdir, kept)
+
+
+def _tool_stamp(name):
+    path = shutil.which(name)
+    return f"{path}:{os.path.getmtime(path)}" if path else ""
+
+
+def build_key(unzipdir):
+    """The digest of what compiling a native FMU reads: its ``modelDescription.xml`` and ``sources/``, the CMake
+    options, FMPy's version (its CMake project and FMI headers), and the compiler and CMake found (path and
+    modification time)."""
+    h = hashlib.sha256()
+    unzipdir = Path(unzipdir)
+    files = [unzipdir / "modelDescription.xml"] + sorted(p for p in (unzipdir / "sources").rglob("*") if p.is_file())
+    for f in files:
+        data = f.read_bytes()
+        h.update(f"{f.relative_to(unzipdir).as_posix()}\0{len(data)}\0".encode() + data)
+    h.update(json.dumps([CMAKE_OPTIONS, fmpy.__version__, sys.platform, _tool_stamp("cc"), _tool_stamp("gcc"),
+                         _tool_stamp("cmake"), os.environ.get("CC", "")], sort_keys=True).encode())
+    return h.hexdigest()[:32]
+
+
+def _keep_binaries(unzipdir, kept):
+    """Copy ``unzipdir/binaries`` to ``kept`` whole or not at all (a folder renamed into place)."""
+    try:
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=kept.parent, prefix=f".{kept.name}."))
+        shutil.copytree(unzipdir / "binaries", tmp / "binaries")
+        (tmp / "complete").write_text("")
+        try:
+            os.replace(tmp, kept)
+        except OSError:   # another process kept it first
+            shutil.rmtree(tmp, ignore_errors=True)
+    except OSError:
+        pass
 
 
 def write_fmu(fmu, model, files, fmi, compile=True, error=RuntimeError, keep_build=None, documentation=None):

@@ -99,8 +99,9 @@ class Diagnoser(Fmi2Slave):
                    "of fdi.decoupling with decoupled = true), designed at initialisation from the parameters, with "
                    "moving-average evaluation and latched flags (fdi.evaluation.OnlineDiagnoser)")
     default_experiment = DEFAULT_EXPERIMENT
-    #: what fdi.fmi.build runs to find the modules the FMU needs (start values; both schemes)
-    requirement_probes: ClassVar[list] = [{}, {"decoupled": True}]
+    #: what fdi.fmi.build runs to find the modules the FMU needs: start values, both schemes, and poles whose placement
+    #: and discretisation the FMU does not ship (scipy.signal and scipy.linalg: what other parameters need)
+    requirement_probes: ClassVar[list] = [{}, {"decoupled": True}, {"pole1": -90.0}]
 
     def build_resources(self):
         """What fdi.fmi.build adds to resources/: ``placements.json``, the pole placements of the default designs of
