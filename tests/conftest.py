@@ -33,6 +33,14 @@ def fmu_dir(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def venvs():
+    """``make(requirements) -> python``: a venv holding exactly those (pip --no-deps, no pip inside), cached
+    between runs (tests/_venvs.py)."""
+    from _venvs import cached_venv
+    return lambda reqs: cached_venv(reqs, no_deps=True) / "bin" / "python"
+
+
 #: What makes a test slow: building or running FMUs, other tools, subprocess loops.  Tests that use these fixtures,
 #: or live in these modules, are marked ``slow``; ``-m "not slow"`` is the quick subset for the edit-test loop
 #: (README, "Tests").

@@ -15,6 +15,7 @@ from _venvs import cached_venv, fmutool_checks  # tests/_venvs.py
 from fmpy import extract, read_model_description
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
+from test_fmu_hygiene import runs_in_documented_venvs  # the FMI 2.0 check, on these FMUs
 
 from fdi.fmi.build import SYSTEM_SSP, BuildError, build_fmus, discover
 from fdi.fmi.master import CoSimulation
@@ -367,6 +368,14 @@ def fmutool_check3(*paths):
         assert status == 0, (path, out)
         assert "This FMU seems to be compliant with FMI-3.0" in out and "No semantic error" in out, (path, out)
     return [out for _, out in found.values()]
+
+
+@pytest.mark.parametrize("bound", ["newest", "lowest"])
+def test_each_fmi3_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmus3, venvs, tmp_path, bound):
+    """As the FMI 2.0 FMUs do (tests/test_fmu_hygiene.py): the documented requirements alone, at the newest versions
+    they allow and at each lower bound exactly, run by the standard-library host: what the development venv gives,
+    bit for bit (newest) or to 1e-9 relative (lowest)."""
+    runs_in_documented_venvs(fmus3, venvs, tmp_path, bound)
 
 
 def test_fmu_manipulation_toolbox_finds_every_fmi3_fmu_compliant(fmus3):

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _env import clean_env  # tests/_env.py
-from _venvs import cached_venv  # tests/_venvs.py
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
@@ -395,13 +394,6 @@ def _documented(fmu):
     return listed
 
 
-@pytest.fixture(scope="session")
-def venvs():
-    """``make(requirements) -> python``: a venv holding exactly those (pip --no-deps, no pip inside), cached
-    between runs (tests/_venvs.py)."""
-    return lambda reqs: cached_venv(reqs, no_deps=True) / "bin" / "python"
-
-
 def _lowest(reqs):
     """The requirement lines with each lower bound as an exact version (``numpy>=1.24`` -> ``numpy==1.24``)."""
     out = []
@@ -454,8 +446,13 @@ def test_each_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmu_d
     they allow, and each lower bound exactly (numpy 1.24, scipy 1.10: the ranges are tested, not guessed).  The
     FMU, run by a host in the standard library alone (fdi.fmi.cthost), gives what it gives in the development
     venv: bit for bit with the newest, to 1e-9 relative (another BLAS and libm build) with the lowest."""
+    runs_in_documented_venvs(fmu_dir, venvs, tmp_path, bound)
+
+
+def runs_in_documented_venvs(folder, venvs, tmp_path, bound):
+    """The check of the test above on every pythonfmu FMU of ``folder`` (FMI 2.0 or 3.0: the host opens either)."""
     for name in PYTHONFMU:
-        reqs = _documented(fmu_dir / f"{name}.fmu")
+        reqs = _documented(folder / f"{name}.fmu")
         want = reqs if bound == "newest" else _lowest(reqs)
         python = venvs(want)
         listing = subprocess.run([str(python), "-c", "import importlib.metadata as m; print(sorted("
@@ -469,7 +466,7 @@ def test_each_fmu_runs_in_a_venv_holding_only_what_its_documentation_lists(fmu_d
                 nums = [int(x) for x in version.split(".")]
                 return name, tuple(nums + [0] * (3 - len(nums)))
             assert sorted(map(release, held)) == sorted(map(release, want)), held
-        unzipdir = extract(str(fmu_dir / f"{name}.fmu"), unzipdir=str(tmp_path / name))
+        unzipdir = extract(str(folder / f"{name}.fmu"), unzipdir=str(tmp_path / name))
         here = _rows(_cthost(sys.executable, unzipdir, "run", "--stop", "0.05"))
         there = _rows(_cthost(python, unzipdir, "run", "--stop", "0.05"))
         assert len(there) == 51, name
