@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -329,3 +330,46 @@ def test_many_instances_of_both_versions_in_one_process(systems):
             u.free()
     assert rows[id(units[-1])] == rows[id(units[-2])] == ref  # the tenth of each version
     assert rows[id(units[0])] != ref
+
+
+def test_memory_is_flat_over_many_instantiations_of_either_version(systems, tmp_path):
+    """Every native FMU of both versions instantiated, initialised, stepped, its state saved, restored and freed,
+    and freed, 400 times after 100 to warm up, in one process (each library loaded once): RSS stays flat (a
+    DiagnoserNative instance holds 1.3 MB of sizing buffers; one leaked per cycle would be 500 MB)."""
+    code = f"""
+import os, sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from fmpy import extract
+from test_native_fmi3 import Unit
+def rss():
+    return int(next(l for l in open('/proc/self/status') if l.startswith('VmRSS')).split()[1])
+dirs = {{}}
+for fmi, folder in ((2, {str(systems[2])!r}), (3, {str(systems[3])!r})):
+    for model in {MODELS!r}:
+        dirs[fmi, model] = extract(os.path.join(folder, model), unzipdir=os.path.join({str(tmp_path)!r}, str(fmi), model))
+first = {{key: Unit(os.path.join({str(systems[2])!r} if key[0] == 2 else {str(systems[3])!r}, key[1]), "x", d)
+         for key, d in dirs.items()}}
+def cycle():
+    for key, u in first.items():
+        u.fmu.instantiate()
+        u.start()
+        for k in range(3):
+            u.step(k)
+        s = u.fmu.getFMUstate() if u.fmi == 2 else u.fmu.getFMUState()
+        (u.fmu.setFMUstate if u.fmi == 2 else u.fmu.setFMUState)(s)
+        (u.fmu.freeFMUstate if u.fmi == 2 else u.fmu.freeFMUState)(s)
+        u.free()
+for u in first.values():
+    u.free()
+for _ in range(100):
+    cycle()
+r0 = rss()
+for _ in range(400):
+    cycle()
+print(rss() - r0)
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    grown = int(proc.stdout.split()[-1])
+    print(f"RSS grew {grown} kB over 400 cycles of {2 * len(MODELS)} FMUs")
+    assert grown <= 512, grown
