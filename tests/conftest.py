@@ -61,9 +61,11 @@ SLOW_TESTS = {"test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_1
 #: Modules that run first (their tests' cost, heaviest first): with ``--dist loadfile`` (scripts/test.sh) every module
 #: runs on one worker, its module fixtures built once, and what is left for the end are small modules, so both
 #: workers finish together.
-HEAVY_FIRST = ("test_master_robustness", "test_campaign", "test_fmu_hygiene", "test_fmi3_build", "test_calibrate",
-               "test_identification", "test_logs", "test_decoupling", "test_native_system", "test_cli",
-               "test_master_fmi3", "test_cosim", "test_errors", "test_external_tools")
+HEAVY_FIRST = ("test_master_robustness", "test_campaign", "test_calibrate", "test_fmi3_build", "test_fmu_after_flag",
+               "test_identification", "test_fmu_hygiene", "test_logs", "test_cosim", "test_native_system",
+               "test_decoupling", "test_native_fmi3", "test_native_after_flag", "test_cli", "test_severity",
+               "test_errors", "test_external_tools", "test_plantswap", "test_accommodation", "test_sensors",
+               "test_fmus", "test_moving", "test_fmu_moving", "test_bags", "test_layout", "test_native")
 
 
 def pytest_collection_modifyitems(config, items):
