@@ -522,6 +522,7 @@ def test_fdi_cosim_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path, caps
     args = ["--faults", "1,3", "--fault-time", "1", "--duration", "1.3"]
     assert main(["simulate", *args, "--out", str(tmp_path / "sim")]) == 0
     assert main(["cosim", *args, "--fmus", str(fmu_dir), "--out", str(tmp_path / "py")]) == 0
+    before = set(fmu_dir.glob(f"{NATIVE_MODEL_NAME}-*.fmu"))   # the folder is the run's: other tests add theirs
     assert main(["cosim", *args, "--fmus", str(fmu_dir), "--diagnoser", "native", "--out", str(tmp_path / "c")]) == 0
     capsys.readouterr()
     s = {k: json.loads((tmp_path / k / "summary.json").read_text()) for k in ("sim", "py", "c")}
@@ -532,7 +533,7 @@ def test_fdi_cosim_with_the_native_diagnoser(native_fmu, fmu_dir, tmp_path, caps
     runs = {k: np.genfromtxt(tmp_path / k / "run.csv", delimiter=",", names=True) for k in ("py", "c")}
     for r in ("r1", "r2", "r3"):  # run.csv keeps 12 significant digits: 1e-11 is its resolution, not ours
         np.testing.assert_allclose(runs["c"][r], runs["py"][r], rtol=1e-11, atol=ATOL)
-    assert not list(fmu_dir.glob(f"{NATIVE_MODEL_NAME}-*.fmu"))  # the default design's FMU was reused
+    assert set(fmu_dir.glob(f"{NATIVE_MODEL_NAME}-*.fmu")) == before  # the default design's FMU was reused
 
 
 def test_cosim_builds_a_native_diagnoser_for_another_design(fmu_dir, tmp_path):
