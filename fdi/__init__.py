@@ -21,7 +21,7 @@ EXPORTS = {
                "DiscreteGenerator", "fault_signatures", "analyze_isolability", "design_generator", "design_bank",
                "design", "default_poles", "discretize", "use_placement_cache",
                "placement_cache"],
-    "evaluation": ["MovingAverage", "OnlineDiagnoser", "Supervisor", "TrackingSupervisor", "FaultInjector",
+    "evaluation": ["EVALUATIONS", "MovingAverage", "WindowGLR", "glr_statistic", "glr_weights", "OnlineDiagnoser", "Supervisor", "TrackingSupervisor", "FaultInjector",
                    "SensorNoise", "Fault", "calibrate_threshold", "summarize", "window_samples", "fault_step"],
     "exceptions": ["FDIError", "DimensionError", "DesignError", "IsolabilityError", "ScenarioError"],
     "geometry": ["orth", "kernel", "image", "subspace_sum", "intersection", "preimage", "complement", "dim",
@@ -31,10 +31,11 @@ EXPORTS = {
               "T_U", "torques_to_U", "U_to_torques", "equilibrium_torques", "linearize", "PAPER_TORQUES"],
     "plants": ["WHEEL_ANGLES", "wheel_jacobian", "wheel_speeds", "NominalPlant", "LinearPlant", "HiFi", "HiFiPlant",
                "make_plant"],
-    "simulation": ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
+    "simulation": ["SCHEMES", "GLR_THRESHOLD", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
                    "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
                    "tracking_of", "tracking_from_traces", "accommodation_summary", "sensor_summary"],
-    "severity": ["SeverityEstimate", "estimate_severity", "severity_over_time", "OnlineSeverity"],
+    "severity": ["SeverityEstimate", "estimate_severity", "severity_over_time", "OnlineSeverity", "residual_covariance",
+                 "window_covariance"],
 }
 _HOME = {name: module for module, names in EXPORTS.items() for name in names}
 __all__ = sorted(_HOME)

@@ -26,7 +26,7 @@ of every kernel module they call (:func:`fdi._jit.njit_cached`): an edit to
 
 import numpy as np
 
-from . import accommodation, decoupling, sensors, trajectory
+from . import accommodation, decoupling, evaluation, sensors, trajectory
 from ._jit import compiled, njit_cached
 
 body_signals = compiled(decoupling.body_signals)
@@ -37,6 +37,7 @@ size_fault = compiled(accommodation.size_fault)
 decide_action = compiled(accommodation.decide_action)
 compensate_command = compiled(accommodation.compensate_command)
 limp_command = compiled(accommodation.limp_command)
+glr_statistic = compiled(evaluation.glr_statistic)
 COMPENSABLE = accommodation.COMPENSABLE
 
 SQRT3 = np.sqrt(3.0)
@@ -78,7 +79,8 @@ def _rk4(coef, x, u, h, k1, k2, k3, k4, tmp):
 @njit_cached
 def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, sf_kind, sf_k, sf_t, sf_size, Ad, Bd,
                 Mm, H, w0, nw, threshold, low, latch_low, stops, stop, stop_delay_steps, kf_min, record, grid, X, U, UA, RN, latch, peaks, cross, mode, sig, coefd, track,
-                hold, rpos, rvel, racc, kp, kd, tau_max, on_fault, search_steps, hist_r, hist_u, accom, trk):
+                hold, rpos, rvel, racc, kp, kd, tau_max, on_fault, search_steps, hist_r, hist_u, accom, trk, glr, Ug,
+                gbuf):
     """Run one scenario; fills the output arrays, returns the stop step (-1: never).
 
     ``N`` samples; the noise is drawn here, sample by sample, from the
@@ -98,7 +100,10 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     (Lh, 3)), the flagged wheels sized from ``search_steps`` before their latch, and ``accom`` (7,) gets
     ``(action, reason, wheel, rho1, rho2, rho3, switch step)`` (action -1: no switch).  ``trk`` (2,) gets the
     largest position error to the reference from the first fault on, and the error at the last sample (when
-    ``track``).
+    ``track``).  ``glr`` (the index in :data:`fdi.evaluation.EVALUATIONS`) says what ``threshold`` is on: 0 the
+    norm of the moving average over ``nw`` samples, 1 the window-limited GLR of
+    :func:`fdi.evaluation.glr_statistic` with the weights ``Ug`` (ng, L, r, r) over the ring buffers ``gbuf``
+    (ng, L, r).
     """
     p = C.shape[0]
     ng, q, nin = Bd.shape
@@ -121,6 +126,10 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
     hold_pos = np.zeros(3)
     buf = np.zeros((ng, nw, r))
     ssum = np.zeros((ng, r))
+    rv = np.zeros(r)
+    gwork = np.zeros(r)
+    gidx = 0
+    Lg = gbuf.shape[1]
     k1 = np.zeros(6)
     k2 = np.zeros(6)
     k3 = np.zeros(6)
@@ -165,13 +174,19 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
                     acc += Mm[i, a, b] * w[i, b]
                 for b in range(p):
                     acc -= H[i, a, b] * yo[b]
-                ssum[i, a] += acc - buf[i, idx, a]
-                buf[i, idx, a] = acc
                 if on_fault != 0 and i < 3:
                     hist_r[i, k % Lh, a] = acc
-                m = ssum[i, a] / nw
-                nrm2 += m * m
-            rn = np.sqrt(nrm2)
+                if glr == 0:
+                    ssum[i, a] += acc - buf[i, idx, a]
+                    buf[i, idx, a] = acc
+                    m = ssum[i, a] / nw
+                    nrm2 += m * m
+                else:
+                    rv[a] = acc
+            if glr == 0:
+                rn = np.sqrt(nrm2)
+            else:
+                rn = glr_statistic(Ug[i], rv, gbuf[i], gidx, gwork)
             if latch[i] < 0 and rn > threshold:
                 latch[i] = k
             if latch_low[i] < 0 and rn > low:
@@ -189,6 +204,9 @@ def closed_loop(coef, h, C, x0, tau, fault_k, fault_gain, N, rng, sigma, noise, 
         idx += 1
         if idx == nw:
             idx = 0
+        gidx += 1
+        if gidx == Lg:
+            gidx = 0
         # supervisor (and controller)
         if anyflag and first_flag < 0:
             first_flag = k

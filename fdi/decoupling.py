@@ -497,9 +497,11 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
         Threshold on ``||rbar_i||``.
     x0 : array_like, optional
         Initial state (6); the filters start at ``w_i = P_i T(x0)`` (zero if not given).
+    elevated, evaluation, glr_window, noise_variance
+        As for :class:`fdi.evaluation.OnlineDiagnoser`.
     """
 
-    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None, elevated=None):
+    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None, elevated=None, **evaluation):
         generators = list(generators)
         if not generators or any(getattr(g, "signals", None) is None for g in generators):
             raise ScenarioError("MovingOnlineDiagnoser needs body-frame generators (MovingDesign.discretize); "
@@ -507,7 +509,7 @@ class MovingOnlineDiagnoser(OnlineDiagnoser):
         self.signals = generators[0].signals
         self.coef = generators[0].coef
         self._k = float(self.coef[2] - 1.0)
-        super().__init__(generators, window, threshold, x0, elevated)
+        super().__init__(generators, window, threshold, x0, elevated, **evaluation)
 
     @classmethod
     def from_design(cls, design, h, window=0.1, threshold=8e-4, x0=None):

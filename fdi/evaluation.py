@@ -40,11 +40,17 @@ from math import ceil
 import numpy as np
 
 from ._checks import as_vector, finite_scalar
+from ._jit import kernel
 from .exceptions import ScenarioError
+from .severity import window_covariance
 from .trajectory import STOP_MODES
 
-__all__ = ["MovingAverage", "OnlineDiagnoser", "Supervisor", "TrackingSupervisor", "FaultInjector", "SensorNoise",
-           "Fault", "calibrate_threshold", "summarize", "window_samples", "fault_step"]
+__all__ = ["EVALUATIONS", "MovingAverage", "WindowGLR", "glr_statistic", "glr_weights", "OnlineDiagnoser",
+           "Supervisor", "TrackingSupervisor", "FaultInjector", "SensorNoise", "Fault", "calibrate_threshold", "summarize", "window_samples", "fault_step"]
+
+#: The detection rules on the residuals: the moving average (the default) and the window-limited GLR
+#: (docs/theory.md §3.12); the index is the kernel's code.
+EVALUATIONS = ("ma", "glr")
 
 #: Time comparisons ``t >= t_event`` are made on sample indices, with this much slack in samples.
 STEP_SLACK = 1e-9
@@ -87,6 +93,76 @@ class MovingAverage:
         return self.sum / self.n
 
 
+@kernel
+def glr_statistic(U, r, buf, idx, s):
+    """One sample of the window-limited GLR for a change in the mean of the residual (docs/theory.md §3.12).
+
+    ``r`` (m,) goes into row ``idx`` of the ring buffer ``buf`` (L x m: the last L residuals, zero before the
+    first); returns ``g = max over n = 1..L of ||U[n-1] s_n||^2`` with ``s_n`` the sum of the last ``n`` residuals
+    and ``U[n-1]`` (lower triangular) the inverse Cholesky factor of its noise covariance, so that each term is
+    ``s_n' Var(s_n)^-1 s_n = n m_n' (Var(s_n) / n)^-1 m_n`` (``m_n`` the mean of the last ``n``).  ``s`` (m,) is
+    work space.  O(L m^2) per sample with the running sums.
+    """
+    L = buf.shape[0]
+    m = buf.shape[1]
+    for a in range(m):
+        buf[idx, a] = r[a]
+        s[a] = 0.0
+    best = 0.0
+    j = idx
+    for n in range(L):
+        for a in range(m):
+            s[a] += buf[j, a]
+        t = 0.0
+        for a in range(m):
+            acc = 0.0
+            for b in range(a + 1):
+                acc += U[n, a, b] * s[b]
+            t += acc * acc
+        if t > best:
+            best = t
+        j -= 1
+        if j < 0:
+            j = L - 1
+    return best
+
+
+def glr_weights(generators, noise_variance, n, size=None):
+    """``U`` of each generator (stacked, zero-padded to ``size``: (ng, n, size, size)): ``U[i, j] = chol(s^2
+    V_i[j])^-1`` with ``V_i`` the covariance of the sums of the last ``1 .. n`` residuals of generator ``i`` per unit
+    noise variance (:func:`fdi.severity.window_covariance`) and ``s^2`` the noise variance on every output."""
+    s2 = finite_scalar("noise variance", noise_variance, low=0.0)
+    if s2 <= 0.0:
+        raise ScenarioError(f"evaluation 'glr' weighs the residual by its noise covariance, which needs a positive "
+                            f"noise variance; got {s2:g}")
+    m = max(g.M.shape[0] for g in generators) if size is None else size
+    out = np.zeros((len(generators), int(n), m, m))
+    for i, g in enumerate(generators):
+        k = g.M.shape[0]
+        out[i, :, :k, :k] = np.linalg.inv(np.linalg.cholesky(s2 * window_covariance(g, n)))
+    return out
+
+
+class WindowGLR:
+    """The window-limited GLR of :func:`glr_statistic` on one residual, sample by sample (the reference engine's;
+    the compiled engine runs the same kernel).  ``U`` (L, m, m) from :func:`glr_weights`."""
+
+    def __init__(self, U):
+        self.U = np.ascontiguousarray(U, dtype=float)
+        self.n = self.U.shape[0]
+        self.reset()
+
+    def reset(self):
+        self.buf = np.zeros((self.n, self.U.shape[1]))
+        self.work = np.zeros(self.U.shape[1])
+        self.idx = 0
+
+    def update(self, r):
+        g = glr_statistic(self.U, np.asarray(r, dtype=float), self.buf, self.idx, self.work)
+        self.idx = (self.idx + 1) % self.n
+        return g
+
+
 class OnlineDiagnoser:
     """A bank of discretised residual generators with evaluation and latched flags.
 
@@ -103,6 +179,11 @@ class OnlineDiagnoser:
     elevated : float, optional
         A lower threshold: ``elevated_steps[i]`` is the first sample ``||rbar_i||`` exceeded it (None: never);
         the structured bank's verdict uses it (:func:`fdi.structured.decide`).  Default: ``threshold``.
+    evaluation : {"ma", "glr"}
+        The statistic the threshold is on: ``"ma"`` the norm of the moving average ``||rbar_i||``, ``"glr"`` the
+        window-limited GLR of :func:`glr_statistic` over ``glr_window`` seconds of candidate onsets, the residual
+        weighed by its noise covariance at ``noise_variance`` (docs/theory.md §3.12).  ``rnorm`` holds the
+        statistic either way.
 
     Notes
     -----
@@ -113,15 +194,24 @@ class OnlineDiagnoser:
     :meth:`_initial` (what ``P`` multiplies in :meth:`reset`, default ``x0``).
     """
 
-    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None, elevated=None):
+    def __init__(self, generators, window=0.1, threshold=8e-4, x0=None, elevated=None, evaluation="ma",
+                 glr_window=0.1, noise_variance=None):
         self.generators = list(generators)
         self.h = self.generators[0].h
         self.window = window
         self.threshold = finite_scalar("threshold", threshold, low=0.0, low_open=True)
         self.elevated = self.threshold if elevated is None else finite_scalar("elevated threshold", elevated,
                                                                                low=0.0, low_open=True)
+        if evaluation not in EVALUATIONS:
+            raise ScenarioError(f"evaluation must be one of {', '.join(EVALUATIONS)}; got {evaluation!r}")
+        self.evaluation = evaluation
         self.nw = window_samples(window, self.h)
-        self.mas = [MovingAverage(g.M.shape[0], self.nw) for g in self.generators]
+        if evaluation == "glr":
+            U = glr_weights(self.generators, 0.0 if noise_variance is None else noise_variance,
+                            window_samples(glr_window, self.h))
+            self.mas = [WindowGLR(U[i, :, :g.M.shape[0], :g.M.shape[0]]) for i, g in enumerate(self.generators)]
+        else:
+            self.mas = [MovingAverage(g.M.shape[0], self.nw) for g in self.generators]
         self.x0 = None if x0 is None else as_vector("x0", x0)
         self.reset()
 
@@ -177,8 +267,11 @@ class OnlineDiagnoser:
         for i, (g, ma) in enumerate(zip(self.generators, self.mas)):
             r = g.M @ self.w[i] - g.H @ yo
             self.residuals[i] = r
-            rbar = ma.update(r)
-            self.rnorm[i] = np.sqrt(rbar @ rbar)
+            if self.evaluation == "glr":
+                self.rnorm[i] = ma.update(r)
+            else:
+                rbar = ma.update(r)
+                self.rnorm[i] = np.sqrt(rbar @ rbar)
             if not self.flags[i] and self.rnorm[i] > self.threshold:
                 self.flags[i] = True
                 self.latch_steps[i] = self.k

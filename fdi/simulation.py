@@ -40,6 +40,7 @@ from .accommodation import ON_FAULT, SEARCH, FaultTolerantSupervisor, reason_tex
 from .decoupling import MovingOnlineDiagnoser, body_state, design_moving_bank, measured_names, signal_map
 from .design import design_bank
 from .evaluation import (
+    EVALUATIONS,
     Fault,
     FaultInjector,
     OnlineDiagnoser,
@@ -47,6 +48,7 @@ from .evaluation import (
     Supervisor,
     TrackingSupervisor,
     fault_step,
+    glr_weights,
     summarize,
     window_samples,
 )
@@ -70,6 +72,8 @@ SCHEMES = ("decoupled", "fixed")
 #: Most samples a run or a moving-average window can have (the kernel counts them in 64-bit integers; long
 #: before this the memory check refuses the run).
 MAX_STEPS = 1e18
+#: Default threshold on the GLR statistic (``Scenario.glr_threshold``; docs/theory.md §3.12).
+GLR_THRESHOLD = 60.0
 #: Signals the co-simulation of :mod:`fdi.studies.cosim` records per step (for :meth:`Scenario.footprint`).
 COSIM_RECORD_SIGNALS = 25
 #: Bytes per sample of a recorded run besides the outputs: the kernel's traces (x, u_cmd, u_applied, rnorm),
@@ -78,7 +82,7 @@ _TRACE_BYTES = 8 * 15 + 8 + 3 + 8 * 19 + 96
 #: Bytes per sample of a trajectory's reference (position, velocity, acceleration, and their construction).
 _REFERENCE_BYTES = 2 * 9 * 8
 
-__all__ = ["SCHEMES", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
+__all__ = ["SCHEMES", "GLR_THRESHOLD", "COSIM_RECORD_SIGNALS", "Scenario", "SimulationResult", "simulate", "bank_arrays",
            "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
            "tracking_of", "tracking_from_traces", "accommodation_summary", "sensor_summary"]
 
@@ -191,6 +195,15 @@ class Scenario:
         :mod:`fdi.accommodation`): stop as before; ``"compensate"``: size each flagged wheel's fault and divide its
         command by ``1 - rho``; ``"limp"``: release the flagged wheel, the two others track X and Y.  Needs a
         trajectory and the stop; where it cannot carry on, a controlled stop with the reason.
+    evaluation : {"ma", "glr"}
+        The detection rule on the residuals (docs/theory.md §3.12): ``"ma"`` (the default) latches where the norm of
+        the moving average over ``window`` exceeds ``threshold``; ``"glr"`` where the window-limited GLR for a
+        change in the residual's mean, over onsets up to ``glr_window`` seconds back and with the residual weighed
+        by its noise covariance at ``noise_variance``, exceeds ``glr_threshold``.
+    glr_window : float
+        Seconds of candidate onsets of the GLR (0.1).
+    glr_threshold : float
+        Threshold on the GLR statistic (:data:`GLR_THRESHOLD`).
     """
 
     point: OperatingPoint = None
@@ -217,6 +230,9 @@ class Scenario:
     control_wn: float = 4.0
     control_zeta: float = 1.0
     on_fault: str = "stop"
+    evaluation: str = "ma"
+    glr_window: float = 0.1
+    glr_threshold: float = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -320,8 +336,33 @@ class Scenario:
                                     f"{'is' if len(missing) == 1 else 'are'} not")
         if self.sensor_faults:
             self.sensor_fault_model()   # refuses a channel that is not measured, or noise to multiply without noise
+        self._check_evaluation()
         if traj is not None:
             check_feasible(traj, self.duration, self.tau_max, self.plant_params)
+
+    def _check_evaluation(self):
+        """``evaluation``, ``glr_window`` and ``glr_threshold``, each refused in one line."""
+        if self.evaluation not in EVALUATIONS:
+            raise ScenarioError(f"evaluation must be one of {', '.join(EVALUATIONS)}; got {self.evaluation!r}")
+        glr_threshold = GLR_THRESHOLD if self.glr_threshold is None else self.glr_threshold
+        object.__setattr__(self, "glr_threshold", finite_scalar("glr_threshold", glr_threshold, low=0.0,
+                                                                low_open=True))
+        object.__setattr__(self, "glr_window", finite_scalar("glr_window", self.glr_window, low=0.0, low_open=True))
+        if self.evaluation == "glr":
+            if self.glr_window < self.h * (1 - 1e-9) or self.glr_window > self.duration:
+                raise ScenarioError(f"glr_window {self.glr_window:g} s is outside [step h {self.h:g} s, duration "
+                                    f"{self.duration:g} s]; expected onsets from one step back to at most the run")
+            if self.noise_variance <= 0.0:
+                raise ScenarioError(f"evaluation 'glr' weighs the residual by its noise covariance, which needs a "
+                                    f"positive noise variance; got {self.noise_variance:g}")
+            if self.sensor_isolation:
+                raise ScenarioError("evaluation 'glr' with sensor isolation is not supported yet (the structured "
+                                    "bank's verdict is tuned on the moving average); expected evaluation 'ma'")
+
+    @property
+    def detection_threshold(self):
+        """The threshold of the scenario's rule: ``threshold`` (moving average) or ``glr_threshold`` (GLR)."""
+        return self.glr_threshold if self.evaluation == "glr" else self.threshold
 
     def measured(self):
         """Names of the measured states in the order of ``y`` (``C`` must select states one by one)."""
@@ -364,8 +405,10 @@ class Scenario:
             draws its noise sample by sample and needs per sample only the
             reference of a trajectory, 0 bytes without one: any duration fits.
         """
-        return footprint(self.steps, 6 if self.C is None else len(self.C), window_samples(self.window, self.h),
-                         self.trajectory is not None, record, engine)
+        glr = self.evaluation == "glr"
+        return footprint(self.steps, 6 if self.C is None else len(self.C),
+                         window_samples(self.glr_window if glr else self.window, self.h), self.trajectory is not None,
+                         record, engine, glr)
 
     def check_size(self, record=True, engine="fast", what="the run"):
         """Refuse, in one line, a run whose :meth:`footprint` exceeds :func:`fdi._checks.memory_limit`.
@@ -433,13 +476,15 @@ class Scenario:
                 "x0": self.initial_state().tolist(),
                 "trajectory": None if self.trajectory is None else self.trajectory.as_dict(),
                 "scheme": self.scheme, "stop_mode": self.stop_mode, "tau_max": self.tau_max,
-                "control_wn": self.control_wn, "control_zeta": self.control_zeta, "on_fault": self.on_fault}
+                "control_wn": self.control_wn, "control_zeta": self.control_zeta, "on_fault": self.on_fault,
+                "evaluation": self.evaluation, "glr_window": self.glr_window, "glr_threshold": self.glr_threshold}
 
 
-def footprint(steps, outputs=6, window=100, trajectory=False, record=True, engine="fast"):
+def footprint(steps, outputs=6, window=100, trajectory=False, record=True, engine="fast", glr=False):
     """The bytes of a run of ``steps`` samples (see :meth:`Scenario.footprint`), from its sizes alone.
 
-    ``outputs`` measured outputs, ``window`` samples in each moving average,
+    ``outputs`` measured outputs, ``window`` samples in each moving average (with ``glr``, candidate onsets of the
+    GLR, whose weights and their covariances add ``outputs x outputs`` values per sample of it, twice),
     ``trajectory`` whether a reference is sampled, ``record`` whether the traces
     are kept, ``engine`` ``"fast"``, ``"reference"`` or ``"cosim"``.
     """
@@ -450,7 +495,7 @@ def footprint(steps, outputs=6, window=100, trajectory=False, record=True, engin
         per += _TRACE_BYTES + 24 * outputs  # with the noise drawn (up front for the reference engine)
     if engine == "cosim":
         per += 16 * (COSIM_RECORD_SIGNALS + 1)
-    buffers = 3 * window * outputs * 8 * (1 if engine == "fast" else 2)
+    buffers = 3 * window * outputs * 8 * ((1 if engine == "fast" else 2) + (2 * outputs if glr else 0))
     return {"steps": int(steps), "per_step": per, "buffers": buffers, "total": int(steps) * per + buffers}
 
 
@@ -685,13 +730,15 @@ def run_kernel(scenario, record=True, grid=None):
     hist_u = np.zeros((Lh, 3))
     accom = np.zeros(7)
     trk = np.zeros(2)
+    glr, Ug, gbuf = _glr_arrays(scenario, disc, arr["M"].shape[1])
+    threshold = scenario.detection_threshold
     stop_step = closed_loop(coef, scenario.h, C, x0, scenario.torques(), fk, fg, N, noise.rng, noise.sigma, kept,
                             *arr["sensor"], arr["Ad"], arr["Bd"], arr["M"],
-                            arr["H"], w0, window_samples(scenario.window, scenario.h), scenario.threshold,
-                            ELEVATED * scenario.threshold, latch_low, arr["stops"], bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
+                            arr["H"], w0, window_samples(scenario.window, scenario.h), threshold,
+                            ELEVATED * threshold, latch_low, arr["stops"], bool(scenario.stop), fault_step(scenario.stop_delay, scenario.h), kf_min, record,
                             grid, X, U, UA, RN, latch, peaks, cross, arr["mode_code"], arr["signals"], arr["coef"],
                             ctl is not None, scenario.stop_mode == "hold", rpos, rvel, racc, kp, kd,
-                            float(scenario.tau_max), on_fault, search, hist_r, hist_u, accom, trk)
+                            float(scenario.tau_max), on_fault, search, hist_r, hist_u, accom, trk, glr, Ug, gbuf)
     out = {"latch": [None if k < 0 else int(k) for k in latch],
            "elevated": [None if k < 0 else int(k) for k in latch_low], "stop_step": None if stop_step < 0 else int(stop_step),
            "peak_pre": peaks[0].copy(), "peak_post": peaks[1].copy(), "cross": cross, "design": d,
@@ -700,6 +747,24 @@ def run_kernel(scenario, record=True, grid=None):
     if record:
         out.update(x=X, u_cmd=U, u_applied=UA, rnorm=RN, noise=kept, C=C, ref=rpos if ctl is not None else None)
     return out
+
+
+def _glr_arrays(scenario, disc, r):
+    """The kernel's ``glr`` code, weights ``Ug`` (ng, L, r, r) and ring buffers ``gbuf`` (ng, L, r) of a scenario
+    (one zero row of each with the moving average)."""
+    ng = len(disc)
+    if scenario.evaluation != "glr":
+        return 0, np.zeros((ng, 1, r, r)), np.zeros((ng, 1, r))
+    n = window_samples(scenario.glr_window, scenario.h)
+    return EVALUATIONS.index("glr"), glr_weights(disc, scenario.noise_variance, n, r), np.zeros((ng, n, r))
+
+
+def _diagnoser(scenario, disc, arr, x0, elevated=None):
+    """The online diagnoser of a scenario's scheme and detection rule over the generators ``disc``."""
+    cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
+    return cls(disc, scenario.window, scenario.detection_threshold, x0, elevated=elevated,
+               evaluation=scenario.evaluation, glr_window=scenario.glr_window,
+               noise_variance=scenario.noise_variance)
 
 
 def accommodation_summary(scenario, accom):
@@ -724,8 +789,7 @@ def _reference(scenario, plant=None):
     N = scenario.steps
     noise = noise.block(N)
     plant = NominalPlant(scenario.plant_params) if plant is None else plant
-    cls = MovingOnlineDiagnoser if arr["mode"] == "decoupled" else OnlineDiagnoser
-    diag = cls(disc, scenario.window, scenario.threshold, x0, elevated=ELEVATED * scenario.threshold)
+    diag = _diagnoser(scenario, disc, arr, x0, ELEVATED * scenario.detection_threshold)
     ctl = _controller(scenario)
     if ctl is None:
         sup = Supervisor(scenario.torques(), scenario.h, scenario.stop, scenario.stop_delay)

@@ -16,15 +16,15 @@ import numpy as np
 
 from .._checks import fmt_bytes
 from ..accommodation import ON_FAULT
-from ..evaluation import fault_step
+from ..evaluation import EVALUATIONS, fault_step
 from ..exceptions import FDIError
 from ..model import STATE_NAMES, OperatingPoint, RobotParams
 from ..sensors import parse_sensor_faults
-from ..simulation import SCHEMES, Scenario
+from ..simulation import GLR_THRESHOLD, SCHEMES, Scenario
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory
 
 __all__ = ["CLIError", "finite", "positive_int", "parse_float_list", "add_point_options", "add_scenario_options",
-           "add_diagnoser_options", "add_trajectory_options", "scenario_from_args", "trajectory_from_args",
+           "add_diagnoser_options", "add_evaluation_options", "add_trajectory_options", "scenario_from_args", "trajectory_from_args",
            "measure_matrix", "order_arg", "point_from_args", "poles_from_args", "TRAJECTORY_OPTIONS",
            "TRAJECTORY_DEFAULTS", "one_line_errors", "check_run_options", "prepare_out", "prepare_out_file",
            "check_disk", "csv_bytes", "seed_arg", "check_fault_time", "calibration_from_args"]
@@ -228,6 +228,17 @@ def add_diagnoser_options(p):
                         "reported as a wheel")
 
 
+def add_evaluation_options(p):
+    """``--evaluation ma|glr --glr-window --glr-threshold``: the detection rule on the residuals (``fdi simulate``)."""
+    p.add_argument("--evaluation", choices=EVALUATIONS, default="ma",
+                   help="detection rule: ma (moving average over --window, threshold --threshold; the default) or glr "
+                        "(window-limited GLR for a change in the residual's mean; docs/theory.md §3.12)")
+    p.add_argument("--glr-window", type=finite("--glr-window"), default=0.1,
+                   help="GLR: seconds of candidate onsets (0.1)")
+    p.add_argument("--glr-threshold", type=finite("--glr-threshold"), default=GLR_THRESHOLD,
+                   help=f"GLR: threshold on the statistic ({GLR_THRESHOLD:g})")
+
+
 #: What argparse should take as a (negative) value, not an option: ``-1e-3``, ``-0.5``, ``-100,-120,nan``,
 #: ``-3+4j``: anything that starts with a minus and a digit (no option of ``fdi`` does).
 NEGATIVE_VALUE = re.compile(r"^-\.?\d")
@@ -301,6 +312,15 @@ def check_run_options(a, default_step=1e-3):
     threshold = get("threshold")
     if threshold is not None and threshold <= 0:
         raise CLIError(f"--threshold must be positive; got {threshold}")
+    glr_threshold, glr_window = get("glr_threshold"), get("glr_window")
+    if glr_threshold is not None and glr_threshold <= 0:
+        raise CLIError(f"--glr-threshold must be positive; got {glr_threshold}")
+    if get("evaluation") == "glr" and glr_window is not None and (glr_window <= 0 or (step is not None and glr_window < step * (1 - 1e-9))
+                                   or (duration is not None and glr_window > duration)):
+        raise CLIError(f"--glr-window must be from --step to --duration [s]; got {glr_window}")
+    if get("evaluation") == "glr" and get("noise_variance") == 0:
+        raise CLIError("--evaluation glr weighs the residual by its noise covariance; expected a positive "
+                       "--noise-variance, got 0")
     noise = get("noise_variance")
     if noise is not None and noise < 0:
         raise CLIError(f"--noise-variance must be non-negative; got {noise}")
@@ -450,6 +470,8 @@ def scenario_from_args(a):
                                  tau_max=getattr(a, "tau_max", 0.5), on_fault=getattr(a, "on_fault", "stop"),
                                  sensor_faults=_sensor_faults(a),
                                  sensor_isolation=getattr(a, "sensor_isolation", False),
+                                 evaluation=getattr(a, "evaluation", "ma"), glr_window=getattr(a, "glr_window", 0.1),
+                                 glr_threshold=getattr(a, "glr_threshold", None),
                                  C=None if measure is None else measure_matrix(measure), **calibrated)
 
 

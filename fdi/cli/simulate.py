@@ -5,6 +5,7 @@ import json
 from ..simulation import simulate
 from ..studies.report import SUMMARY_KEYS, write_simulation
 from ._options import (
+    add_evaluation_options,
     add_scenario_options,
     check_disk,
     csv_bytes,
@@ -40,6 +41,7 @@ def run(a):
 def register(sub):
     s = sub.add_parser("simulate", help="run one scenario on the nonlinear plant")
     add_scenario_options(s)
+    add_evaluation_options(s)
     s.add_argument("--measure", help="measured states, e.g. phi,VX,VY,Vphi (default: all six; a trajectory needs "
                                      "all six, the decoupled scheme at least phi, VX, VY, Vphi)")
     s.add_argument("--engine", choices=("fast", "reference"), default="fast")

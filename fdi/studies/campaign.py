@@ -48,14 +48,14 @@ from tqdm import tqdm
 from .._checks import check_fits, fmt_bytes
 from ..accommodation import ON_FAULT
 from ..design import placement_cache, use_placement_cache
-from ..evaluation import fault_step, window_samples
+from ..evaluation import EVALUATIONS, fault_step, window_samples
 from ..exceptions import FDIError
 from ..fmi.master import CoSimulation
 from ..model import STATE_NAMES, RobotParams
 from ..sensors import SENSOR_FAULT_KINDS, SensorFault
-from ..simulation import MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary, simulate
+from ..simulation import GLR_THRESHOLD, MAX_STEPS, SCHEMES, Scenario, footprint, run_kernel, run_summary, simulate
 from ..trajectory import STOP_MODES, TRAJECTORIES, make_trajectory, max_speed
-from .campaign_stats import write_summary
+from .campaign_stats import rule_grid, write_summary
 from .cosim import cosim_scenario, default_system
 from .interrupt import interrupt_guard
 from .report import atomic_write, json_default, write_text
@@ -292,6 +292,9 @@ SETTINGS = {
     "sensor_isolation": (_bool, False),
     "sensor_fault_sigmas": (lambda w, v: None if v is None else _number(w, v, low=0.0, low_open=True), None),
     "size_faults": (_bool, False),
+    "evaluation": (lambda w, v: _choice_of(w, v, EVALUATIONS), "ma"),
+    "glr_window": (lambda w, v: _number(w, v, low=0.0, low_open=True), 0.1),
+    "glr_threshold": (lambda w, v: _number(w, v, low=0.0, low_open=True), GLR_THRESHOLD),
 }
 #: Settings drawn per entry in ``[random]`` (a table of distributions).
 NESTED = ("plant_scale", "design_scale", "trajectory_params")
@@ -301,6 +304,8 @@ MOVING = ("trajectory", "trajectory_params", "scheme", "stop_mode", "tau_max", "
 #: Settings of the sensor faults (:mod:`fdi.sensors`), left out of a run's id at their defaults as MOVING.
 SENSOR = ("sensor_faults", "sensor_fault_time", "sensor_fault_size", "sensor_isolation", "sensor_fault_sigmas",
           "size_faults")
+#: Settings of the detection rule (docs/theory.md §3.12), left out of a run's id at their defaults as MOVING.
+EVALUATION = ("evaluation", "glr_window", "glr_threshold")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 
 
@@ -469,6 +474,9 @@ def _check_run(params, index, origin):
     if w > d:
         raise CampaignError(f"run {index}: {name('window')} is longer than {name('duration')}: the moving average "
                             "would never fill; expected a window within the run")
+    if params["evaluation"] == "glr" and not h * (1 - 1e-9) <= params["glr_window"] <= d:
+        raise CampaignError(f"run {index}: {name('glr_window')} is outside [{name('h')}, {name('duration')}]; "
+                            "expected onsets from one step back to at most the run")
     if params["faults"] and params["fault_time"] >= d:
         raise CampaignError(f"run {index}: {name('fault_time')} is not before {name('duration')}: the fault would "
                             "never happen and the run would be an error; expected fault_time < duration")
@@ -699,7 +707,7 @@ def load_campaign(path, max_runs=None):
 def _run_id(params, extra):
     """A run's id: the first 16 hex digits of the SHA-1 of its settings' JSON (keys sorted; the settings that came
     later left out at their defaults, so that older campaigns keep their ids)."""
-    params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR and v == SETTINGS[k][1])}
+    params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR + EVALUATION and v == SETTINGS[k][1])}
     blob = json.dumps({"params": params, **extra}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
@@ -712,7 +720,7 @@ def _id_template(params, extra):
     """The JSON of :func:`_run_id` split around the seed, so that the runs of one combination differing only in
     their seed are identified without encoding everything again (200,001 seeds: 13 s of JSON before)."""
     mark = json.dumps(_SEED_MARK)
-    params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR and v == SETTINGS[k][1])}
+    params = {k: v for k, v in params.items() if not (k in MOVING + SENSOR + EVALUATION and v == SETTINGS[k][1])}
     blob = json.dumps({"params": dict(params, seed=_SEED_MARK), **extra}, sort_keys=True, separators=(",", ":"))
     parts = blob.split(mark)
     return tuple(parts) if len(parts) == 2 else (params, extra)   # a setting that holds the mark: no template
@@ -808,6 +816,8 @@ def scenario_from_params(params):
         stop=p["stop"], h=p["h"], noise_variance=p["noise_variance"], stop_delay=p["stop_delay"],
         poles=None if p["poles"] is None else tuple(p["poles"]),
         sensor_faults=sensor_faults_from_params(p), sensor_isolation=bool(p.get("sensor_isolation", False)),
+        evaluation=p.get("evaluation", "ma"), glr_window=p.get("glr_window", 0.1),
+        glr_threshold=p.get("glr_threshold", GLR_THRESHOLD),
         plant_params=RobotParams().scaled(**p["plant_scale"]),
         design_params=RobotParams().scaled(**p["design_scale"]))
 
@@ -866,6 +876,7 @@ def run_one(run, engine="fast", thresholds=(), cosim=None, session=None):
     """
     t0 = time.perf_counter()
     row = {"id": run.id, "index": run.index, "params": run.params}
+    thresholds = rule_grid(thresholds, run.params)
     try:
         sc = scenario_from_params(run.params)
         if engine == "fast" and run.params.get("size_faults") and sc.faults:

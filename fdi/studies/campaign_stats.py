@@ -27,7 +27,8 @@ Definitions (every rate is over the runs that finished without an error):
   threshold's first crossing is the same sample as the run's first latch (same
   stop), and an approximation otherwise.  Every trade-off point reports the
   fraction of runs it is exact for; run trade-off campaigns with
-  ``stop = false``.
+  ``stop = false``.  Runs of the GLR rule (``evaluation = "glr"``) record the
+  grid scaled by ``glr_threshold / threshold``, on their own statistic.
 * Sensor faults (runs with ``sensor_faults``, :mod:`fdi.sensors`) are tallied
   apart, by class (``"VX:bias"``; with wheel faults too, ``"1+VX:bias"``): what
   the diagnoser said after the onset, ``wheel`` (a wheel flag latched: a sensor
@@ -49,6 +50,7 @@ from .report import atomic_write, write_json, write_text
 
 __all__ = [
     "DIAGNOSER_SETTINGS",
+    "rule_grid",
     "distribution",
     "fault_set_label",
     "poisson_rate",
@@ -66,6 +68,8 @@ DEFINITIONS = __doc__.split("Definitions", 1)[1].strip() if __doc__ else ""
 #: Settings that make a diagnoser configuration; statistics are grouped by those that vary.  ``scheme`` is
 #: the one the run used (its row's ``scheme``: the default depends on whether the robot moves).
 DIAGNOSER_SETTINGS = ("window", "threshold", "poles", "stop", "stop_delay", "scheme", "sensor_isolation")
+#: Settings of the detection rule, in a group's settings only for the GLR (rows of the moving average keep theirs).
+RULE_SETTINGS = ("evaluation", "glr_window", "glr_threshold")
 #: Settings the isolation-rate map may run over, in order of preference.
 MAP_CANDIDATES = ("severity", "fault_time", "phi", "vx", "vy", "noise_variance", "plant_scale")
 NEVER = np.iinfo(np.int64).max
@@ -285,12 +289,28 @@ def _settings(row):
     s = {k: row["params"].get(k) for k in DIAGNOSER_SETTINGS if k not in ("scheme", "sensor_isolation")}
     s["sensor_isolation"] = bool(row["params"].get("sensor_isolation", False))
     s["scheme"] = row.get("scheme", "fixed")
+    if row["params"].get("evaluation", "ma") != "ma":
+        s.update({k: row["params"][k] for k in RULE_SETTINGS})
     return s
 
 
 def _label(settings, varying):
-    parts = [f"{k}={settings[k]}" for k in DIAGNOSER_SETTINGS if k in varying]
+    parts = [f"{k}={settings.get(k, 'ma' if k == 'evaluation' else None)}" for k in DIAGNOSER_SETTINGS + RULE_SETTINGS
+             if k in varying]
     return ", ".join(parts) or "all runs"
+
+
+def rule_grid(thresholds, settings):
+    """The trade-off grid on the statistic of a run's rule: ``thresholds`` (on the moving average's norm) as they
+    are, or for the GLR scaled by ``glr_threshold / threshold``, so that the run's own threshold stays on it."""
+    if settings.get("evaluation", "ma") != "glr":
+        return list(thresholds)
+    return [float(t) / settings["threshold"] * settings["glr_threshold"] for t in thresholds]
+
+
+def _own_threshold(settings):
+    """The threshold a group's runs latched at, on the statistic of their rule."""
+    return settings["glr_threshold"] if settings.get("evaluation", "ma") == "glr" else settings["threshold"]
 
 
 def _severity_stats(rows, horizon):
@@ -448,7 +468,7 @@ def summarize_rows(campaign, rows):
             "carrying_on": _carrying_on(grows),
             "sizing": _sizing(grows),
             "false_alarm": poisson_rate(sum(e[1] for e in exposure), sum(e[0] for e in exposure) / 3600.0),
-            "tradeoff": tradeoff(grows, campaign.thresholds, campaign.wrong_flag_horizon),
+            "tradeoff": tradeoff(grows, rule_grid(campaign.thresholds, s), campaign.wrong_flag_horizon),
             "isolation_map": _isolation_map(grows, axes, campaign.wrong_flag_horizon),
         })
     return {"name": campaign.name, "engine": campaign.engine, "runs": len(rows), "ok": len(ok),
@@ -542,7 +562,7 @@ def plot_tradeoff(group, path):
     ax.set_xlabel("median detection delay [ms]")
     ax.set_ylabel("false alarms per hour")
     for a in axes[:2]:
-        a.axvline(group["settings"]["threshold"], color="0.5", ls=":", lw=1)
+        a.axvline(_own_threshold(group["settings"]), color="0.5", ls=":", lw=1)
     for a in axes:
         a.grid(alpha=0.3, which="both")
         a.legend(fontsize=7, loc="best")
@@ -660,7 +680,7 @@ def _markdown(summary, plots):
                        "point is exact for):"), "",
                       ("| threshold | false alarms / h | 95 % upper | detection delay median / p95 (ms) | "
                        "isolation rate | missed | exact |"), "|---|---|---|---|---|---|---|"]
-            own = g["settings"]["threshold"]
+            own = _own_threshold(g["settings"])
             for p in [p for i, p in enumerate(t) if i % step == 0 or p["threshold"] == own]:
                 dd = p["detection_delay"]
                 iso = "-" if p["isolation_rate"] is None else f"{100 * p['isolation_rate']:.1f} %"
