@@ -35,7 +35,7 @@ EXPORTS = {
                    "parse_faults", "paper_scenarios", "run_kernel", "run_summary", "footprint", "severity_of",
                    "tracking_of", "tracking_from_traces", "accommodation_summary", "sensor_summary"],
     "severity": ["SeverityEstimate", "estimate_severity", "severity_over_time", "OnlineSeverity", "residual_covariance",
-                 "window_covariance"],
+                 "autocovariances", "window_covariance"],
 }
 _HOME = {name: module for module, names in EXPORTS.items() for name in names}
 __all__ = sorted(_HOME)

@@ -28,7 +28,7 @@ import numpy as np
 from .exceptions import ScenarioError
 
 __all__ = ["SeverityEstimate", "estimate_severity", "severity_over_time", "OnlineSeverity", "residual_covariance",
-           "window_covariance"]
+           "autocovariances", "window_covariance"]
 
 #: Relative model-error floor of the interval: the error left without noise (0.2-0.3 % of rho on a figure eight)
 #: and its spread over random paths (95 % intervals from the noise alone covered rho in 81-93 % of 869 sized
@@ -351,24 +351,32 @@ def _onset_union(onsets, rho, sd, z):
     return float(min(rho - z * sd, np.min(r_k - z * s_k))), float(max(rho + z * sd, np.max(r_k + z * s_k)))
 
 
-def window_covariance(g, n):
-    """``V[j - 1] = Var(r_noise[k] + ... + r_noise[k - j + 1])`` for ``j = 1 .. n`` (n, m, m), for white output noise
-    of unit variance entering through the columns of ``Bd`` that multiply the measurement, and ``-H``
-    (docs/theory.md §3.12): ``V[0] = M P M' + H H'`` with ``P`` the stationary covariance of the filter state, and
-    ``V[j] = V[j - 1] + V[0] + C_j + C_j'`` with ``C_j`` the sum of the autocovariances
-    ``R_l = M Ad^(l-1) (Ad P M' - Bz H')``, ``l = 1 .. j``."""
+def autocovariances(g, n):
+    """``R[l] = E r_noise[k + l] r_noise[k]'`` for ``l = 0 .. n - 1`` (n, m, m), for white output noise of unit
+    variance entering through the columns ``Bz`` of ``Bd`` that multiply the measurement, and ``-H``
+    (docs/theory.md §3.12): ``R[0] = M P M' + H H'`` with ``P`` the stationary covariance of the filter state, and
+    ``R[l] = M Ad^(l-1) (Ad P M' - Bz H')``."""
     p = g.H.shape[1]
     Bz = g.Bd[:, :p]
     P = _stationary(g.Ad, Bz)
-    R0 = g.M @ P @ g.M.T + g.H @ g.H.T
+    out = np.empty((int(n), g.M.shape[0], g.M.shape[0]))
+    out[0] = g.M @ P @ g.M.T + g.H @ g.H.T
     X = g.Ad @ P @ g.M.T - Bz @ g.H.T
-    C = np.zeros_like(R0)
-    out = np.empty((int(n),) + R0.shape)
-    out[0] = R0
     for j in range(1, int(n)):
-        C += g.M @ X
+        out[j] = g.M @ X
         X = g.Ad @ X
-        out[j] = out[j - 1] + R0 + C + C.T
+    return out
+
+
+def window_covariance(g, n):
+    """``V[j - 1] = Var(r_noise[k] + ... + r_noise[k - j + 1])`` for ``j = 1 .. n`` (n, m, m), per unit noise
+    variance: ``V[j] = V[j - 1] + R[0] + C_j + C_j'`` with ``C_j = R[1] + ... + R[j]`` (:func:`autocovariances`)."""
+    R = autocovariances(g, n)
+    C = np.cumsum(R[1:], axis=0)
+    out = np.empty_like(R)
+    out[0] = R[0]
+    for j in range(1, int(n)):
+        out[j] = out[j - 1] + R[0] + C[j - 1] + C[j - 1].T
     return out
 
 

@@ -72,8 +72,9 @@ SCHEMES = ("decoupled", "fixed")
 #: Most samples a run or a moving-average window can have (the kernel counts them in 64-bit integers; long
 #: before this the memory check refuses the run).
 MAX_STEPS = 1e18
-#: Default threshold on the GLR statistic (``Scenario.glr_threshold``; docs/theory.md §3.12).
-GLR_THRESHOLD = 60.0
+#: Default threshold on the GLR statistic (``Scenario.glr_threshold``): the one calibrated at 2 false alarms per
+#: hour on random paths with the body-frame bank (docs/theory.md §3.12; the moving average's 8e-4 has fewer).
+GLR_THRESHOLD = 160.0
 #: Signals the co-simulation of :mod:`fdi.studies.cosim` records per step (for :meth:`Scenario.footprint`).
 COSIM_RECORD_SIGNALS = 25
 #: Bytes per sample of a recorded run besides the outputs: the kernel's traces (x, u_cmd, u_applied, rnorm),
@@ -756,7 +757,17 @@ def _glr_arrays(scenario, disc, r):
     if scenario.evaluation != "glr":
         return 0, np.zeros((ng, 1, r, r)), np.zeros((ng, 1, r))
     n = window_samples(scenario.glr_window, scenario.h)
-    return EVALUATIONS.index("glr"), glr_weights(disc, scenario.noise_variance, n, r), np.zeros((ng, n, r))
+    key = (id(disc), scenario.noise_variance, n, r)
+    hit = _GLR_WEIGHTS.get(key)
+    if hit is None or hit[0] is not disc:          # the discretisations are cached (bank_arrays): so are the weights
+        if len(_GLR_WEIGHTS) >= 64:
+            _GLR_WEIGHTS.clear()
+        hit = _GLR_WEIGHTS[key] = (disc, glr_weights(disc, scenario.noise_variance, n, r))
+    return EVALUATIONS.index("glr"), hit[1], np.zeros((ng, n, r))
+
+
+#: The GLR weights of the discretisations of :func:`bank_arrays`: ``(id(disc), noise variance, L, r) -> (disc, U)``.
+_GLR_WEIGHTS = {}
 
 
 def _diagnoser(scenario, disc, arr, x0, elevated=None):
