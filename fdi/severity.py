@@ -387,5 +387,8 @@ def residual_covariance(g):
 
 
 def _unit_residual_power(g):
-    """``E ||r_noise||^2`` for white output noise of unit variance: ``tr(M P M') + tr(H H')``."""
-    return float(np.trace(residual_covariance(g)))
+    """``E ||r_noise||^2`` for white output noise of unit variance: ``tr(M P M') + tr(H H')`` (the trace of
+    :func:`residual_covariance`, summed as before it existed, to the last bit)."""
+    p = g.H.shape[1]
+    P = _stationary(g.Ad, g.Bd[:, :p])
+    return float(np.trace(g.M @ P @ g.M.T) + np.trace(g.H @ g.H.T))
