@@ -9,6 +9,7 @@ bash scripts/setup_venv.sh dev
 # campaign workers), and where PYTHONDONTWRITEBYTECODE is set each would compile every module again (0.3-0.5 s).
 .venv/bin/python -m compileall -q fdi >/dev/null
 .venv/bin/python scripts/warm_kernels.py   # the Numba kernels into their disk cache, once (its docstring says why)
-# --dist loadfile: each test module on one worker, so that its module fixtures (FMU builds, campaigns) are made once;
-# --no-loadscope-reorder: in the order tests/conftest.py gives them (the heaviest first), not by number of tests
-.venv/bin/python -m pytest -n auto --dist loadfile --no-loadscope-reorder "$@"
+# --dist worksteal: test by test, an idle worker taking queued tests from the other (tests wait on timeouts and
+# child processes: a whole module per worker left one idle for minutes); the FMUs are built once per run for both
+# (tests/conftest.py, fmu_dir)
+.venv/bin/python -m pytest -n auto --dist worksteal "$@"

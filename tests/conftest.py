@@ -58,9 +58,8 @@ SLOW_TESTS = {"test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_1
               "test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves"}
 
 
-#: Modules that run first (their tests' cost, heaviest first): with ``--dist loadfile`` (scripts/test.sh) every module
-#: runs on one worker, its module fixtures built once, and what is left for the end are small modules, so both
-#: workers finish together.
+#: Modules that run first (their tests' cost, heaviest first): what is left for the end are short tests, so both
+#: workers (scripts/test.sh) finish together.
 HEAVY_FIRST = ("test_master_robustness", "test_campaign", "test_calibrate", "test_fmi3_build", "test_fmu_after_flag",
                "test_identification", "test_fmu_hygiene", "test_logs", "test_cosim", "test_native_system",
                "test_decoupling", "test_native_fmi3", "test_native_after_flag", "test_cli", "test_severity",
