@@ -48,7 +48,8 @@ SLOW_FIXTURES = {"fmu_dir", "native_fmu", "packed", "plants", "fmus", "tool", "v
 SLOW_MODULES = {"test_master_robustness", "test_external_tools", "test_fmu_hygiene", "test_steploop",
                 "test_native_system", "test_fmus", "test_fmu_moving", "test_cosim", "test_build", "test_plantswap",
                 "test_errors", "test_campaign", "test_calibrate", "test_contract", "test_native", "test_ros",
-                "test_fmi3_build", "test_diagnose_sensors", "test_native_fmi3"}
+                "test_fmi3_build", "test_diagnose_sensors", "test_native_fmi3", "test_native_after_flag",
+                "test_fmu_after_flag"}
 #: Single tests of other modules that take seconds (subprocess loops, long simulations).
 SLOW_TESTS = {"test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_130",
               "test_moving_diagnoser_holds_while_turning", "test_reported_95_percent_intervals_cover_over_50_seeds",
