@@ -56,7 +56,14 @@ SLOW_TESTS = {"test_ctrl_c_while_the_fdi_command_starts_is_one_line_and_status_1
               "test_paper_command_short", "test_exact_on_the_nonlinear_plant_turning_fast",
               "test_plant_loop_is_the_model", "test_hifi_plant_with_lag_and_coulomb_is_recovered",
               "test_placements_kept_between_processes_give_the_same_bank_without_scipy_signal", "test_study_table_and_cli",
-              "test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves"}
+              "test_on_your_robot_calibrate_from_a_bag_then_diagnose_bags_of_a_robot_that_moves",
+              "test_moving_diagnoser_isolates_while_turning", "test_a_moving_robots_log_is_diagnosed_as_the_engine_diagnoses_it",
+              "test_the_interval_covers_the_true_size_at_its_level_over_seeds",
+              "test_the_cache_follows_the_sources_contents_not_their_place_and_a_changed_callee_compiles_again",
+              "test_the_estimate_over_time_uses_only_the_data_so_far_and_ends_at_the_summary",
+              "test_online_estimates_are_the_recorded_runs_estimates",
+              "test_with_sensor_isolation_a_failing_sensor_has_its_own_status_and_no_wheel_is_blamed",
+              "test_compiled_engine_equals_reference", "test_window_covariance_is_the_noise_response_of_the_generator"}
 
 
 #: Modules that run first (their tests' cost, heaviest first): what is left for the end are short tests, so both
