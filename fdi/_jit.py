@@ -69,6 +69,7 @@ def njit_cached(fn=None, **options):
     if fn is None:
         return lambda f: njit_cached(f, **options)
     from numba import njit  # lazy: Numba (and LLVM) only for the compiled engine
+    from numba.core import caching  # lazy: as above
 
     files = {inspect.getsourcefile(fn)}
     for name in _global_names(fn.__code__):
@@ -77,7 +78,7 @@ def njit_cached(fn=None, **options):
             files |= _FILES.get((dep.__module__, dep.__qualname__), set())
     _FILES[(fn.__module__, fn.__qualname__)] = files
     twin = njit(**options)(fn)
-    cache = _disk_cache(fn, files)
+    cache = _disk_cache(fn, files, caching)
     if cache is None:
         twin.enable_caching()
     else:
@@ -95,12 +96,13 @@ def source_digest(files):
     return h.hexdigest()
 
 
-def _disk_cache(py, files):
+def _disk_cache(py, files, caching):
     """A Numba function cache for ``py`` in ``cache_dir("numba")/<digest of files>``, or None (Numba's internals
-    not as known, or the folder not writable: Numba's own cache then)."""
+    not as known, or the folder not writable: Numba's own cache then); ``caching`` is ``numba.core.caching``."""
     try:
-        from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator  # lazy: with Numba
-    except ImportError:
+        CompileResultCacheImpl, FunctionCache = caching.CompileResultCacheImpl, caching.FunctionCache
+        _CacheLocator = caching._CacheLocator
+    except AttributeError:
         return None
     digest = source_digest(files)
     path = str(cache_dir("numba") / digest[:24])

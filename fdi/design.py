@@ -11,6 +11,11 @@ follows Massoumnia (1986): ``S*`` is the infimal unobservability subspace
 containing ``sum_{j != i} Im L_j``; ``P`` projects onto ``X / S*``; ``D0`` makes
 ``S*`` invariant; ``H`` has ``ker HC = S* + ker C``; ``D1`` places the poles of
 ``A0 + D1 M``.
+
+Dependencies: numpy; scipy only for what is not known already, imported where it is needed (``_place``:
+``scipy.signal.place_poles``; ``zoh``: ``scipy.linalg.expm``): placements and discretisations are kept by the exact
+bytes of their inputs (:func:`use_placement_cache`), so the Diagnoser FMU, which ships its default designs', runs
+them on numpy alone.
 """
 
 import hashlib

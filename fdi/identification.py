@@ -84,6 +84,7 @@ from scipy.signal import lfilter
 from scipy.stats import norm
 
 from ._checks import as_matrix, finite_scalar
+from ._jit import njit_cached
 from .exceptions import FDIError
 from .model import T_U, Coefficients, LinearModel, OperatingPoint, Robot, RobotParams
 
@@ -1167,7 +1168,6 @@ def simulate_velocities(ident, y, u, h):
 
 def _simulate(psi, y, u, h, geometry=None, coulomb_speed=0.05):
     if not _SIM:
-        from ._jit import njit_cached  # lazy: numba's import and the (disk-cached) compile cost ~0.5 s, when fitting
         _SIM.append(njit_cached(_simulate_py))
     y = np.asarray(y, float)
     g = geometry or RobotParams()

@@ -18,6 +18,9 @@ of it).  The onset's own uncertainty is not in the interval.
 The estimate needs excitation: a wheel that carried little torque after the onset leaves a residual that cannot
 tell a small fault from a large one; the estimate then says so (``excited`` False, with the reason) and the
 interval shows it.
+
+Dependencies: numpy; ``scipy.linalg.solve_discrete_lyapunov`` once a fault is sized, imported there (the Diagnoser
+FMU imports this module and needs no scipy before a flag).
 """
 
 from dataclasses import dataclass

@@ -18,6 +18,7 @@ from .._checks import fmt_bytes
 from ..accommodation import ON_FAULT
 from ..evaluation import EVALUATIONS, fault_step
 from ..exceptions import FDIError
+from ..fmi.master_options import ORDERS, default_timeout
 from ..model import STATE_NAMES, OperatingPoint, RobotParams
 from ..sensors import parse_sensor_faults
 from ..simulation import GLR_THRESHOLD, SCHEMES, Scenario
@@ -580,7 +581,6 @@ def fmu_folder(a, fmus=None):
 
 def order_arg(s):
     """``--order``: ``gauss-seidel``, ``jacobi`` or a comma-separated component sequence."""
-    from ..fmi.master import ORDERS  # lazy: the master imports FMPy, which the commands that do not co-simulate skip
     if s in ORDERS:
         return s
     parts = [p.strip() for p in s.split(",") if p.strip()]
@@ -603,7 +603,6 @@ def timeout_arg(s):
 
 def add_timeout_option(p):
     """``--timeout SECONDS`` for the commands that co-simulate."""
-    from ..fmi.master import default_timeout  # lazy: FMPy only for the commands that co-simulate
     d = default_timeout()
     p.add_argument("--timeout", type=timeout_arg, default=None,
                    help="seconds one FMU call may take before the run is stopped and the FMU named (default "

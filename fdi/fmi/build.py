@@ -56,7 +56,7 @@ from pathlib import Path
 import pythonfmu
 from pythonfmu import Boolean, FmuBuilder, Integer, Real, String
 
-from .. import __version__
+from .. import EXPORTS, __version__
 from .._cache import cache_dir
 from ..exceptions import FDIError
 from . import cthost
@@ -229,7 +229,6 @@ def _module_files(pkg):
 def _imported_fdi_modules(path, name, modules):
     """The fdi modules a source file imports, anywhere in it (functions too): absolute and relative imports,
     ``from fdi import X`` of the package's lazily loaded names (``fdi.EXPORTS``), and each one's parent packages."""
-    from .. import EXPORTS  # lazy: the package's table of lazily loaded names, read only when a bundle is made
     home = {n: m for m, names in EXPORTS.items() for n in names}
     tree = ast.parse(Path(path).read_text(encoding="utf-8"), str(path))
     package = name if Path(path).name == "__init__.py" else name.rpartition(".")[0]

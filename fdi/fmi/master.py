@@ -100,6 +100,7 @@ import numpy as np
 from .master_hosts import _HOSTS, _host, _Names, shutdown_hosts  # noqa: F401
 from .master_instances import _Instance, _pythonfmu_finalize  # noqa: F401
 from .master_loop import _STUB_FMI, _execute  # noqa: F401
+from .master_options import DEFAULT_TIMEOUT, LOOPS, ORDERS, check_timeout, default_timeout
 from .master_result import _LOG_KEEP, CosimError, CosimResult, _decode  # noqa: F401
 from .master_units import SSP_CLASS, _kind_ok, _Unit, can_connect, fmu_archive_problems
 from .ssp import SystemStructure, read_ssd
@@ -107,11 +108,6 @@ from .ssp import SystemStructure, read_ssd
 __all__ = ["CosimError", "CoSimulation", "CosimResult", "ORDERS", "LOOPS", "DEFAULT_TIMEOUT", "default_timeout",
            "fmu_archive_problems", "shutdown_hosts"]
 
-ORDERS = ("gauss-seidel", "jacobi")
-#: Where the macro steps run (``CoSimulation.run(loop=...)``).
-LOOPS = ("auto", "compiled", "python")
-#: Seconds one FMU call may take before the run is stopped (isolated runs).
-DEFAULT_TIMEOUT = 60.0
 
 
 class CoSimulation:
@@ -153,7 +149,7 @@ class CoSimulation:
         self._tmp = None
         self.units = {}
         self.isolate = bool(isolate)
-        self.timeout = default_timeout() if timeout is None else _check_timeout(timeout)
+        self.timeout = default_timeout() if timeout is None else check_timeout(timeout)
         try:
             self._setup(system, fmus, replace or {}, mapping or {}, sequence)
         except BaseException:
@@ -324,7 +320,7 @@ class CoSimulation:
         if not self.units:
             raise CosimError("this co-simulation is closed")
         s = self.system
-        timeout = self.timeout if timeout is None else _check_timeout(timeout)
+        timeout = self.timeout if timeout is None else check_timeout(timeout)
         t0 = float(s.start_time if start_time is None else start_time)
         h = float(step if step is not None else (s.step_size or 1e-3))
         if duration is None:
@@ -454,26 +450,6 @@ class CoSimulation:
             rec_dtype[n] = vt.record
         return {"S": S, "units": units, "rec_cols": {k: np.array(v, dtype=np.intp) for k, v in cols.items()},
                 "rec_col": rec_col, "rec_dtype": rec_dtype}
-
-
-def _check_timeout(timeout, what="timeout"):
-    """Seconds, or None for no limit (``0`` or infinity)."""
-    try:
-        t = float(timeout)
-    except (TypeError, ValueError):
-        raise CosimError(f"{what} must be a number of seconds (0: no limit); got {timeout!r}") from None
-    if math.isnan(t) or t < 0:
-        raise CosimError(f"{what} must be a number of seconds >= 0 (0: no limit); got {timeout!r}")
-    return None if t == 0 or math.isinf(t) else t
-
-
-def default_timeout():
-    """The time-out of an FMU call when none is given: ``FDI_FMU_TIMEOUT`` (seconds, 0: no limit) if set,
-    else :data:`DEFAULT_TIMEOUT`.  The variable reaches worker processes too (``fdi demo``, campaigns)."""
-    env = os.environ.get("FDI_FMU_TIMEOUT", "").strip()
-    if not env:
-        return DEFAULT_TIMEOUT
-    return _check_timeout(env, "FDI_FMU_TIMEOUT")
 
 
 def _available_memory():

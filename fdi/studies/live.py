@@ -39,6 +39,7 @@ time is in another clock and is taken at its arrival (WARN).  Any other
 message the node cannot use is dropped with a WARN: nothing stops the node.
 """
 
+import importlib.util
 import math
 import os
 import sys
@@ -683,8 +684,6 @@ def import_rclpy():
         from std_msgs.msg import Float64MultiArray  # noqa: F401  # lazy: as above
     except ImportError as exc:
         first = " ".join(str(exc).split())[:160]
-        import importlib.util  # lazy: only to word the failure
-
         if importlib.util.find_spec("rclpy") is not None:
             env = ros_environment()
             fix = (f"export LD_LIBRARY_PATH={env['LD_LIBRARY_PATH']} (the fdi command sets it itself)" if env else

@@ -41,6 +41,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 
 from ..evaluation import fault_step
 from ..severity import autocovariances
@@ -98,7 +99,6 @@ def _information(R, theta, n):
     """``theta_n' T_n^-1 theta_n / 2``: the Kullback-Leibler information in the first ``n`` samples of the signature
     ``theta`` (N, m) against noise of autocovariances ``R`` (N, m, m), ``T_n`` the block-Toeplitz covariance of the
     stacked samples."""
-    from scipy.linalg import cho_factor, cho_solve  # lazy: scipy for the bound only
     m = R.shape[1]
     lag = np.arange(n)[:, None] - np.arange(n)[None, :]
     T = np.where((lag >= 0)[:, :, None, None], R[np.abs(lag)], R[np.abs(lag)].transpose(0, 1, 3, 2))
