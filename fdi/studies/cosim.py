@@ -348,9 +348,8 @@ def _recorded_accommodation(d, rows, flags):
     if reason == 3:   # the wheel flagged after the switch
         late = [i for i in range(3) if flags[:, i].any() and not flagged[i]]
         wheel = late[0] if late else -1
-    elif reason in (1, 4):
-        wheel = next((i for i in range(3) if flagged[i] and (reason == 4) == (rho[i] != rho[i])
-                      and (reason == 4 or rho[i] >= COMPENSABLE)), -1)
+    elif reason in (1, 4):   # decide_action's wheel: the first flagged one not sized (NaN) or too large
+        wheel = next((i for i in range(3) if flagged[i] and not rho[i] < COMPENSABLE), -1)
     accom[:3] = int(action[-1]), reason, wheel
     accom[3:6] = rho
     accom[6] = ks
